@@ -1,0 +1,53 @@
+"""The ``spacepose`` command. Each subcommand's arguments and work live in its own module; this file
+only lists them, so ``spacepose --help`` shows the whole pipeline in order.
+
+Errors that users can cause (bad data, bad config, missing files) are raised as ``DataError`` or
+``ConfigError`` and printed as one clear line with exit status 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from spacepose.config import ConfigError
+from spacepose.data.records import DataError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    # Imports are inside the function so that `spacepose --help` stays fast and a subcommand's heavy
+    # dependencies (torch, moderngl) load only when it runs.
+    from spacepose import compare, demo, evaluate, predict, train
+    from spacepose.data import validate
+    from spacepose.synthetic import cli as generate
+
+    parser = argparse.ArgumentParser(
+        prog="spacepose", description="Motion-aware monocular 6-DoF spacecraft pose estimation."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    commands = [
+        ("generate", "write a synthetic Proba-2-like sequence dataset", generate),
+        ("validate-data", "check a dataset folder and report its contents", validate),
+        ("train", "train a keypoint network", train),
+        ("evaluate", "evaluate a checkpoint on a labelled split and write a report", evaluate),
+        ("predict", "predict poses for unlabelled image sequences", predict),
+        ("compare", "compare evaluations side by side (the paper's Table 2)", compare),
+        ("demo", "generate data, train MA and N-MA on the CPU, evaluate and compare", demo),
+    ]
+    for name, help_text, module in commands:
+        command_parser = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(command_parser)
+        command_parser.set_defaults(run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except (DataError, ConfigError, FileNotFoundError) as exc:
+        print(f"spacepose {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"spacepose {args.command}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,387 @@
+"""One typed configuration shared by data, model, training and evaluation.
+
+A config is a tree of dataclasses. Presets live in ``spacepose/configs/<name>.yaml`` (also reachable
+as ``configs/`` at the repository root); a preset may name a ``base`` preset that it overrides.
+Overrides from the command line are dotted ``key=value`` pairs parsed as YAML scalars, e.g.
+``model.encoder.frozen=true`` or ``data.input_size=[256,192]``.
+
+Unknown keys are errors that list the valid keys, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+PRESET_DIR = Path(__file__).parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A config file, preset or override is malformed; the message names the key and the file."""
+
+
+@dataclass
+class AugmentConfig:
+    """Training augmentation, identical geometry for the three frames of a triplet."""
+
+    enabled: bool = True
+    scale: float = 0.15  # crop side jitter, fraction (uniform in [1 - s, 1 + s])
+    shift: float = 0.08  # centre jitter, fraction of the crop side
+    rotation_deg: float = 20.0  # in-plane rotation jitter, uniform in [-r, r] degrees
+    brightness: float = 0.2  # additive, fraction of full range
+    contrast: float = 0.2  # multiplicative around the mean
+    gamma: float = 0.2  # exponent jitter, uniform in [1 - g, 1 + g]
+    noise_std: float = 0.02  # Gaussian sensor noise, fraction of full range (sigma drawn in [0, std])
+    blur_prob: float = 0.2  # probability of a Gaussian blur
+    blur_sigma: float = 1.0  # maximum blur sigma in input pixels
+
+
+@dataclass
+class HeatmapConfig:
+    """Ground-truth heatmaps: standard Gaussians for H_t, motion-aware ellipses for H_{t+-g}.
+
+    The motion-aware law is ours (MTPose did not publish one): along the keypoint displacement of
+    magnitude m (heatmap px) sigma_par = min(sigma * (1 + elongation * m), sigma_max), across it
+    sigma_perp = sigma; circular when m < motion_threshold.
+    """
+
+    stride: int = 4
+    sigma: float = 2.0  # heatmap px
+    elongation: float = 0.15  # lambda, per heatmap px of displacement
+    sigma_max: float = 6.0  # heatmap px
+    motion_threshold: float = 1.0  # heatmap px
+    # "motion_aware": H_{t+-g} is t's keypoints drawn as ellipses along the displacement to t+-g.
+    # "neighbour": H_{t+-g} is the neighbour frame's plain Gaussian map.
+    neighbour_target: str = "motion_aware"
+    decode: str = "dark"  # "argmax" (the paper) or "dark" (sub-pixel refinement)
+
+
+@dataclass
+class DataConfig:
+    """How sequences become training samples."""
+
+    gap: int = 7  # g: neighbours are t - g and t + g
+    edge_policy: str = "clamp"  # "skip" targets without both neighbours, or "clamp" to the sequence
+    target_stride: int = 1  # use every k-th frame as a target per epoch
+    input_size: tuple[int, int] = (256, 256)  # (H, W) of the crop fed to the model
+    crop_margin: float = 1.2  # crop side = margin * max(bbox width, bbox height)
+    workers: int = 2
+    heatmap: HeatmapConfig = field(default_factory=HeatmapConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+
+@dataclass
+class EncoderConfig:
+    """A timm VisionTransformer; ``weights`` is a local file, ``hub:<timm name>`` or null (random)."""
+
+    embed_dim: int = 768
+    depth: int = 12
+    num_heads: int = 12
+    mlp_ratio: float = 4.0
+    patch_size: int = 16
+    drop_path: float = 0.1
+    weights: str | None = None
+    frozen: bool = False
+
+
+@dataclass
+class FlowConfig:
+    """Frozen optical flow from I_t to each neighbour: raft_large, raft_small, dis or oracle."""
+
+    model: str = "raft_large"
+    weights: str | None = None  # local state dict, "hub" (torchvision's), or null (random)
+    num_flow_updates: int = 12
+    scale: float = 0.05  # flow (crop px) is multiplied by this before the motion embedding
+
+
+@dataclass
+class FusionConfig:
+    """Cross-attention fusion of image tokens (query) and motion tokens (key/value)."""
+
+    blocks: int = 1
+    num_heads: int = 8
+    mlp_ratio: float = 4.0
+    shared: bool = False  # one set of fusion weights for t-g and t+g
+
+
+@dataclass
+class HeadConfig:
+    """ViTPose classic decoder and the DCPose-style deformable fusion."""
+
+    deconv_channels: int = 256
+    num_deconv: int = 2
+    dilations: tuple[int, ...] = (3, 6, 9, 12, 15)
+    fusion_channels: int = 64
+
+
+@dataclass
+class ModelConfig:
+    motion_aware: bool = True  # false: the single-frame N-MA baseline
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+
+
+@dataclass
+class LossConfig:
+    """Weighted MSE over H̄_t (final), H̄_{t-g} (prev) and H̄_{t+g} (next)."""
+
+    final: float = 1.0
+    prev: float = 0.5
+    next: float = 0.5
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 150
+    batch_size: int = 128  # global batch, kept whatever the number of processes
+    micro_batch: int = 0  # per-process batch per step; 0 = batch_size / world_size
+    lr: float = 1.5e-4
+    weight_decay: float = 0.0
+    warmup_steps: int = 500
+    min_lr_ratio: float = 0.01  # cosine decays to lr * min_lr_ratio
+    grad_clip: float = 1.0
+    amp: str = "bf16"  # "bf16", "fp16" or "none"; used on GPUs only
+    val_every: int = 1  # epochs
+    best_metric: str = "pck10"  # a key of the validation metrics, higher is better unless it is an error
+    max_minutes: float = 0.0  # stop after this wall time (0 = no limit); a final checkpoint is kept
+    flow_cache: bool = False
+    seed: int = 0
+    threads: int = 0  # torch intra-op threads per process; 0 leaves torch's default
+    log_every: int = 10  # steps
+
+
+@dataclass
+class EvalConfig:
+    batch_size: int = 32
+    ransac_reprojection_px: float = 5.0
+    ransac_iterations: int = 200
+    min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
+    refine: bool = True  # cv2.solvePnPRefineLM on the inliers
+
+
+@dataclass
+class Config:
+    name: str = "custom"
+    num_keypoints: int = 8
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    @property
+    def heatmap_size(self) -> tuple[int, int]:
+        """(h, w) of the heatmaps: the input size divided by the heatmap stride."""
+        h, w = self.data.input_size
+        s = self.data.heatmap.stride
+        return h // s, w // s
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+
+
+def _type_hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _coerce(value: Any, annotation: Any, key: str) -> Any:
+    """Check and convert one YAML value to the annotated type, or raise ConfigError naming the key."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(value, inner[0], key)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        item_type = args[0]
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, item_type, key) for v in value)
+        if len(value) != len(args):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {value!r}")
+        return tuple(_coerce(v, a, key) for v, a in zip(value, args))
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    return value
+
+
+def _apply(obj: Any, values: dict[str, Any], prefix: str, source: str) -> None:
+    """Set fields of the dataclass ``obj`` from a nested dict, recursing into sub-configs."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{source}: {prefix or 'top level'} must be a mapping, got {values!r}")
+    hints = _type_hints(type(obj))
+    names = [f.name for f in dataclasses.fields(obj)]
+    for key, value in values.items():
+        full = f"{prefix}{key}"
+        if key not in names:
+            raise ConfigError(
+                f"{source}: unknown key '{full}'; valid keys here: {', '.join(prefix + n for n in names)}"
+            )
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            _apply(current, value, f"{full}.", source)
+        else:
+            setattr(obj, key, _coerce(value, hints[key], f"{source}: {full}"))
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of config keys at the top level")
+    return data
+
+
+def _resolve_source(preset_or_file: str) -> Path:
+    path = Path(preset_or_file)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.exists():
+            raise ConfigError(f"config file {path} does not exist")
+        return path
+    preset = PRESET_DIR / f"{preset_or_file}.yaml"
+    if not preset.exists():
+        raise ConfigError(
+            f"unknown preset '{preset_or_file}'; presets: {', '.join(preset_names())} (or a .yaml file)"
+        )
+    return preset
+
+
+def _layers(path: Path, seen: tuple[Path, ...] = ()) -> list[tuple[Path, dict[str, Any]]]:
+    """The YAML layers of a config, base first, following ``base:`` links."""
+    if path.resolve() in seen:
+        raise ConfigError(f"{path}: 'base' presets form a cycle")
+    data = _read_yaml(path)
+    base = data.pop("base", None)
+    layers = []
+    if base is not None:
+        if not isinstance(base, str):
+            raise ConfigError(f"{path}: 'base' must name a preset or a file")
+        base_path = _resolve_source(base if not base.endswith((".yaml", ".yml")) else str(path.parent / base))
+        layers = _layers(base_path, seen + (path.resolve(),))
+    return layers + [(path, data)]
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``a.b=value`` -> ("a.b", parsed YAML scalar or list)."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}' must look like key=value (e.g. train.epochs=5)")
+    key, raw = text.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw != "" else None
+    except yaml.YAMLError:
+        value = raw
+    return key.strip(), value
+
+
+def _nest(key: str, value: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node[part] = {}
+        node = node[part]
+    node[parts[-1]] = value
+    return out
+
+
+def load_config(preset_or_file: str = "cpu", overrides: list[str] | None = None) -> Config:
+    """Build a Config from a preset name or a YAML file, then apply dotted ``key=value`` overrides."""
+    cfg = Config()
+    for path, data in _layers(_resolve_source(preset_or_file)):
+        _apply(cfg, data, "", str(path))
+    for text in overrides or []:
+        key, value = parse_override(text)
+        _apply(cfg, _nest(key, value), "", f"override '{text}'")
+    validate_config(cfg)
+    return cfg
+
+
+def config_from_dict(data: dict[str, Any], source: str = "config") -> Config:
+    """Rebuild a Config from ``config_to_dict`` output (e.g. the copy saved in a checkpoint)."""
+    cfg = Config()
+    _apply(cfg, data, "", source)
+    validate_config(cfg)
+    return cfg
+
+
+def config_to_dict(cfg: Config) -> dict[str, Any]:
+    def convert(value: Any) -> Any:
+        if isinstance(value, tuple):
+            return [convert(v) for v in value]
+        if isinstance(value, dict):
+            return {k: convert(v) for k, v in value.items()}
+        return value
+
+    return convert(dataclasses.asdict(cfg))
+
+
+def save_config(cfg: Config, path: Path) -> None:
+    path.write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))
+
+
+def _check_choice(value: str, choices: tuple[str, ...], key: str) -> None:
+    if value not in choices:
+        raise ConfigError(f"{key} = {value!r}; expected one of {', '.join(choices)}")
+
+
+def validate_config(cfg: Config) -> None:
+    """Cross-field checks that the types alone cannot express."""
+    _check_choice(cfg.data.edge_policy, ("skip", "clamp"), "data.edge_policy")
+    _check_choice(cfg.data.heatmap.neighbour_target, ("motion_aware", "neighbour"), "data.heatmap.neighbour_target")
+    _check_choice(cfg.data.heatmap.decode, ("argmax", "dark"), "data.heatmap.decode")
+    _check_choice(cfg.model.flow.model, ("raft_large", "raft_small", "dis", "oracle"), "model.flow.model")
+    _check_choice(cfg.train.amp, ("bf16", "fp16", "none"), "train.amp")
+    if cfg.num_keypoints < 4:
+        raise ConfigError(f"num_keypoints = {cfg.num_keypoints}; PnP needs at least 4")
+    if cfg.data.gap < 1:
+        raise ConfigError(f"data.gap = {cfg.data.gap}; expected >= 1")
+    h, w = cfg.data.input_size
+    p = cfg.model.encoder.patch_size
+    s = cfg.data.heatmap.stride
+    if h % p or w % p:
+        raise ConfigError(f"data.input_size = {cfg.data.input_size} must be divisible by model.encoder.patch_size = {p}")
+    up = 2**cfg.model.head.num_deconv
+    if p // up != s:
+        raise ConfigError(
+            f"patch_size {p} / 2**head.num_deconv ({up}) must equal data.heatmap.stride {s}: "
+            "the decoder upsamples tokens to the heatmap grid"
+        )
+    if cfg.model.encoder.embed_dim % cfg.model.encoder.num_heads:
+        raise ConfigError("model.encoder.embed_dim must be divisible by model.encoder.num_heads")
+    if cfg.model.encoder.embed_dim % cfg.model.fusion.num_heads:
+        raise ConfigError("model.encoder.embed_dim must be divisible by model.fusion.num_heads")
+    if cfg.train.batch_size < 1:
+        raise ConfigError("train.batch_size must be >= 1")

@@ -1,0 +1,5 @@
+# Ablation FE: the full motion-aware model with the ImageNet-initialised encoder frozen.
+base: paper
+name: fe
+model:
+  encoder: {frozen: true}

@@ -1,0 +1,5 @@
+# Ablation N-MA: the paper's encoder and decoder on the single frame I_t (no motion awareness).
+base: paper
+name: n-ma
+model:
+  motion_aware: false
