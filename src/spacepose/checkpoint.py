@@ -1,0 +1,122 @@
+"""Checkpoints: atomic saving, clear loading errors, and the model + config round trip.
+
+A checkpoint is a ``torch.save`` dict with at least ``model`` (a state dict without any
+DistributedDataParallel ``module.`` prefix) and ``config`` (``config_to_dict`` output). Training
+checkpoints add ``optimizer``, ``scheduler``, ``scaler``, ``rng``, ``epoch``, ``step``,
+``batch_in_epoch`` and ``metrics``.
+
+Writes go to a temporary file in the same folder, are flushed to disk, then renamed over the
+target, so a crash mid-write leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from spacepose.config import Config, ConfigError, config_from_dict
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, unreadable or lacks what is needed; the message names it."""
+
+
+def atomic_torch_save(obj: Any, path: Path) -> None:
+    """``torch.save`` to ``path`` through a temporary sibling file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(obj, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Save a checkpoint dict atomically; it must hold ``model`` and ``config``."""
+    missing = [k for k in ("model", "config") if k not in state]
+    if missing:
+        raise ValueError(f"checkpoint state lacks {missing}")
+    atomic_torch_save(state, path)
+
+
+def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint dict; CheckpointError names the file when it is missing or corrupt."""
+    path = Path(path)
+    if path.is_dir():
+        for name in ("best.pt", "last.pt"):
+            if (path / name).exists():
+                path = path / name
+                break
+        else:
+            raise CheckpointError(f"{path}: a run folder without best.pt or last.pt")
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        # weights_only=False: training checkpoints hold RNG states and the config dict.
+        state = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:  # torch raises many types for truncated or foreign files
+        raise CheckpointError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or "model" not in state or "config" not in state:
+        raise CheckpointError(f"{path}: not a spacepose checkpoint (expected a dict with 'model' and 'config')")
+    return state
+
+
+def config_of(state: dict[str, Any], path: Path | str = "checkpoint") -> Config:
+    try:
+        return config_from_dict(state["config"], source=f"{path} (config)")
+    except ConfigError as exc:
+        raise CheckpointError(str(exc)) from None
+
+
+def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, Config]:
+    """Rebuild the model of a checkpoint (or a run folder: best.pt, else last.pt) in eval mode.
+
+    Weights named in the saved config (encoder ImageNet init, RAFT) are not re-read: the state
+    dict holds every parameter, so a checkpoint is self-contained.
+    """
+    from spacepose.models import build_model
+
+    state = load_checkpoint(path, map_location="cpu")
+    cfg = config_of(state, path)
+    cfg.model.encoder.weights = None
+    cfg.model.flow.weights = None
+    model = build_model(cfg)
+    result = model.load_state_dict(state["model"], strict=False)
+    if result.missing_keys or result.unexpected_keys:
+        raise CheckpointError(
+            f"{path}: weights do not fit the model of its config "
+            f"(missing {result.missing_keys[:5]}, unexpected {result.unexpected_keys[:5]})"
+        )
+    return model.to(device).eval(), cfg
+
+
+def export_safetensors(model: torch.nn.Module, cfg: Config, path: Path) -> None:
+    """Write the model's weights as safetensors with the config as JSON metadata (atomic)."""
+    import json
+
+    from safetensors.torch import save_file
+
+    from spacepose.config import config_to_dict
+
+    path = Path(path)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata={"config": json.dumps(config_to_dict(cfg))})
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,56 @@
+"""Config: presets resolve with their bases, overrides are typed, unknown keys are errors."""
+
+from pathlib import Path
+
+import pytest
+
+from spacepose.config import ConfigError, config_from_dict, config_to_dict, load_config, preset_names
+
+
+def test_presets_resolve():
+    assert {"cpu", "paper", "n-ma", "fe"} <= set(preset_names())
+    paper = load_config("paper")
+    assert paper.model.encoder.embed_dim == 768 and paper.model.flow.model == "raft_large"
+    assert paper.train.lr == 1.5e-4 and paper.train.batch_size == 128 and paper.train.epochs == 150
+    assert paper.data.gap == 7
+    nma = load_config("n-ma")
+    assert nma.model.motion_aware is False and nma.model.encoder.embed_dim == 768
+    fe = load_config("fe")
+    assert fe.model.encoder.frozen is True and fe.model.motion_aware is True
+    assert load_config("cpu").model.flow.model == "dis"
+
+
+def test_overrides_are_typed():
+    cfg = load_config("cpu", ["train.epochs=3", "data.input_size=[64,96]", "model.encoder.frozen=true"])
+    assert cfg.train.epochs == 3 and cfg.data.input_size == (64, 96) and cfg.model.encoder.frozen
+    assert cfg.heatmap_size == (16, 24)
+    with pytest.raises(ConfigError, match="expected an integer"):
+        load_config("cpu", ["train.epochs=many"])
+
+
+def test_unknown_key_lists_valid_ones(tmp_path: Path):
+    with pytest.raises(ConfigError, match=r"unknown key 'train.epoch'.*train.epochs"):
+        load_config("cpu", ["train.epoch=3"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: cpu\nmodel:\n  encoder:\n    depht: 2\n")
+    with pytest.raises(ConfigError, match=str(bad)):
+        load_config(str(bad))
+
+
+def test_invalid_values_and_files(tmp_path: Path):
+    with pytest.raises(ConfigError, match="model.flow.model"):
+        load_config("cpu", ["model.flow.model=farneback"])
+    with pytest.raises(ConfigError, match="divisible"):
+        load_config("cpu", ["data.input_size=[100,128]"])
+    with pytest.raises(ConfigError, match="unknown preset"):
+        load_config("nonexistent")
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("train: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(str(broken))
+
+
+def test_dict_round_trip():
+    cfg = load_config("paper", ["num_keypoints=11"])
+    again = config_from_dict(config_to_dict(cfg))
+    assert again == cfg
