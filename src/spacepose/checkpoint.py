@@ -89,9 +89,7 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn
 
     state = load_checkpoint(path, map_location="cpu")
     cfg = config_of(state, path)
-    cfg.model.encoder.weights = None
-    cfg.model.flow.weights = None
-    model = build_model(cfg)
+    model = build_model(cfg, load_weights=False)
     result = model.load_state_dict(state["model"], strict=False)
     if result.missing_keys or result.unexpected_keys:
         raise CheckpointError(
