@@ -1,0 +1,132 @@
+"""Heatmap heads: ViTPose's classic deconvolution decoder and DCPose-style deformable fusion.
+
+``HeatmapDecoder`` turns tokens into K keypoint heatmaps at stride p / 2**num_deconv (4 for
+ViT-B/16 with two deconvolutions). ``DeformableHeatmapFusion`` merges the two motion-aware maps
+H̄_{t-g}, H̄_{t+g} into the final H̄_t with modulated deformable convolutions at several dilations;
+it starts as an exact pass-through of their average.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchvision.ops import deform_conv2d
+
+
+class HeatmapDecoder(nn.Module):
+    """ViTPose's classic head: tokens (B, N, D) on a (gh, gw) grid -> heatmaps (B, K, gh*2^n, gw*2^n).
+
+    ``num_deconv`` x (ConvTranspose2d k4 s2 p1, no bias, BatchNorm2d, ReLU), then a 1x1 conv to
+    ``num_keypoints`` maps. Initialised like mmpose's TopdownHeatmapSimpleHead (normal std 0.001
+    for the convolutions, BatchNorm 1 / 0), so the first predictions are near zero.
+    """
+
+    def __init__(self, in_channels: int, num_keypoints: int, deconv_channels: int = 256, num_deconv: int = 2) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        channels = in_channels
+        for _ in range(num_deconv):
+            layers += [
+                nn.ConvTranspose2d(channels, deconv_channels, kernel_size=4, stride=2, padding=1, bias=False),
+                nn.BatchNorm2d(deconv_channels),
+                nn.ReLU(inplace=True),
+            ]
+            channels = deconv_channels
+        self.deconv = nn.Sequential(*layers)
+        self.final = nn.Conv2d(channels, num_keypoints, kernel_size=1)
+        for module in self.modules():
+            if isinstance(module, (nn.ConvTranspose2d, nn.Conv2d)):
+                nn.init.normal_(module.weight, std=0.001)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+
+    def forward(self, tokens: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+        batch, num_tokens, dim = tokens.shape
+        if num_tokens != grid[0] * grid[1]:
+            raise ValueError(f"decoder got {num_tokens} tokens for a {grid[0]}x{grid[1]} grid")
+        x = tokens.transpose(1, 2).reshape(batch, dim, grid[0], grid[1])
+        return self.final(self.deconv(x))
+
+
+class DeformableBranch(nn.Module):
+    """One dilation of the deformable fusion.
+
+    Input: features (B, C, h, w) from the fusion trunk; heatmaps (B, K, h, w). Output (B, K, h, w):
+    a 3x3 modulated deformable convolution (in float32) of ``heatmaps`` at ``dilation``, one offset set and one
+    mask per keypoint channel (offset_groups = K) and one 3x3 kernel per channel (groups = K, so a
+    keypoint map is only ever resampled from itself). Offsets and masks are predicted from the
+    features by 3x3 convolutions at the same dilation.
+
+    At initialisation it is the identity: offset and mask convolutions are zero (mask = 2 sigmoid(0)
+    = 1) and each kernel is 1 at the centre tap, 0 elsewhere.
+    """
+
+    def __init__(self, num_keypoints: int, feature_channels: int, dilation: int, kernel_size: int = 3) -> None:
+        super().__init__()
+        taps = kernel_size * kernel_size
+        self.dilation = dilation
+        self.padding = dilation * (kernel_size // 2)
+        self.offset = nn.Conv2d(
+            feature_channels, 2 * num_keypoints * taps, kernel_size, padding=self.padding, dilation=dilation
+        )
+        self.mask = nn.Conv2d(
+            feature_channels, num_keypoints * taps, kernel_size, padding=self.padding, dilation=dilation
+        )
+        for conv in (self.offset, self.mask):
+            nn.init.zeros_(conv.weight)
+            nn.init.zeros_(conv.bias)
+        identity = torch.zeros(num_keypoints, 1, kernel_size, kernel_size)
+        identity[:, :, kernel_size // 2, kernel_size // 2] = 1.0
+        self.weight = nn.Parameter(identity)
+
+    def forward(self, features: torch.Tensor, heatmaps: torch.Tensor) -> torch.Tensor:
+        offset = self.offset(features)
+        mask = 2.0 * torch.sigmoid(self.mask(features))  # in (0, 2), exactly 1 at initialisation
+        # float32 whatever the autocast: sub-pixel sampling of heatmaps needs the precision, it is
+        # cheap, and torchvision's CPU kernel has no bfloat16.
+        with torch.autocast(heatmaps.device.type, enabled=False):
+            return deform_conv2d(
+                heatmaps.float(),
+                offset.float(),
+                self.weight.float(),
+                padding=self.padding,
+                dilation=self.dilation,
+                mask=mask.float(),
+            )
+
+
+class DeformableHeatmapFusion(nn.Module):
+    """H̄_{t-g}, H̄_{t+g} (B, K, h, w) -> H̄_t (B, K, h, w), DCPose-style.
+
+    A trunk (two 3x3 conv + ReLU, ``channels`` features) reads [prev, next, prev - next]; each
+    branch (one per dilation) deformably convolves the average (prev + next) / 2 with offsets and
+    masks predicted from the trunk; the branch outputs are averaged. The average (rather than the
+    concatenation) is the input so that a pass-through initialisation is a per-channel identity.
+    At initialisation the output is (prev + next) / 2 up to float rounding.
+    """
+
+    def __init__(
+        self, num_keypoints: int, channels: int = 64, dilations: tuple[int, ...] = (3, 6, 9, 12, 15)
+    ) -> None:
+        super().__init__()
+        if not dilations:
+            raise ValueError("deformable fusion needs at least one dilation (model.head.dilations)")
+        self.num_keypoints = num_keypoints
+        self.trunk = nn.Sequential(
+            nn.Conv2d(3 * num_keypoints, channels, kernel_size=3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, kernel_size=3, padding=1),
+            nn.ReLU(inplace=True),
+        )
+        self.branches = nn.ModuleList(DeformableBranch(num_keypoints, channels, d) for d in dilations)
+
+    def forward(self, prev_map: torch.Tensor, next_map: torch.Tensor) -> torch.Tensor:
+        if prev_map.shape != next_map.shape or prev_map.dim() != 4 or prev_map.shape[1] != self.num_keypoints:
+            raise ValueError(
+                f"deformable fusion expects two (B, {self.num_keypoints}, h, w) maps, got "
+                f"{tuple(prev_map.shape)} and {tuple(next_map.shape)}"
+            )
+        features = self.trunk(torch.cat([prev_map, next_map, prev_map - next_map], dim=1))
+        average = 0.5 * (prev_map + next_map)
+        outputs = [branch(features, average) for branch in self.branches]
+        return torch.stack(outputs).mean(dim=0)

@@ -1,0 +1,163 @@
+"""The keypoint networks: the motion-aware model of the paper and its single-frame baseline (N-MA).
+
+``MotionAwareKeypointNet`` (section 3 of the paper, after MTPose)::
+
+    images (B, 3, 3, H, W)  triplet t-g, t, t+g
+      ├─ flow O(I_t, I_{t-g}), O(I_t, I_{t+g})   frozen estimator, or given as ``flow=``
+      ├─ ViT encoder on I_t                      tokens (B, N, D)
+      ├─ per neighbour: motion tokens + cross-attention fusion -> decoder -> H̄_{t-g}, H̄_{t+g}
+      └─ deformable fusion of the pair           -> H̄_t
+
+``SingleFrameKeypointNet``: the same encoder and one decoder on I_t alone.
+Heatmaps are (B, K, H / s, W / s) with s = patch_size / 2**num_deconv (4 in every preset).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from torch import nn
+
+from spacepose.config import Config
+from spacepose.models.encoder import ViTEncoder
+from spacepose.models.flow import build_flow_estimator
+from spacepose.models.fusion import MotionFusion
+from spacepose.models.heads import DeformableHeatmapFusion, HeatmapDecoder
+
+
+def _check_images(images: torch.Tensor, patch_size: int, allow_single: bool = False) -> None:
+    """ValueError unless images are a uint8/float (B, 3, 3, H, W) triplet (or (B, 3, H, W) if allowed)."""
+    expected = "(B, 3, 3, H, W) (frames t-g, t, t+g; RGB)" + (" or (B, 3, H, W)" if allow_single else "")
+    if not isinstance(images, torch.Tensor):
+        raise ValueError(f"images: expected a tensor {expected}, got {type(images).__name__}")
+    triplet = images.dim() == 5 and images.shape[1] == 3 and images.shape[2] == 3
+    single = allow_single and images.dim() == 4 and images.shape[1] == 3
+    if not (triplet or single):
+        raise ValueError(f"images: expected {expected}, got {tuple(images.shape)}")
+    if images.dtype != torch.uint8 and not images.is_floating_point():
+        raise ValueError(f"images: expected uint8 [0, 255] or float [0, 1], got {images.dtype}")
+    height, width = images.shape[-2:]
+    if height % patch_size or width % patch_size:
+        raise ValueError(f"images: size {height}x{width} must be divisible by the patch size {patch_size}")
+
+
+def _check_flow(flow: torch.Tensor, images: torch.Tensor) -> None:
+    """ValueError unless flow is a float (B, 2, 2, H, W) matching the images."""
+    batch, height, width = images.shape[0], images.shape[-2], images.shape[-1]
+    expected = (batch, 2, 2, height, width)
+    if not isinstance(flow, torch.Tensor) or tuple(flow.shape) != expected or not flow.is_floating_point():
+        got = f"{tuple(flow.shape)} {flow.dtype}" if isinstance(flow, torch.Tensor) else type(flow).__name__
+        raise ValueError(f"flow: expected float {expected} (t->t-g, t->t+g; u, v in crop px), got {got}")
+
+
+def _without_weights(cfg: Config) -> Config:
+    """A copy of cfg with encoder and flow weights off (the state dict will bring them)."""
+    model = cfg.model
+    encoder = dataclasses.replace(model.encoder, weights=None)
+    flow = dataclasses.replace(model.flow, weights=None)
+    return dataclasses.replace(cfg, model=dataclasses.replace(model, encoder=encoder, flow=flow))
+
+
+class MotionAwareKeypointNet(nn.Module):
+    """Motion-aware keypoint heatmaps for the middle frame of a triplet.
+
+    forward(images, flow=None):
+        images: (B, 3, 3, H, W) uint8 [0, 255] or float [0, 1], RGB, triplet order t-g, t, t+g;
+            H, W divisible by the patch size (any such size; the position embedding is resampled).
+        flow: optional float (B, 2, 2, H, W), crop px, [t -> t-g, t -> t+g], e.g. cached or ground
+            truth; when given, the flow estimator is skipped (required with flow.model = oracle).
+        returns {"final": H̄_t, "prev": H̄_{t-g}, "next": H̄_{t+g}}, each float (B, K, H/4, W/4).
+
+    Submodules (the stages of ``model_summary``): ``flow``, ``encoder``, ``fusion`` (one
+    MotionFusion, or two when not ``fusion.shared``), ``decoders`` (two, separate weights),
+    ``deformable_fusion``.
+    """
+
+    uses_flow = True
+
+    def __init__(self, cfg: Config, load_weights: bool = True) -> None:
+        super().__init__()
+        if not load_weights:
+            cfg = _without_weights(cfg)
+        enc, head = cfg.model.encoder, cfg.model.head
+        self.patch_size = enc.patch_size
+        self.flow = build_flow_estimator(cfg.model.flow)
+        self.encoder = ViTEncoder(enc, tuple(cfg.data.input_size))
+        fusion = cfg.model.fusion
+        num_fusions = 1 if fusion.shared else 2
+        self.fusion = nn.ModuleList(
+            MotionFusion(
+                enc.embed_dim, enc.patch_size, cfg.model.flow.scale, fusion.blocks, fusion.num_heads, fusion.mlp_ratio
+            )
+            for _ in range(num_fusions)
+        )
+        self.decoders = nn.ModuleList(
+            HeatmapDecoder(enc.embed_dim, cfg.num_keypoints, head.deconv_channels, head.num_deconv) for _ in range(2)
+        )
+        self.deformable_fusion = DeformableHeatmapFusion(cfg.num_keypoints, head.fusion_channels, tuple(head.dilations))
+
+    @torch.no_grad()
+    def compute_flow(self, images: torch.Tensor) -> torch.Tensor:
+        """Flow of a triplet batch: (B, 3, 3, H, W) -> float32 (B, 2, 2, H, W), [t->t-g, t->t+g], crop px."""
+        _check_images(images, self.patch_size)
+        pixels = images if images.dtype == torch.uint8 else images.float() * 255.0  # estimators take [0, 255]
+        batch = images.shape[0]
+        target = pixels[:, 1]
+        # Both pairs in one call: one larger batch keeps an accelerator busy.
+        flow = self.flow(torch.cat([target, target]), torch.cat([pixels[:, 0], pixels[:, 2]]))
+        return flow.view(2, batch, *flow.shape[1:]).transpose(0, 1).contiguous()
+
+    def forward(self, images: torch.Tensor, flow: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        _check_images(images, self.patch_size)
+        if flow is None:
+            flow = self.compute_flow(images)
+        else:
+            _check_flow(flow, images)
+        tokens, grid = self.encoder(images[:, 1])
+        pos_embed = self.encoder.position_embedding(grid)
+        maps = []
+        for index, decoder in enumerate(self.decoders):  # 0: t -> t-g, 1: t -> t+g
+            fusion = self.fusion[index % len(self.fusion)]
+            fused = fusion(tokens, flow[:, index].float(), pos_embed)
+            maps.append(decoder(fused, grid))
+        final = self.deformable_fusion(maps[0], maps[1])
+        return {"final": final, "prev": maps[0], "next": maps[1]}
+
+
+class SingleFrameKeypointNet(nn.Module):
+    """The N-MA baseline: ViT encoder + one classic decoder on I_t.
+
+    forward(images, flow=None):
+        images: (B, 3, 3, H, W) triplet (frame index 1, t, is used) or (B, 3, H, W), uint8 or
+            float [0, 1]; ``flow`` is accepted and ignored so callers can treat both models alike.
+        returns {"final": H̄_t} float (B, K, H/4, W/4).
+    """
+
+    uses_flow = False
+
+    def __init__(self, cfg: Config, load_weights: bool = True) -> None:
+        super().__init__()
+        if not load_weights:
+            cfg = _without_weights(cfg)
+        enc, head = cfg.model.encoder, cfg.model.head
+        self.patch_size = enc.patch_size
+        self.encoder = ViTEncoder(enc, tuple(cfg.data.input_size))
+        self.decoder = HeatmapDecoder(enc.embed_dim, cfg.num_keypoints, head.deconv_channels, head.num_deconv)
+
+    def forward(self, images: torch.Tensor, flow: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        _check_images(images, self.patch_size, allow_single=True)
+        target = images[:, 1] if images.dim() == 5 else images
+        tokens, grid = self.encoder(target)
+        return {"final": self.decoder(tokens, grid)}
+
+
+def build_model(cfg: Config, load_weights: bool = True) -> nn.Module:
+    """The network ``cfg`` describes: motion-aware, or single-frame when not cfg.model.motion_aware.
+
+    ``load_weights=False`` ignores ``encoder.weights`` and ``flow.weights`` (random init), for
+    rebuilding a model whose state dict comes from a checkpoint, offline.
+    """
+    if cfg.model.motion_aware:
+        return MotionAwareKeypointNet(cfg, load_weights)
+    return SingleFrameKeypointNet(cfg, load_weights)
