@@ -146,6 +146,25 @@ class EpochSampler(Sampler[int]):
 # ----------------------------------------------------------------------------------------------
 # Schedule and RNG state
 
+# With a time budget (train.max_minutes) the cosine schedule is fitted to the steps the budget
+# allows, measured over steps CALIBRATION_WARMUP..BUDGET_CALIBRATION_STEPS (the first steps pay for
+# worker start-up and allocator warm-up).
+BUDGET_CALIBRATION_STEPS = 25
+CALIBRATION_WARMUP = 20
+
+
+def _steps_within_budget(total_steps: int, step: int, measured_s: float, remaining_s: float,
+                         steps_per_epoch: int, val_every: int, validates: bool) -> int:
+    """How many optimiser steps in all fit in ``remaining_s`` at the measured pace, capped at the plan.
+
+    Keeps 15% of the remaining time for validation passes, epoch-start worker spawns and the final
+    checkpoint when the run validates (5% otherwise).
+    """
+    seconds_per_step = measured_s / (BUDGET_CALIBRATION_STEPS - CALIBRATION_WARMUP)
+    reserve = 0.15 if validates else 0.05
+    fit = int(remaining_s * (1 - reserve) / max(seconds_per_step, 1e-9))
+    return max(step + 1, min(total_steps, step + fit))
+
 
 def lr_factor(step: int, total_steps: int, warmup_steps: int, min_ratio: float) -> float:
     """Linear warm-up from ~0 to 1 over ``warmup_steps``, then cosine from 1 to ``min_ratio``."""
@@ -360,9 +379,10 @@ def train(
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     steps_per_epoch = max(1, len(sampler) // (micro * accumulation))
-    total_steps = steps_per_epoch * cfg.train.epochs
+    # Mutable so that a time budget can shorten the schedule once the step time is known.
+    schedule = {"total_steps": steps_per_epoch * cfg.train.epochs}
     scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, total_steps, cfg.train.warmup_steps, cfg.train.min_lr_ratio)
+        optimizer, lambda s: lr_factor(s, schedule["total_steps"], cfg.train.warmup_steps, cfg.train.min_lr_ratio)
     )
     use_scaler = ctx.device.type == "cuda" and cfg.train.amp == "fp16"
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
@@ -377,6 +397,7 @@ def train(
         set_rng_state(state["rng"][ctx.rank] if isinstance(state["rng"], list) else state["rng"])
         epoch, step, batch_in_epoch = state["epoch"], state["step"], state["batch_in_epoch"]
         best = state.get("best")
+        schedule.update(state["schedule"])
     ddp_model = model
     if ctx.enabled:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
@@ -395,7 +416,7 @@ def train(
         writer = SummaryWriter(str(run_dir / "tb"))
     log = JsonlLog(run_dir / "log.jsonl" if ctx.is_main else None)
     deadline = time.monotonic() + cfg.train.max_minutes * 60 if cfg.train.max_minutes > 0 else None
-    started = time.monotonic()
+    started = budget_start = time.monotonic()
     last_metrics: dict[str, float] = {}
     stopped_early = False
     model.train()
@@ -409,7 +430,7 @@ def train(
                 "model": model.state_dict(), "config": config_to_dict(cfg), "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(),
                 "rng": states if ctx.enabled else rng_state(), "epoch": epoch, "step": step,
-                "batch_in_epoch": batch_in_epoch, "best": best, "metrics": metrics,
+                "batch_in_epoch": batch_in_epoch, "best": best, "metrics": metrics, "schedule": dict(schedule),
             })
 
     try:
@@ -477,8 +498,15 @@ def train(
                     for k, v in record.items():
                         if k not in ("kind", "epoch", "step") and isinstance(v, float) and math.isfinite(v):
                             writer.add_scalar(f"train/{k}", v, step)
+                if deadline is not None and step == BUDGET_CALIBRATION_STEPS and not resume:
+                    schedule["total_steps"] = _steps_within_budget(
+                        schedule["total_steps"], step, time.monotonic() - budget_start, deadline - time.monotonic(),
+                        steps_per_epoch, cfg.train.val_every, val_loader is not None)
+                    log.write({"kind": "schedule", "step": step, "total_steps": schedule["total_steps"]})
+                if step == BUDGET_CALIBRATION_STEPS - CALIBRATION_WARMUP:
+                    budget_start = time.monotonic()
                 out_of_time = deadline is not None and time.monotonic() > deadline
-                if (max_steps is not None and step >= max_steps) or out_of_time:
+                if (max_steps is not None and step >= max_steps) or out_of_time or step >= schedule["total_steps"]:
                     stopped_early = True
                     break
             bar.close()

@@ -1,0 +1,155 @@
+"""``spacepose demo``: the whole system on the embedded synthetic default, on a CPU, in minutes.
+
+1. generate a small Proba-2-like dataset (train / val / test sequences) with ``spacepose generate``'s
+   generator;
+2. train the ``cpu`` preset's motion-aware model (MA) and its single-frame baseline (N-MA) for the
+   same share of the time budget each;
+3. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``);
+4. write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary.
+
+The time budget (``--minutes``, 15 by default) is split up front: generation and evaluation are
+measured as they go and the training budgets take what is left, so the demo ends on time on a
+slower machine too (each training run fits its cosine schedule to its budget).
+
+Output folder:
+  data/           the generated dataset (reused when present and complete)
+  ma/, n-ma/      training runs (config.yaml, best.pt, last.pt, model.safetensors, log.jsonl, tb/)
+  eval-ma/, eval-n-ma/   evaluation reports (report.md, metrics.json, plots, overlays, predictions.csv)
+  comparison.md   MA vs N-MA
+  summary.json    the headline numbers and the time each stage took
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from spacepose.config import load_config
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """What the demo generates and how it spends its time."""
+
+    sequences: int = 36
+    frames: int = 80
+    width: int = 640
+    height: int = 480
+    seed: int = 0
+    minutes: float = 15.0
+    eval_reserve_minutes: float = 1.5  # kept for the two evaluations and the report
+    ma_share: float = 0.55  # of the training time; N-MA (no flow, cheaper per step) gets the rest
+
+
+def _elapsed_minutes(start: float) -> float:
+    return (time.monotonic() - start) / 60
+
+
+def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
+    """The demo's dataset at ``out / "data"``; a complete earlier one is reused."""
+    from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
+
+    data = out / "data"
+    if (data / "dataset.json").exists():
+        return data
+    options = GeneratorOptions(
+        sequences=plan.sequences, frames=plan.frames, width=plan.width, height=plan.height, seed=plan.seed,
+        splits=(70.0, 15.0, 15.0), background="mixed", lighting="mixed", overwrite=True,
+    )
+    return generate_dataset(data, options, progress=progress)
+
+
+def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> dict:
+    """Run the demo into ``out``; returns the summary written to ``out / "summary.json"``."""
+    from spacepose.compare import collect, comparison_table
+    from spacepose.data import load_dataset
+    from spacepose.evaluate import evaluate_model
+    from spacepose.report import atomic_write_text
+    from spacepose.train import train
+
+    start = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+
+    print(f"[demo] 1/4 generating {plan.sequences} sequences x {plan.frames} frames at {plan.width}x{plan.height}")
+    data = generate_demo_data(out, plan, progress)
+    dataset = load_dataset(data)
+    timings["generate_min"] = _elapsed_minutes(start)
+
+    train_minutes = plan.minutes - timings["generate_min"] - plan.eval_reserve_minutes
+    if train_minutes < 1.0:
+        raise ValueError(f"--minutes {plan.minutes} leaves {train_minutes:.1f} min to train; give the demo more time")
+    runs = {
+        "MA": ("ma", [], plan.ma_share * train_minutes),
+        "N-MA": ("n-ma", ["model.motion_aware=false", "name=n-ma"], (1 - plan.ma_share) * train_minutes),
+    }
+    results = {}
+    for step_no, (label, (folder, overrides, minutes)) in enumerate(runs.items(), start=2):
+        print(f"[demo] {step_no}/4 training {label} for up to {minutes:.1f} min")
+        cfg = load_config("cpu", overrides + [f"train.max_minutes={minutes:.3f}", f"train.seed={plan.seed}"])
+        if label == "MA":
+            cfg.name = "ma"
+        t0 = time.monotonic()
+        train(cfg, dataset, out / folder, progress=progress)
+        timings[f"train_{folder}_min"] = _elapsed_minutes(t0)
+        results[label] = cfg
+
+    print("[demo] 4/4 evaluating on the held-out test sequences")
+    from spacepose.checkpoint import load_model
+
+    metrics = {}
+    for label, (folder, _, _) in runs.items():
+        t0 = time.monotonic()
+        model, cfg = load_model(out / folder / "best.pt")
+        metrics[label] = evaluate_model(
+            model, cfg, dataset, "test", out / f"eval-{folder}", device=torch.device("cpu"),
+            info={"checkpoint": str(out / folder / "best.pt"), "setup": label}, progress=progress,
+        )
+        timings[f"eval_{folder}_min"] = _elapsed_minutes(t0)
+
+    table = comparison_table(collect([out / "eval-ma", out / "eval-n-ma"], names=["MA", "N-MA"]))
+    atomic_write_text(out / "comparison.md", "# MA vs N-MA on the synthetic test sequences\n\n" + table + "\n")
+    timings["total_min"] = _elapsed_minutes(start)
+    keys = ("pck10_pred", "pck5_pred", "pck1_pred", "pck10_gt", "e_t", "e_q_deg", "e_pose", "failure_rate")
+    summary = {
+        "out": str(out),
+        "test_frames": int(metrics["MA"]["metrics"]["frames"]) if "metrics" in metrics["MA"] else None,
+        "results": {label: {k: m.get("metrics", m).get(k) for k in keys} for label, m in metrics.items()},
+        "timings": timings,
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    print()
+    print(table)
+    print()
+    print(f"[demo] done in {timings['total_min']:.1f} min; reports: {out / 'eval-ma' / 'report.md'}, "
+          f"{out / 'eval-n-ma' / 'report.md'}, {out / 'comparison.md'}")
+    return summary
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    defaults = DemoPlan()
+    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default runs/demo)")
+    parser.add_argument("--minutes", type=float, default=defaults.minutes, help="total time budget")
+    parser.add_argument("--sequences", type=int, default=defaults.sequences)
+    parser.add_argument("--frames", type=int, default=defaults.frames, help="frames per sequence")
+    parser.add_argument("--size", default=f"{defaults.width}x{defaults.height}", help="image size WxH")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from spacepose.config import ConfigError
+
+    try:
+        width, height = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--size {args.size!r}: expected WxH, e.g. 640x480") from None
+    plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height,
+                    seed=args.seed, minutes=args.minutes)
+    run_demo(args.out, plan, progress=not args.no_progress)
+    return 0

@@ -1,0 +1,406 @@
+"""``spacepose evaluate``: a checkpoint on a dataset split -> metrics, tables, plots and overlays.
+
+Works for any reader's dataset (neutral, SPADES-RGB, SPARK-2024): a model trained on one can be
+tested on another without fine-tuning, as the paper does; PnP always uses the evaluated dataset's
+own camera (K and distortion). The dataset's 3D keypoints must match the checkpoint's count.
+
+Protocol. Every frame of the split is a target (neighbours at the config's gap, clamped at the
+sequence edges). Crops come from the annotated boxes, as in the paper (``crop="annotated"``: the
+frame's bbox, else the box of its ground-truth keypoints), or from tracking (``crop="tracked"``,
+``spacepose.predict.predict_tracked``), which is also used when a split has neither poses nor
+boxes. Keypoints are decoded with the config's codec, mapped back to image px through the crop
+affine and handed to PnP (``spacepose.pose``); metrics are in ``spacepose.metrics``.
+
+Files written to the output folder (each atomically, temp file + rename):
+metrics.json, report.md, predictions.csv (SPARK submission schema), keypoints.csv,
+per_sequence.csv, per_sequence_pck.png (Figure 4), pck_filtering.csv (Table 3), by_distance.csv
+and overlays/*.png (Figure 3). Without labels only predictions, keypoints, overlays, report.md and
+metrics.json (with the note that no metrics could be computed) are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from spacepose import __version__, metrics
+from spacepose.config import Config, ConfigError, config_to_dict
+from spacepose.data.records import Dataset, DataError
+from spacepose.predict import (
+    Predictions,
+    check_keypoint_count,
+    inference_config,
+    predict_loader,
+    predict_tracked,
+    resolve_device,
+    write_keypoints_csv,
+    write_predictions,
+)
+from spacepose.report import (
+    draw_overlay,
+    evaluation_report_md,
+    plot_per_sequence_pck,
+    read_rgb,
+    write_dict_rows,
+    write_json,
+    write_png,
+    atomic_write_text,
+)
+
+__all__ = ["evaluate_checkpoint", "evaluate_model", "predict_loader", "write_evaluation"]
+
+CROP_MODES = ("annotated", "tracked")
+SEQUENCE_COLUMNS = (
+    "frames", "labelled_frames", "pose_failures", "failure_rate",
+    "pck1_pred", "pck5_pred", "pck10_pred", "pck1_gt", "pck5_gt", "pck10_gt",
+    "e_t", "e_t_rel", "e_q_deg", "e_q_rad", "e_pose", "speed_score", "speed_score_thresholded",
+)
+
+
+def _can_crop_from_labels(dataset: Dataset, split: str) -> bool:
+    return all(f.has_pose or f.bbox is not None or f.keypoints_2d is not None for s in dataset.split(split) for f in s.frames)
+
+
+def _limited_indices(total: int, limit: int | None) -> np.ndarray:
+    """Evenly spaced sample indices, so a limited run still spans every sequence."""
+    if limit is None or limit >= total:
+        return np.arange(total)
+    if limit < 1:
+        raise ValueError(f"--limit-frames must be >= 1, got {limit}")
+    return np.unique(np.linspace(0, total - 1, limit).round().astype(np.int64))
+
+
+def _truncated(dataset: Dataset, split: str, limit: int | None) -> Dataset:
+    """A copy of ``dataset`` whose split keeps the first frames of each sequence, about ``limit`` in
+    all (tracking needs consecutive frames, so frames are not spread out here)."""
+    sequences = dataset.split(split)
+    if limit is None or limit >= sum(len(s) for s in sequences):
+        return dataset
+    per_sequence = max(1, -(-limit // len(sequences)))
+    clone = copy.copy(dataset)
+    clone.splits = dict(dataset.splits)
+    clone.splits[split] = [type(s)(s.name, s.frames[:per_sequence]) for s in sequences]
+    return clone
+
+
+def run_inference(
+    model: torch.nn.Module,
+    cfg: Config,
+    dataset: Dataset,
+    split: str,
+    device: torch.device,
+    batch_size: int | None = None,
+    limit_frames: int | None = None,
+    crop: str = "annotated",
+    workers: int | None = None,
+    progress: bool = True,
+) -> tuple[Predictions, str]:
+    """Predictions for a split, and the crop mode actually used ("annotated" or "tracked")."""
+    from spacepose.data.samples import TripletDataset
+
+    if crop not in CROP_MODES:
+        raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
+    eval_cfg = inference_config(cfg)
+    if crop == "tracked" or not _can_crop_from_labels(dataset, split):
+        return predict_tracked(model, eval_cfg, _truncated(dataset, split, limit_frames), split, device, progress=progress), "tracked"
+    oracle = bool(getattr(model, "uses_flow", False)) and cfg.model.flow.model == "oracle"
+    samples = TripletDataset(dataset, split, eval_cfg, train=False, with_flow=oracle)
+    subset = torch.utils.data.Subset(samples, _limited_indices(len(samples), limit_frames).tolist())
+    workers = cfg.data.workers if workers is None else workers
+    loader = torch.utils.data.DataLoader(
+        subset,
+        batch_size=batch_size or cfg.eval.batch_size,
+        shuffle=False,
+        num_workers=workers,
+        pin_memory=device.type == "cuda",
+        persistent_workers=False,
+    )
+    return predict_loader(model, loader, eval_cfg, dataset, split, device, progress=progress), "annotated"
+
+
+def _overlay_indices(predictions: Predictions, count: int) -> np.ndarray:
+    if count <= 0 or len(predictions) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.linspace(0, len(predictions) - 1, min(count, len(predictions))).round().astype(np.int64))
+
+
+def write_overlays(out_dir: Path, predictions: Predictions, dataset: Dataset, errors: metrics.PoseErrors | None, count: int) -> list[str]:
+    """Figure 3 overlays of ``count`` evenly spaced frames; returns paths relative to ``out_dir``."""
+    written = []
+    poses = predictions.poses
+    for rank, f in enumerate(_overlay_indices(predictions, count)):
+        image = read_rgb(predictions.image_paths[f])
+        labelled = bool(predictions.labelled[f])
+        caption = f"{predictions.sequence[f]} {predictions.filename[f]}"
+        if poses is not None and not poses.success[f]:
+            caption += f"  PnP failed: {poses.reasons[f]}"
+        elif errors is not None and labelled:
+            caption += f"  E_t {errors.e_t[f]:.3f} m  E_q {errors.e_q_deg[f]:.2f} deg"
+        overlay = draw_overlay(
+            image,
+            dataset.camera,
+            dataset.keypoints_3d,
+            predictions.keypoints[f],
+            poses.q[f] if poses is not None else None,
+            poses.t[f] if poses is not None else None,
+            predictions.q_gt[f] if labelled else None,
+            predictions.t_gt[f] if labelled else None,
+            predictions.gt_keypoints[f] if predictions.visibility[f].any() else None,
+            poses.inliers[f] if poses is not None else None,
+            caption,
+            predictions.visibility[f],
+        )
+        name = f"overlays/{rank:03d}_{predictions.sequence[f]}_{Path(str(predictions.filename[f])).stem}.png"
+        write_png(out_dir / name, overlay)
+        written.append(name)
+    return written
+
+
+def _camera_info(dataset: Dataset) -> dict[str, Any]:
+    cam = dataset.camera
+    return {"K": np.asarray(cam.K).tolist(), "dist": np.asarray(cam.dist).ravel().tolist(), "width": cam.width, "height": cam.height}
+
+
+def write_evaluation(
+    out_dir: Path,
+    predictions: Predictions,
+    dataset: Dataset,
+    split: str,
+    cfg: Config,
+    info: dict[str, Any] | None = None,
+    overlays: int = 12,
+    distance_edges: tuple[float, ...] = metrics.DISTANCE_EDGES,
+) -> dict[str, Any]:
+    """Write every report file of one evaluation into ``out_dir``; returns the metrics.json content."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    info = dict(info or {})
+    setup = str(info.get("setup") or cfg.name)  # the row name `spacepose compare` shows
+    write_predictions(out_dir / "predictions.csv", predictions)
+    write_keypoints_csv(out_dir / "keypoints.csv", predictions)
+
+    fm_all = metrics.frame_metrics_from(predictions)
+    labelled = fm_all.has_pose
+    notes: list[str] = []
+    summary = None
+    sequence_rows: list[dict[str, Any]] = []
+    filtering_rows: list[dict[str, Any]] = []
+    distance_rows: list[dict[str, Any]] = []
+    frames = len(predictions)
+    if not labelled.any():
+        notes.append(
+            f"Split '{split}' of {dataset.root} has no pose labels: predictions.csv and keypoints.csv were "
+            "written, but no metrics could be computed."
+        )
+    else:
+        if not labelled.all():
+            notes.append(f"Metrics are over the {int(labelled.sum())} labelled frames of {frames}; the others have predictions only.")
+        fm = fm_all.subset(labelled)
+        summary = metrics.summarize(fm)
+        for name, seq_summary in metrics.per_sequence(fm):
+            sequence_rows.append({"sequence": name, **{k: seq_summary[k] for k in SEQUENCE_COLUMNS}})
+        filtering_rows = metrics.pck_filtering(fm)
+        distance_rows = metrics.by_distance(fm, distance_edges)
+        write_dict_rows(out_dir / "per_sequence.csv", sequence_rows)
+        plot_per_sequence_pck(
+            [r["sequence"] for r in sequence_rows], [r["pck10_pred"] for r in sequence_rows],
+            out_dir / "per_sequence_pck.png", title=f"{setup}: per-sequence PCK@10 on {split}",
+        )
+        write_dict_rows(out_dir / "pck_filtering.csv", filtering_rows)
+        write_dict_rows(out_dir / "by_distance.csv", distance_rows)
+    if info.get("crop") == "tracked":
+        notes.append("Crops were tracked from the model's own predictions, not taken from annotated boxes.")
+
+    overlay_files = write_overlays(out_dir, predictions, dataset, fm_all.errors, overlays)
+    poses = predictions.poses
+    failure_reasons = poses.failure_counts() if poses is not None else {}
+    failures = int((~poses.success).sum()) if poses is not None else frames
+    sequences = list(dict.fromkeys(predictions.sequence.tolist()))
+    result: dict[str, Any] = {
+        "spacepose_version": __version__,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "setup": setup,
+        "checkpoint": str(info.get("checkpoint")) if info.get("checkpoint") else None,
+        "dataset": {
+            "root": str(dataset.root),
+            "source": dataset.source,
+            "format": info.get("format"),
+            "split": split,
+            "sequences": len(sequences),
+            "frames_in_split": sum(len(s) for s in dataset.split(split)),
+            "num_keypoints": dataset.num_keypoints,
+            "camera": _camera_info(dataset),
+        },
+        "evaluation": {
+            "frames": frames,
+            "labelled_frames": int(labelled.sum()),
+            "crop": info.get("crop", "annotated"),
+            "limit_frames": info.get("limit_frames"),
+            "device": info.get("device"),
+            "gap": cfg.data.gap,
+            "input_size": list(cfg.data.input_size),
+            "decode": cfg.data.heatmap.decode,
+            "pnp": config_to_dict(cfg)["eval"],
+            "distance_edges_m": list(distance_edges),
+            "pck_normalisations": {
+                "pred": "diagonal of the box of the predicted keypoints (the paper)",
+                "gt": "diagonal of the box of the ground-truth keypoints (common practice)",
+            },
+        },
+        "labelled": bool(labelled.any()),
+        "notes": notes,
+        "metrics": summary if summary is not None else {},
+        "failures": {"count": failures, "rate": failures / frames if frames else float("nan"), "reasons": failure_reasons},
+        "config": config_to_dict(cfg),
+    }
+    report_info = {
+        "title": f"spacepose evaluation: {setup} on {Path(str(dataset.root)).name} / {split}",
+        "setup": setup if setup == cfg.name else f"{setup} (config {cfg.name})",
+        "checkpoint": result["checkpoint"] or "(in memory)",
+        "dataset": str(dataset.root),
+        "format": f"{info['format']} / {dataset.source}" if info.get("format") else dataset.source,
+        "split": split,
+        "sequences": len(sequences),
+        "frames": f"{frames} of {result['dataset']['frames_in_split']} ({result['evaluation']['crop']} crops)",
+        "camera": (
+            f"{dataset.camera.width}x{dataset.camera.height}, fx {dataset.camera.K[0, 0]:.2f}, fy {dataset.camera.K[1, 1]:.2f}, "
+            f"cx {dataset.camera.K[0, 2]:.2f}, cy {dataset.camera.K[1, 2]:.2f}, "
+            f"distortion {np.round(np.asarray(dataset.camera.dist).ravel(), 6).tolist() or 'none'}"
+        ),
+        "created": result["created"],
+    }
+    report = evaluation_report_md(
+        report_info, summary, failure_reasons, sequence_rows, filtering_rows, distance_rows, overlay_files, notes
+    )
+    atomic_write_text(out_dir / "report.md", report)
+    # metrics.json last: its presence marks a complete report folder.
+    write_json(out_dir / "metrics.json", result)
+    return result
+
+
+def evaluate_model(
+    model: torch.nn.Module,
+    cfg: Config,
+    dataset: Dataset,
+    split: str,
+    out_dir: Path,
+    device: torch.device | str | None = None,
+    batch_size: int | None = None,
+    limit_frames: int | None = None,
+    overlays: int = 12,
+    crop: str = "annotated",
+    distance_edges: tuple[float, ...] = metrics.DISTANCE_EDGES,
+    info: dict[str, Any] | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate an in-memory model on ``dataset.split(split)`` and write the report to ``out_dir``.
+
+    Returns the content of metrics.json. ``info`` may carry "checkpoint", "format" and "setup" (the
+    row name in reports and ``spacepose compare``; default the config's name).
+    """
+    device = device if isinstance(device, torch.device) else resolve_device(device)
+    check_keypoint_count(dataset, cfg, (info or {}).get("checkpoint", "(in memory)"))
+    model = model.to(device).eval()
+    predictions, crop_used = run_inference(model, cfg, dataset, split, device, batch_size, limit_frames, crop, workers, progress)
+    info = {**(info or {}), "crop": crop_used, "limit_frames": limit_frames, "device": str(device)}
+    return write_evaluation(out_dir, predictions, dataset, split, cfg, info, overlays, distance_edges)
+
+
+def evaluate_checkpoint(
+    checkpoint: Path | str,
+    data: Path | str,
+    out_dir: Path | str,
+    split: str = "test",
+    format: str = "auto",
+    camera: Path | None = None,
+    points: Path | None = None,
+    device: str | None = None,
+    batch_size: int | None = None,
+    limit_frames: int | None = None,
+    overlays: int = 12,
+    crop: str = "annotated",
+    distance_edges: tuple[float, ...] = metrics.DISTANCE_EDGES,
+    workers: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Load a checkpoint and a dataset, then ``evaluate_model``; returns the metrics.json content."""
+    from spacepose.checkpoint import CheckpointError, load_model
+    from spacepose.data import detect_format, load_dataset
+
+    torch_device = resolve_device(device)
+    try:
+        model, cfg = load_model(Path(checkpoint), torch_device)
+    except CheckpointError as exc:
+        raise DataError(str(exc)) from None
+    resolved_format = detect_format(Path(data)) if format == "auto" else format
+    dataset = load_dataset(data, format=resolved_format, camera=camera, points=points)
+    if cfg.train.threads > 0 and torch_device.type == "cpu":
+        torch.set_num_threads(cfg.train.threads)
+    return evaluate_model(
+        model, cfg, dataset, split, Path(out_dir), torch_device, batch_size, limit_frames, overlays, crop,
+        distance_edges, info={"checkpoint": str(checkpoint), "format": resolved_format}, workers=workers, progress=progress,
+    )
+
+
+def _summary_lines(result: dict[str, Any], out_dir: Path) -> list[str]:
+    m = result["metrics"]
+    lines = [f"spacepose evaluate: {result['evaluation']['frames']} frames of {result['dataset']['root']} / {result['dataset']['split']}"]
+    for note in result["notes"]:
+        lines.append(f"note: {note}")
+    if m:
+        lines.append(
+            f"  PCK@10/5/1 {m['pck10_pred']:.2f} / {m['pck5_pred']:.2f} / {m['pck1_pred']:.2f} % (predicted box), "
+            f"{m['pck10_gt']:.2f} / {m['pck5_gt']:.2f} / {m['pck1_gt']:.2f} % (ground-truth box)"
+        )
+        lines.append(
+            f"  E_t {m['e_t']:.4f} m  E_q {m['e_q_deg']:.3f} deg  E_P {m['e_pose']:.4f}  "
+            f"SPEED+ {m['speed_score_thresholded']:.4f} (thresholded)"
+        )
+    lines.append(f"  PnP failures: {result['failures']['count']} ({100 * (result['failures']['rate'] or 0):.2f} %)")
+    lines.append(f"  report: {out_dir / 'report.md'}")
+    return lines
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file or run folder (best.pt, else last.pt)")
+    parser.add_argument("--data", type=Path, required=True, help="dataset folder")
+    parser.add_argument("--format", default="auto", help="auto, neutral, spark or spades")
+    parser.add_argument("--split", default="test", help="split to evaluate (default test)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder for the report")
+    parser.add_argument("--camera", type=Path, default=None, help="camera.json overriding the dataset's")
+    parser.add_argument("--points", type=Path, default=None, help="points.json overriding (or, for SPARK, supplying) the 3D keypoints")
+    parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    parser.add_argument("--batch-size", type=int, default=None, help="default: the config's eval.batch_size")
+    parser.add_argument("--limit-frames", type=int, default=None, help="evaluate about N evenly spaced frames")
+    parser.add_argument("--overlays", type=int, default=12, help="number of qualitative overlays (0: none)")
+    parser.add_argument("--crop", choices=CROP_MODES, default="annotated",
+                        help="crops from annotated boxes (the paper) or tracked from the model's predictions")
+    parser.add_argument("--distance-bins", type=float, nargs="+", default=list(metrics.DISTANCE_EDGES),
+                        metavar="M", help="range bin edges in metres (default 5 8: close < 5 <= mid < 8 <= far)")
+    parser.add_argument("--workers", type=int, default=None, help="DataLoader workers (default: the config's data.workers)")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        edges = tuple(args.distance_bins)
+        metrics.distance_bins(edges)
+    except ValueError as exc:
+        raise ConfigError(f"--distance-bins: {exc}") from None
+    for name in ("batch_size", "limit_frames"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    result = evaluate_checkpoint(
+        args.checkpoint, args.data, args.out, split=args.split, format=args.format, camera=args.camera,
+        points=args.points, device=args.device, batch_size=args.batch_size, limit_frames=args.limit_frames,
+        overlays=args.overlays, crop=args.crop, distance_edges=edges, workers=args.workers,
+    )
+    print("\n".join(_summary_lines(result, Path(args.out))))
+    return 0

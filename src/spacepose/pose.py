@@ -1,0 +1,211 @@
+"""Keypoints to pose: OpenCV PnP with RANSAC, optional Levenberg-Marquardt refinement.
+
+``solve_pose`` never raises on bad input data: a frame whose keypoints cannot give a pose returns a
+``PoseEstimate`` with ``success=False``, NaN ``q`` and ``t``, and a ``reason`` that the evaluation
+counts. Only API misuse (wrong shapes) raises ValueError.
+
+Steps, for one frame with N keypoints:
+
+1. Keypoints with a non-finite position or confidence are unusable; fewer than 4 usable -> failure.
+2. Keypoints with ``confidence < cfg.min_confidence`` are dropped, but the 4 most confident usable
+   keypoints are always kept, so that a frame with uniformly weak heatmaps still gets a pose (PnP
+   needs 4 points; RANSAC then decides what fits).
+3. ``cv2.solvePnPRansac`` with the camera's K and distortion. OpenCV solves its minimal sets with
+   EPnP (P3P when exactly 4 points are given) and the final inlier set with the method in ``flags``:
+   SQPnP here, a globally optimal solver. Inlier threshold ``cfg.ransac_reprojection_px`` (image
+   px), ``cfg.ransac_iterations`` iterations, confidence 0.999. OpenCV's RANSAC draws its samples
+   from a generator it seeds itself on every call (so results are deterministic); the global OpenCV
+   RNG is also re-seeded before every frame (``cv2.setRNGSeed``), so that a frame's result cannot
+   depend on the frames solved before it whichever generator a given OpenCV build uses.
+4. ``cv2.solvePnPRefineLM`` on the RANSAC inliers when ``cfg.refine``.
+5. The final inliers are the kept keypoints whose reprojection error under the final pose is below
+   the threshold; fewer than 4 -> failure. A pose with t_z <= 0, or with an inlier keypoint behind
+   the camera, or non-finite values is a failure too.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from spacepose.config import EvalConfig
+from spacepose.data.records import Camera
+from spacepose.geometry import matrix_to_quat, project_points, transform_points
+
+MIN_POINTS = 4
+RANSAC_CONFIDENCE = 0.999
+# OpenCV's default LM stop (20 iterations, eps DBL_EPSILON on the step) leaves ~1e-6 deg on exact
+# data; a few more iterations cost microseconds and reach double precision.
+REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-15)
+
+# Failure reasons, counted by the evaluation.
+FEW_KEYPOINTS = "fewer than 4 usable keypoints"
+RANSAC_FAILED = "RANSAC found no pose"
+FEW_INLIERS = "fewer than 4 inliers"
+BEHIND_CAMERA = "pose behind the camera"
+NOT_FINITE = "non-finite pose"
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One frame's pose from keypoints.
+
+    q: (4,) xyzw unit quaternion with w >= 0 (NaN on failure); t: (3,) metres (NaN on failure);
+    success: whether a pose was found; inliers: (N,) bool, keypoints consistent with the pose;
+    reason: "" on success, else why it failed; reprojection_px: mean reprojection error of the
+    inliers in image px (NaN on failure).
+    """
+
+    q: np.ndarray
+    t: np.ndarray
+    success: bool
+    inliers: np.ndarray
+    reason: str = ""
+    reprojection_px: float = float("nan")
+
+
+def _failure(num_keypoints: int, reason: str) -> PoseEstimate:
+    return PoseEstimate(
+        q=np.full(4, np.nan), t=np.full(3, np.nan), success=False, inliers=np.zeros(num_keypoints, bool), reason=reason
+    )
+
+
+def select_keypoints(keypoints_2d: np.ndarray, confidence: np.ndarray, min_confidence: float) -> np.ndarray:
+    """(N, 2), (N,) -> (N,) bool: the keypoints handed to PnP (see the module docstring, step 1-2)."""
+    usable = np.all(np.isfinite(keypoints_2d), axis=1) & np.isfinite(confidence)
+    keep = usable & (confidence >= min_confidence)
+    if keep.sum() < MIN_POINTS and usable.sum() >= MIN_POINTS:
+        order = np.argsort(-np.where(usable, confidence, -np.inf), kind="stable")
+        keep[order[:MIN_POINTS]] = True
+    return keep
+
+
+def _dist_coeffs(camera: Camera) -> np.ndarray | None:
+    dist = np.asarray(camera.dist, dtype=np.float64).ravel()
+    return dist if dist.size and np.any(dist) else None
+
+
+def solve_pose(
+    keypoints_2d: np.ndarray,
+    confidence: np.ndarray,
+    keypoints_3d: np.ndarray,
+    camera: Camera,
+    cfg: EvalConfig,
+    seed: int = 0,
+) -> PoseEstimate:
+    """Pose of the body from N 2D keypoints (image px, with distortion) of its N 3D keypoints.
+
+    keypoints_2d: (N, 2) image px; confidence: (N,) heatmap peaks; keypoints_3d: (N, 3) body frame,
+    metres; camera: K and distortion of the images; cfg: thresholds (EvalConfig); seed: OpenCV RNG
+    seed for RANSAC. Returns a PoseEstimate; failures are flagged, never raised.
+    """
+    keypoints_2d = np.asarray(keypoints_2d, dtype=np.float64)
+    confidence = np.asarray(confidence, dtype=np.float64)
+    keypoints_3d = np.asarray(keypoints_3d, dtype=np.float64)
+    n = keypoints_3d.shape[0]
+    if keypoints_3d.shape != (n, 3) or keypoints_2d.shape != (n, 2) or confidence.shape != (n,):
+        raise ValueError(
+            f"solve_pose expects keypoints_2d (N, 2), confidence (N,), keypoints_3d (N, 3); "
+            f"got {keypoints_2d.shape}, {confidence.shape}, {keypoints_3d.shape}"
+        )
+    keep = select_keypoints(keypoints_2d, confidence, cfg.min_confidence)
+    if keep.sum() < MIN_POINTS:
+        return _failure(n, FEW_KEYPOINTS)
+    index = np.flatnonzero(keep)
+    object_points = np.ascontiguousarray(keypoints_3d[index])
+    image_points = np.ascontiguousarray(keypoints_2d[index])
+    K = np.asarray(camera.K, dtype=np.float64)
+    dist = _dist_coeffs(camera)
+
+    cv2.setRNGSeed(seed)
+    try:
+        found, rvec, tvec, ransac_inliers = cv2.solvePnPRansac(
+            object_points,
+            image_points,
+            K,
+            dist,
+            iterationsCount=int(cfg.ransac_iterations),
+            reprojectionError=float(cfg.ransac_reprojection_px),
+            confidence=RANSAC_CONFIDENCE,
+            flags=cv2.SOLVEPNP_SQPNP,
+        )
+    except cv2.error:
+        # Degenerate configurations (e.g. all points collinear) make OpenCV's solvers throw.
+        return _failure(n, RANSAC_FAILED)
+    if not found or ransac_inliers is None or len(ransac_inliers) < MIN_POINTS:
+        return _failure(n, RANSAC_FAILED if not found else FEW_INLIERS)
+    ransac_inliers = ransac_inliers.ravel()
+    if cfg.refine:
+        try:
+            rvec, tvec = cv2.solvePnPRefineLM(
+                object_points[ransac_inliers], image_points[ransac_inliers], K, dist, rvec, tvec, REFINE_CRITERIA
+            )
+        except cv2.error:
+            pass  # keep the RANSAC pose; the checks below still apply
+    rvec, tvec = rvec.ravel(), tvec.ravel()
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return _failure(n, NOT_FINITE)
+    R, _ = cv2.Rodrigues(rvec)
+    q = matrix_to_quat(R)
+
+    residual = np.linalg.norm(project_points(q, tvec, object_points, K, dist) - image_points, axis=1)
+    inlier_local = residual < cfg.ransac_reprojection_px
+    if inlier_local.sum() < MIN_POINTS:
+        return _failure(n, FEW_INLIERS)
+    depths = transform_points(q, tvec, object_points[inlier_local])[:, 2]
+    if tvec[2] <= 0 or np.any(depths <= 0):
+        return _failure(n, BEHIND_CAMERA)
+    inliers = np.zeros(n, bool)
+    inliers[index[inlier_local]] = True
+    return PoseEstimate(
+        q=q, t=tvec.copy(), success=True, inliers=inliers, reprojection_px=float(residual[inlier_local].mean())
+    )
+
+
+@dataclass(frozen=True)
+class PoseBatch:
+    """Poses of F frames: q (F, 4), t (F, 3) (NaN where failed), success (F,), inliers (F, N),
+    reasons: F strings ("" on success), reprojection_px (F,)."""
+
+    q: np.ndarray
+    t: np.ndarray
+    success: np.ndarray
+    inliers: np.ndarray
+    reasons: list[str]
+    reprojection_px: np.ndarray
+
+    def failure_counts(self) -> dict[str, int]:
+        """Number of failed frames per reason."""
+        return dict(Counter(r for r in self.reasons if r))
+
+
+def solve_poses(
+    keypoints_2d: np.ndarray,
+    confidence: np.ndarray,
+    keypoints_3d: np.ndarray,
+    camera: Camera,
+    cfg: EvalConfig,
+    seed: int = 0,
+) -> PoseBatch:
+    """``solve_pose`` over frames: (F, N, 2) image px and (F, N) confidences -> PoseBatch."""
+    keypoints_2d = np.asarray(keypoints_2d, dtype=np.float64)
+    confidence = np.asarray(confidence, dtype=np.float64)
+    if keypoints_2d.ndim != 3 or confidence.shape != keypoints_2d.shape[:2]:
+        raise ValueError(f"solve_poses expects (F, N, 2) and (F, N); got {keypoints_2d.shape}, {confidence.shape}")
+    estimates = [solve_pose(k, c, keypoints_3d, camera, cfg, seed) for k, c in zip(keypoints_2d, confidence)]
+    return stack_estimates(estimates, keypoints_2d.shape[1])
+
+
+def stack_estimates(estimates: list[PoseEstimate], num_keypoints: int) -> PoseBatch:
+    """Stack per-frame estimates into a PoseBatch (an empty list gives F = 0)."""
+    return PoseBatch(
+        q=np.array([e.q for e in estimates]).reshape(-1, 4),
+        t=np.array([e.t for e in estimates]).reshape(-1, 3),
+        success=np.array([e.success for e in estimates], dtype=bool),
+        inliers=np.array([e.inliers for e in estimates], dtype=bool).reshape(-1, num_keypoints),
+        reasons=[e.reason for e in estimates],
+        reprojection_px=np.array([e.reprojection_px for e in estimates], dtype=np.float64),
+    )

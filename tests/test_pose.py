@@ -1,0 +1,161 @@
+"""PnP: exact recovery, outlier rejection, and failures flagged rather than raised."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from spacepose import pose as pose_module
+from spacepose.config import EvalConfig
+from spacepose.data.records import Camera
+from spacepose.geometry import project_points, quat_normalize, quat_to_matrix
+from spacepose.pose import solve_pose, solve_poses
+
+K = np.array([[900.0, 0.0, 330.0], [0.0, 910.0, 250.0], [0.0, 0.0, 1.0]])
+DISTORTION = np.array([-0.18, 0.06, 0.0012, -0.0008, 0.01])
+
+
+def _keypoints_3d(seed: int = 0, n: int = 10) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-0.6, 0.6, (n, 3))
+
+
+def _random_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    q = quat_normalize(rng.normal(size=4))
+    t = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3), rng.uniform(4.0, 9.0)])
+    return q, t
+
+
+def _rotation_error_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
+    # Through the relative rotation matrix: arccos of a dot product cannot resolve 1e-6 deg.
+    relative = quat_to_matrix(q_a).T @ quat_to_matrix(q_b)
+    return float(np.degrees(np.linalg.norm(cv2.Rodrigues(relative)[0])))
+
+
+@pytest.mark.parametrize("dist", [np.zeros(0), DISTORTION], ids=["pinhole", "distorted"])
+def test_exact_keypoints_give_the_exact_pose(dist: np.ndarray) -> None:
+    rng = np.random.default_rng(1)
+    camera = Camera(K=K, dist=dist, width=660, height=500)
+    points = _keypoints_3d()
+    for _ in range(5):
+        q, t = _random_pose(rng)
+        uv = project_points(q, t, points, K, dist)
+        estimate = solve_pose(uv, np.ones(len(points)), points, camera, EvalConfig())
+        assert estimate.success, estimate.reason
+        assert np.linalg.norm(estimate.t - t) < 1e-6
+        assert _rotation_error_deg(estimate.q, q) < 1e-6
+        assert estimate.inliers.all()
+        assert estimate.reprojection_px < 1e-4
+
+
+def test_ransac_rejects_two_gross_outliers() -> None:
+    rng = np.random.default_rng(2)
+    camera = Camera(K=K, dist=DISTORTION, width=660, height=500)
+    points = _keypoints_3d(seed=3)
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, K, DISTORTION) + rng.normal(0.0, 0.5, (10, 2))
+    uv[2] += [60.0, -25.0]
+    uv[7] += [-45.0, 70.0]
+    estimate = solve_pose(uv, np.ones(10), points, camera, EvalConfig())
+    assert estimate.success
+    expected = np.ones(10, bool)
+    expected[[2, 7]] = False
+    np.testing.assert_array_equal(estimate.inliers, expected)
+    assert np.linalg.norm(estimate.t - t) < 0.05 * np.linalg.norm(t)
+    assert _rotation_error_deg(estimate.q, q) < 2.0
+    # Without RANSAC's rejection (a huge threshold) the same outliers drag the pose away.
+    loose = solve_pose(uv, np.ones(10), points, camera, EvalConfig(ransac_reprojection_px=1e4))
+    assert np.linalg.norm(loose.t - t) > np.linalg.norm(estimate.t - t)
+
+
+def test_low_confidence_keypoints_are_dropped_but_four_are_kept() -> None:
+    conf = np.array([0.9, 0.05, 0.8, 0.01, 0.02, 0.03, 0.04, 0.06])
+    keep = pose_module.select_keypoints(np.zeros((8, 2)), conf, min_confidence=0.1)
+    np.testing.assert_array_equal(np.flatnonzero(keep), [0, 1, 2, 7])  # the two confident + the best two
+    conf[:] = 0.5
+    assert pose_module.select_keypoints(np.zeros((8, 2)), conf, 0.1).all()
+
+
+def test_gross_outlier_with_low_confidence_is_ignored() -> None:
+    rng = np.random.default_rng(4)
+    camera = Camera(K=K, dist=np.zeros(0), width=660, height=500)
+    points = _keypoints_3d()
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, K)
+    uv[4] += 300.0
+    conf = np.ones(10)
+    conf[4] = 0.01
+    estimate = solve_pose(uv, conf, points, camera, EvalConfig())
+    assert estimate.success and not estimate.inliers[4]
+    assert np.linalg.norm(estimate.t - t) < 1e-6
+
+
+def test_failures_are_flagged_not_raised() -> None:
+    camera = Camera(K=K, dist=np.zeros(0), width=660, height=500)
+    points = _keypoints_3d()
+    q, t = _random_pose(np.random.default_rng(5))
+    uv = project_points(q, t, points, K)
+    three = solve_pose(uv[:3], np.ones(3), points[:3], camera, EvalConfig())
+    assert not three.success and three.reason == pose_module.FEW_KEYPOINTS
+    assert np.all(np.isnan(three.q)) and np.all(np.isnan(three.t)) and not three.inliers.any()
+
+    holes = uv.copy()
+    holes[:7] = np.nan
+    nan_case = solve_pose(holes, np.ones(10), points, camera, EvalConfig())
+    assert not nan_case.success and nan_case.reason == pose_module.FEW_KEYPOINTS
+    nan_conf = solve_pose(uv, np.full(10, np.nan), points, camera, EvalConfig())
+    assert not nan_conf.success
+
+    # A body close behind the camera: its projections fit no pose in front of it.
+    behind = project_points(q, np.array([0.1, -0.1, -1.5]), points, K)
+    result = solve_pose(behind, np.ones(10), points, camera, EvalConfig())
+    assert not result.success and result.reason
+    assert np.all(np.isnan(result.t))
+
+
+def test_a_solver_pose_behind_the_camera_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
+    camera = Camera(K=K, dist=np.zeros(0), width=660, height=500)
+    points = _keypoints_3d()
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    t_behind = np.array([0.0, 0.0, -5.0])
+    uv = project_points(q, t_behind, points, K)  # consistent with the behind pose: all inliers
+
+    def fake_ransac(*args, **kwargs):  # what a solver might return for mirrored data
+        return True, np.zeros((3, 1)), t_behind.reshape(3, 1), np.arange(10).reshape(-1, 1)
+
+    monkeypatch.setattr(pose_module.cv2, "solvePnPRansac", fake_ransac)
+    result = solve_pose(uv, np.ones(10), points, camera, EvalConfig(refine=False))
+    assert not result.success and result.reason == pose_module.BEHIND_CAMERA
+
+
+def test_results_are_reproducible_and_do_not_depend_on_previous_frames() -> None:
+    rng = np.random.default_rng(6)
+    camera = Camera(K=K, dist=np.zeros(0), width=660, height=500)
+    points = _keypoints_3d()
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, K) + rng.normal(0, 1.0, (10, 2))
+    uv[[1, 4, 6]] += rng.uniform(-90.0, 90.0, (3, 2))
+    first = solve_pose(uv, np.ones(10), points, camera, EvalConfig())
+    cv2.randu(np.zeros(100), 0, 1)  # advance OpenCV's global RNG
+    second = solve_pose(uv, np.ones(10), points, camera, EvalConfig())
+    assert first.success
+    np.testing.assert_array_equal(first.t, second.t)
+    np.testing.assert_array_equal(first.inliers, second.inliers)
+
+
+def test_batched_helper_matches_single_frames_and_counts_failures() -> None:
+    rng = np.random.default_rng(7)
+    camera = Camera(K=K, dist=DISTORTION, width=660, height=500)
+    points = _keypoints_3d()
+    poses = [_random_pose(rng) for _ in range(4)]
+    uv = np.stack([project_points(q, t, points, K, DISTORTION) for q, t in poses])
+    conf = np.ones((4, 10))
+    uv[2, :8] = np.nan
+    batch = solve_poses(uv, conf, points, camera, EvalConfig())
+    assert batch.q.shape == (4, 4) and batch.t.shape == (4, 3) and batch.inliers.shape == (4, 10)
+    np.testing.assert_array_equal(batch.success, [True, True, False, True])
+    assert batch.failure_counts() == {pose_module.FEW_KEYPOINTS: 1}
+    single = solve_pose(uv[3], conf[3], points, camera, EvalConfig())
+    np.testing.assert_array_equal(batch.t[3], single.t)
+    with pytest.raises(ValueError):
+        solve_poses(uv[0], conf[0], points, camera, EvalConfig())
