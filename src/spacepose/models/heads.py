@@ -48,6 +48,48 @@ class HeatmapDecoder(nn.Module):
         return self.final(self.deconv(x))
 
 
+def depthwise_deform_conv2d(
+    x: torch.Tensor,
+    offset: torch.Tensor,
+    weight: torch.Tensor,
+    padding: int,
+    dilation: int,
+    mask: torch.Tensor,
+) -> torch.Tensor:
+    """Modulated deformable convolution with groups = offset_groups = channels, stride 1.
+
+    The function ``torchvision.ops.deform_conv2d(x, offset, weight, padding=padding,
+    dilation=dilation, mask=mask)`` computes for a depthwise weight (C, 1, k, k), written as
+    bilinear ``grid_sample`` (zero outside the map, like torchvision's sampler) of each channel at
+    its k*k offset taps. x: (B, C, H, W); offset: (B, 2*C*k*k, H, W) as (dy, dx) pairs per channel
+    and tap (torchvision's layout); mask: (B, C*k*k, H, W). Returns (B, C, H, W).
+    """
+    batch, channels, height, width = x.shape
+    k = weight.shape[-1]
+    taps = k * k
+    if weight.shape != (channels, 1, k, k) or offset.shape[1] != 2 * channels * taps or mask.shape[1] != channels * taps:
+        raise ValueError("depthwise_deform_conv2d expects weight (C,1,k,k), offset (B,2Ck²,H,W), mask (B,Ck²,H,W)")
+    offset = offset.view(batch, channels, taps, 2, height, width)
+    tap_y, tap_x = torch.meshgrid(torch.arange(k), torch.arange(k), indexing="ij")
+    tap_y = (tap_y.reshape(taps, 1, 1) * dilation - padding).to(x)
+    tap_x = (tap_x.reshape(taps, 1, 1) * dilation - padding).to(x)
+    rows = torch.arange(height, dtype=x.dtype, device=x.device).view(1, height, 1)
+    cols = torch.arange(width, dtype=x.dtype, device=x.device).view(1, 1, width)
+    y = rows + tap_y + offset[:, :, :, 0]
+    x_pos = cols + tap_x + offset[:, :, :, 1]
+    # align_corners=True puts -1 and 1 on the centres of the first and last pixels.
+    grid = torch.stack([x_pos * (2 / max(width - 1, 1)) - 1, y * (2 / max(height - 1, 1)) - 1], dim=-1)
+    samples = nn.functional.grid_sample(
+        x.reshape(batch * channels, 1, height, width),
+        grid.view(batch * channels, taps * height, width, 2),
+        mode="bilinear",
+        padding_mode="zeros",
+        align_corners=True,
+    ).view(batch, channels, taps, height, width)
+    samples = samples * mask.view(batch, channels, taps, height, width)
+    return torch.einsum("bcthw,ct->bchw", samples, weight.view(channels, taps))
+
+
 class DeformableBranch(nn.Module):
     """One dilation of the deformable fusion.
 
@@ -85,7 +127,11 @@ class DeformableBranch(nn.Module):
         # float32 whatever the autocast: sub-pixel sampling of heatmaps needs the precision, it is
         # cheap, and torchvision's CPU kernel has no bfloat16.
         with torch.autocast(heatmaps.device.type, enabled=False):
-            return deform_conv2d(
+            # Same function either way (tests check they agree, gradients included): torchvision's
+            # kernel on accelerators, a grid_sample formulation on the CPU, where torchvision's
+            # backward pass is ~10x slower (benchmarks/results/training.md).
+            conv = deform_conv2d if heatmaps.device.type != "cpu" else depthwise_deform_conv2d
+            return conv(
                 heatmaps.float(),
                 offset.float(),
                 self.weight.float(),

@@ -1,0 +1,106 @@
+"""``spacepose generate``: write a synthetic Proba-2-like sequence dataset (the embedded default).
+
+Example::
+
+    spacepose generate --out data/synthetic --sequences 30 --frames 120 --size 640x480 --seed 0 \\
+        --extras depth,mask,flow --preview
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from spacepose.synthetic.renderer import RenderingUnavailable
+from spacepose.synthetic.writer import BACKGROUND_CHOICES, EXTRAS, LIGHTING_CHOICES, GeneratorOptions, generate_dataset
+
+_DEFAULTS = GeneratorOptions()
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'1280x720' -> (1280, 720)."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise argparse.ArgumentTypeError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 1280x720")
+    return int(parts[0]), int(parts[1])
+
+
+def parse_splits(text: str) -> tuple[float, float, float]:
+    """'70/15/15' -> (70.0, 15.0, 15.0) shares of train / val / test."""
+    parts = text.split("/")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or min(values) < 0 or sum(values) <= 0:
+        raise argparse.ArgumentTypeError(f"splits {text!r}: expected three non-negative shares TRAIN/VAL/TEST, e.g. 70/15/15")
+    return values
+
+
+def parse_extras(text: str) -> tuple[str, ...]:
+    """'depth,mask,flow' -> ('depth', 'mask', 'flow'); '' -> ()."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in EXTRAS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"extras {', '.join(unknown)}: expected a comma list of {', '.join(EXTRAS)}")
+    return names
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = _DEFAULTS
+    parser.add_argument("--out", type=Path, required=True, help="output folder (must be empty or new)")
+    parser.add_argument("--sequences", type=int, default=d.sequences, help=f"number of sequences (default {d.sequences})")
+    parser.add_argument("--frames", type=int, default=d.frames, help=f"frames per sequence (default {d.frames})")
+    parser.add_argument("--size", type=parse_size, default=(d.width, d.height), metavar="WxH",
+                        help=f"image size (default {d.width}x{d.height})")
+    parser.add_argument("--seed", type=int, default=d.seed, help="master seed; same seed, same files")
+    parser.add_argument("--splits", type=parse_splits, default=d.splits, metavar="TRAIN/VAL/TEST",
+                        help="shares of sequences per split (default 70/15/15)")
+    parser.add_argument("--background", choices=BACKGROUND_CHOICES, default=d.background)
+    parser.add_argument("--lighting", choices=LIGHTING_CHOICES, default=d.lighting)
+    parser.add_argument("--extras", type=parse_extras, default=d.extras, metavar="LIST",
+                        help="comma list of per-frame extras: depth, mask, flow")
+    parser.add_argument("--gap", type=int, default=d.gap, help=f"flow extras from t to t-+gap (default {d.gap})")
+    parser.add_argument("--noise", action="store_true", help="add sensor noise")
+    parser.add_argument("--motion-blur", action="store_true", help="average sub-frame renders over the exposure")
+    parser.add_argument("--antialias", action="store_true", help="4-sample supersampled images (ground truth never is)")
+    parser.add_argument("--fov", type=float, default=d.horizontal_fov_deg, help="horizontal field of view, degrees")
+    parser.add_argument("--preview", action="store_true", help="also write preview.png, a contact sheet")
+    parser.add_argument("--workers", type=int, default=d.workers, help="worker processes (default 0: one per core)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the generated files in a non-empty --out")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def options_from_args(args: argparse.Namespace) -> GeneratorOptions:
+    width, height = args.size
+    return GeneratorOptions(
+        sequences=args.sequences,
+        frames=args.frames,
+        width=width,
+        height=height,
+        seed=args.seed,
+        splits=tuple(args.splits),
+        background=args.background,
+        lighting=args.lighting,
+        extras=tuple(args.extras),
+        gap=args.gap,
+        noise=args.noise,
+        motion_blur=args.motion_blur,
+        antialias=args.antialias,
+        horizontal_fov_deg=args.fov,
+        preview=args.preview,
+        workers=args.workers,
+        overwrite=args.overwrite,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    options = options_from_args(args)
+    try:
+        out = generate_dataset(args.out, options, progress=not args.no_progress)
+    except RenderingUnavailable as exc:
+        print(f"spacepose generate: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {options.sequences} sequences x {options.frames} frames to {out}")
+    return 0

@@ -1,0 +1,62 @@
+"""Per-frame labels from a pose and the rendered ground truth: keypoints, visibility, bounding box.
+
+- Keypoints: the exact projection of the body-frame keypoints with the pose and K
+  (``geometry.project_points``), float64, whether or not they fall inside the image.
+- Visibility: inside the image and not self-occluded. A keypoint lies on a corner or tip of the
+  mesh, so the rendered depth near its pixel is either its own surface (about its depth), a surface
+  behind it, background, or an occluder in front. It is visible when, in the 3 x 3 pixels around
+  its nearest pixel, some pixel is background or has depth >= z - tolerance; occluded when every
+  one of those pixels is a surface more than ``tolerance`` in front of it. Looking at the 3 x 3
+  neighbourhood (not just one pixel) keeps corners on a silhouette, where the centre pixel can
+  fall just outside the model or on a steeply receding face, from being called occluded.
+- Bounding box: the extent of the rendered mask in pixel edges, (min column - 0.5, min row - 0.5,
+  max column + 0.5, max row + 0.5), so every mask pixel lies inside; without a mask pixel (the
+  model out of view) the box of the projected keypoints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from spacepose import geometry
+
+
+def depth_tolerance(z: np.ndarray) -> np.ndarray:
+    """Occlusion tolerance (m) at depth z (m): 1 cm plus 0.2 % of the range."""
+    return 0.01 + 0.002 * np.asarray(z, dtype=np.float64)
+
+
+def keypoint_visibility(uv: np.ndarray, z: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels, (N,) camera depths (m), (H, W) rendered depth (0 = background) -> (N,) bool."""
+    height, width = depth.shape
+    visible = np.zeros(len(uv), dtype=bool)
+    for k, ((u, v), zk) in enumerate(zip(uv, z)):
+        if not (zk > 0 and -0.5 <= u < width - 0.5 and -0.5 <= v < height - 0.5):
+            continue
+        col, row = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
+        window = depth[max(row - 1, 0) : row + 2, max(col - 1, 0) : col + 2]
+        not_in_front = (window <= 0) | (window >= zk - depth_tolerance(zk))
+        visible[k] = bool(not_in_front.any())
+    return visible
+
+
+def mask_bbox(mask: np.ndarray) -> np.ndarray | None:
+    """(H, W) bool -> (4,) float64 (xmin, ymin, xmax, ymax) in pixel edges, or None if empty."""
+    cols = np.flatnonzero(mask.any(axis=0))
+    if cols.size == 0:
+        return None
+    rows = np.flatnonzero(mask.any(axis=1))
+    return np.array([cols[0] - 0.5, rows[0] - 0.5, cols[-1] + 0.5, rows[-1] + 0.5])
+
+
+def frame_labels(
+    q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, K: np.ndarray, depth: np.ndarray, part_id: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keypoints (N, 2) px, visibility (N,) bool and bbox (4,) of one rendered frame."""
+    cam = geometry.transform_points(q, t, keypoints_3d)
+    uv = geometry.project_camera_points(cam, K)
+    visibility = keypoint_visibility(uv, cam[:, 2], depth)
+    box = mask_bbox(part_id > 0)
+    if box is None:
+        box = geometry.bounding_box(uv)
+    return uv, visibility, box

@@ -1,0 +1,526 @@
+"""``generate_dataset``: write synthetic Proba-2-like sequences in the neutral format (DESIGN.md).
+
+Layout written under ``out``::
+
+    camera.json  points.json           pinhole K (distCoeffs = 0: images are rendered without distortion)
+    images/RT000/img000_RT000.png ...  8-bit RGB, sequences RT000, RT001, ...
+    extras/RT000/{depth,mask,flow}/    optional, at the paths of records.extras_path
+    {train,val,test}.csv               poses, timestamps (s), exact 2D keypoints with visibility, bbox
+    splits/{train,val,test}.txt
+    preview.png                        optional contact sheet
+    dataset.json                       written last: a folder without it is an unfinished run
+
+Determinism: sequence i draws everything from ``SeedSequence([seed, i])`` and the Earth and foil
+textures from ``seed``, so the same seed gives byte-identical files whatever the number of workers
+(one process per sequence at a time; each worker owns its GL context). Split membership follows the
+sequence order: the first sequences train, then val, then test.
+
+Flow extras: for frame t, flow to t - g and t + g with g = ``gap``; at the ends of a sequence the
+neighbour is clamped into the sequence and the file is named by the actual distance (as
+``data.samples`` looks them up); a neighbour equal to t gets no file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import multiprocessing
+import os
+import queue
+import shutil
+import traceback
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from spacepose import __version__
+from spacepose.config import ConfigError
+from spacepose.data import neutral
+from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
+from spacepose.synthetic import gtflow, labels, scene, trajectories
+from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
+from spacepose.synthetic.spacecraft import SpacecraftModel, proba2_model
+
+EXTRAS = ("depth", "mask", "flow")
+BACKGROUND_CHOICES = ("earth", "space", "mixed")
+LIGHTING_CHOICES = ("easy", "hard", "mixed")
+# What --overwrite removes (and nothing else): the entries this module writes.
+GENERATED_ENTRIES = ("images", "extras", "splits", "camera.json", "points.json", "preview.png") + tuple(
+    f"{s}.csv" for s in SPLITS
+)
+
+
+@dataclass
+class GeneratorOptions:
+    """Everything ``generate_dataset`` can vary; the defaults are the CLI's.
+
+    Sizes in pixels, angles in degrees, distances in metres, times in seconds. ``splits`` are
+    relative shares of train / val / test (normalised; a zero share omits the split).
+    """
+
+    sequences: int = 20
+    frames: int = 100
+    width: int = 1280
+    height: int = 720
+    seed: int = 0
+    splits: tuple[float, float, float] = (70.0, 15.0, 15.0)
+    background: str = "mixed"  # "earth", "space" or "mixed" (per sequence, earth_fraction Earth)
+    lighting: str = "mixed"  # "easy", "hard" or "mixed" (per sequence, hard_fraction hard)
+    extras: tuple[str, ...] = ()  # any of "depth", "mask", "flow"
+    gap: int = 7  # flow extras: t -> t - gap and t -> t + gap
+    noise: bool = False
+    motion_blur: bool = False
+    antialias: bool = False  # 4-sample supersampling of the images (ground truth never is)
+    preview: bool = False
+    workers: int = 0  # 0: one per CPU core; never changes the files written
+    overwrite: bool = False
+    fps: float = 10.0
+    horizontal_fov_deg: float = 55.0
+    range_m: tuple[float, float] = (3.5, 12.0)
+    distance_thresholds_m: tuple[float, float] = trajectories.DISTANCE_THRESHOLDS_M
+    helix_fraction: float = 0.2
+    rotation_rate_deg_s: tuple[float, float] = (1.0, 6.0)
+    in_view: float = 0.5  # the body origin stays within this fraction of the half field of view
+    earth_fraction: float = 0.5
+    hard_fraction: float = 0.5
+    shadows: bool = True
+    shadow_map_size: int = 0  # 0: next power of two of the longer image side
+    exposure_s: float = 0.05  # motion blur: exposure centred on each frame time
+    blur_subframes: int = 5
+    png_compression: int = 1  # zlib level 0..9; 1 is much faster than OpenCV's default 3
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first bad option."""
+
+        def check(condition: bool, key: str, expected: str) -> None:
+            if not condition:
+                raise ConfigError(f"generator option {key} = {getattr(self, key)!r}; expected {expected}")
+
+        check(self.sequences >= 1, "sequences", ">= 1")
+        check(self.frames >= 1, "frames", ">= 1")
+        check(16 <= self.width <= 8192, "width", "16..8192 pixels")
+        check(16 <= self.height <= 8192, "height", "16..8192 pixels")
+        check(len(self.splits) == 3 and min(self.splits) >= 0 and sum(self.splits) > 0, "splits", "three non-negative shares")
+        check(self.background in BACKGROUND_CHOICES, "background", " or ".join(BACKGROUND_CHOICES))
+        check(self.lighting in LIGHTING_CHOICES, "lighting", " or ".join(LIGHTING_CHOICES))
+        check(all(e in EXTRAS for e in self.extras), "extras", f"a subset of {', '.join(EXTRAS)}")
+        check(self.gap >= 1, "gap", ">= 1")
+        check(self.workers >= 0, "workers", ">= 0 (0 = one per core)")
+        check(self.fps > 0, "fps", "> 0")
+        check(1.0 <= self.horizontal_fov_deg <= 150.0, "horizontal_fov_deg", "in 1..150")
+        lo, hi = self.range_m
+        check(1.0 <= lo < hi, "range_m", "(min, max) with 1 <= min < max")
+        t0, t1 = self.distance_thresholds_m
+        check(lo < t0 < t1 < hi, "distance_thresholds_m", f"two increasing values inside range_m {self.range_m}")
+        check(0 <= self.helix_fraction <= 1, "helix_fraction", "in [0, 1]")
+        check(0 <= self.rotation_rate_deg_s[0] <= self.rotation_rate_deg_s[1], "rotation_rate_deg_s", "(min, max), 0 <= min <= max")
+        check(0 < self.in_view <= 1, "in_view", "in (0, 1]")
+        check(0 <= self.earth_fraction <= 1, "earth_fraction", "in [0, 1]")
+        check(0 <= self.hard_fraction <= 1, "hard_fraction", "in [0, 1]")
+        check(self.shadow_map_size == 0 or 64 <= self.shadow_map_size <= 8192, "shadow_map_size", "0 (auto) or 64..8192")
+        check(self.exposure_s >= 0, "exposure_s", ">= 0")
+        check(self.blur_subframes >= 2, "blur_subframes", ">= 2")
+        check(0 <= self.png_compression <= 9, "png_compression", "in 0..9")
+
+    def camera(self) -> Camera:
+        """Square pixels, principal point at the image centre, no distortion."""
+        fx = 0.5 * self.width / np.tan(0.5 * np.radians(self.horizontal_fov_deg))
+        K = np.array([[fx, 0.0, 0.5 * (self.width - 1)], [0.0, fx, 0.5 * (self.height - 1)], [0.0, 0.0, 1.0]])
+        return Camera(K=K, dist=np.zeros(5), width=self.width, height=self.height)
+
+    def trajectory_limits(self) -> trajectories.TrajectoryLimits:
+        K = self.camera().K
+        return trajectories.TrajectoryLimits(
+            range_m=tuple(self.range_m),
+            thresholds_m=tuple(self.distance_thresholds_m),
+            max_a=self.in_view * 0.5 * self.width / K[0, 0],
+            max_b=self.in_view * 0.5 * self.height / K[1, 1],
+            rotation_rate_deg_s=tuple(self.rotation_rate_deg_s),
+            helix_fraction=self.helix_fraction,
+        )
+
+    def to_json(self) -> dict:
+        """The options that shape the files (not workers / overwrite), JSON-ready."""
+        out = dataclasses.asdict(self)
+        for key in ("workers", "overwrite"):
+            out.pop(key)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+
+def sequence_name(index: int) -> str:
+    return f"RT{index:03d}"
+
+
+def frame_filename(sequence: str, index: int) -> str:
+    return f"img{index:03d}_{sequence}.png"
+
+
+def split_counts(total: int, shares: tuple[float, float, float]) -> list[int]:
+    """Sequences per split: largest-remainder rounding of the shares, and at least one sequence for
+    every split with a positive share whenever ``total`` allows it."""
+    weights = np.asarray(shares, dtype=np.float64) / float(sum(shares))
+    exact = weights * total
+    counts = np.floor(exact).astype(int)
+    for k in np.argsort(-(exact - counts), kind="stable")[: total - counts.sum()]:
+        counts[k] += 1
+    positive = np.flatnonzero(weights > 0)
+    if total >= positive.size:
+        for k in positive:
+            if counts[k] == 0:
+                counts[int(np.argmax(counts))] -= 1
+                counts[k] = 1
+    return counts.tolist()
+
+
+def assign_splits(total: int, shares: tuple[float, float, float]) -> dict[str, list[str]]:
+    """{split: sequence names}: the first sequences train, then val, then test; empty splits dropped."""
+    out, start = {}, 0
+    for split, count in zip(SPLITS, split_counts(total, shares)):
+        if count:
+            out[split] = [sequence_name(i) for i in range(start, start + count)]
+        start += count
+    return out
+
+
+@dataclass(frozen=True)
+class SequenceJob:
+    index: int
+    name: str
+
+
+@dataclass
+class SequenceResult:
+    """What a worker sends back: the sequence's frames (labels) and its dataset.json entry."""
+
+    index: int
+    name: str
+    frames: list[Frame]
+    info: dict = field(default_factory=dict)
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def _encode_png(image: np.ndarray, level: int) -> bytes:
+    params = [cv2.IMWRITE_PNG_COMPRESSION, level]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        # One fixed row filter instead of libpng's per-row adaptive choice: ~2-3x faster to encode
+        # (11 ms instead of 32 ms for a 1024 x 1024 black-space frame) for about the same size.
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    ok, buffer = cv2.imencode(".png", image, params)
+    if not ok:
+        raise RuntimeError("OpenCV could not encode a PNG")
+    return buffer.tobytes()
+
+
+def _encode_npz(**arrays: np.ndarray) -> bytes:
+    """A .npz archive (what np.load reads), deflated at level 1: np.savez_compressed's level 6 is
+    ~2.5x slower on a 1024 x 1024 flow field. Members carry a fixed timestamp (``writestr`` with a
+    plain name would stamp the current time), so the same arrays always give the same bytes.
+    """
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        for name, array in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            archive.writestr(info, member.getvalue(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=1)
+    return buffer.getvalue()
+
+
+def sample_sequence_plan(
+    index: int, options: GeneratorOptions
+) -> tuple[np.random.Generator, trajectories.Trajectory, scene.Scene, str]:
+    """The random choices of sequence ``index``: its RNG (to continue drawing from), trajectory,
+    scene and distance bin. A pure function of (options.seed, index)."""
+    rng = np.random.default_rng(np.random.SeedSequence([options.seed, index]))
+    background = options.background
+    if background == "mixed":
+        background = "earth" if rng.uniform() < options.earth_fraction else "space"
+    lighting = options.lighting
+    if lighting == "mixed":
+        lighting = "hard" if rng.uniform() < options.hard_fraction else "easy"
+    bin_name = trajectories.DISTANCE_BINS[int(rng.integers(len(trajectories.DISTANCE_BINS)))]
+    duration = max(options.frames - 1, 1) / options.fps
+    trajectory = trajectories.sample_trajectory(rng, duration, bin_name, options.trajectory_limits())
+    camera = options.camera()
+    half_fov = np.arctan(0.5 * min(camera.width, camera.height) / camera.K[0, 0])
+    sequence_scene = scene.sample_scene(rng, background, lighting, half_fov, noise=options.noise)
+    return rng, trajectory, sequence_scene, bin_name
+
+
+class SequenceWriter:
+    """Renders and writes whole sequences into ``root``; owns one Renderer (one GL context)."""
+
+    def __init__(self, options: GeneratorOptions, root: Path, model: SpacecraftModel | None = None) -> None:
+        self.options = options
+        self.root = Path(root)
+        self.model = model or proba2_model()
+        self.camera = options.camera()
+        self.renderer = Renderer(
+            self.model,
+            self.camera,
+            shadows=options.shadows,
+            shadow_map_size=options.shadow_map_size,
+            antialias=options.antialias,
+            textures=scene.make_textures(options.seed),
+        )
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self) -> SequenceWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def write_sequence(self, job: SequenceJob, progress: Callable[[int], None] | None = None) -> SequenceResult:
+        """Render, label and write every frame (and extras) of one sequence."""
+        opts = self.options
+        rng, trajectory, sequence_scene, bin_name = sample_sequence_plan(job.index, opts)
+        noise_base = int(rng.integers(0, 2**30))
+        times = np.arange(opts.frames) / opts.fps
+        qs, ts = trajectory.pose_at(times)
+        self.renderer.set_scene(sequence_scene)
+        K = self.camera.K
+        flow_extras = "flow" in opts.extras and opts.frames > 1
+        buffered: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame -> (depth, part id), for flow
+        frames: list[Frame] = []
+        next_flow = 0
+        for k in range(opts.frames):
+            blur = None
+            if opts.motion_blur and opts.exposure_s > 0:
+                sub_times = times[k] + opts.exposure_s * (np.linspace(0.0, 1.0, opts.blur_subframes) - 0.5)
+                sub_q, sub_t = trajectory.pose_at(sub_times)
+                blur = [Pose(a, b) for a, b in zip(sub_q, sub_t)]
+            out = self.renderer.render(qs[k], ts[k], noise_seed=noise_base + k, blur_poses=blur)
+            uv, visibility, box = labels.frame_labels(qs[k], ts[k], self.model.keypoints, K, out.depth, out.part_id)
+            frame = Frame(
+                image_path=self.root / "images" / job.name / frame_filename(job.name, k),
+                sequence=job.name,
+                index=k,
+                timestamp=float(times[k]),
+                q=qs[k],
+                t=ts[k],
+                keypoints_2d=uv,
+                visibility=visibility,
+                bbox=box,
+            )
+            bgr = cv2.cvtColor(out.rgba, cv2.COLOR_RGBA2BGR)
+            _write_bytes_atomic(frame.image_path, _encode_png(bgr, opts.png_compression))
+            self._write_extras(frame, out.depth, out.part_id)
+            frames.append(frame)
+            if flow_extras:
+                buffered[k] = (out.depth, out.part_id)
+                # Frame j's flow needs frames up to min(j + g, n - 1).
+                last = k == opts.frames - 1
+                while next_flow <= k and (next_flow + opts.gap <= k or last):
+                    self._write_flow(frames, next_flow, buffered, qs, ts)
+                    next_flow += 1
+                for old in [i for i in buffered if i < next_flow - opts.gap]:
+                    del buffered[old]
+            if progress is not None:
+                progress(1)
+        ranges = np.linalg.norm(ts, axis=1)
+        info = {
+            "trajectory": trajectory.kind,
+            "distance_bin": bin_name,
+            "range_m": {"min": float(ranges.min()), "median": float(np.median(ranges)), "max": float(ranges.max())},
+            "spin_rate_deg_s": float(np.degrees(trajectory.tumble.spin_rate)),
+            "precession_rate_deg_s": float(np.degrees(trajectory.tumble.precession_rate)),
+            "frames": opts.frames,
+            "keypoints_visible": float(np.mean([f.visibility.mean() for f in frames])),
+            **sequence_scene.info(),
+        }
+        return SequenceResult(job.index, job.name, frames, info)
+
+    def _write_extras(self, frame: Frame, depth: np.ndarray, part_id: np.ndarray) -> None:
+        extras_root = self.root / "extras"
+        if "depth" in self.options.extras:
+            _write_bytes_atomic(extras_path(extras_root, frame, "depth"), _encode_npz(depth=depth))
+        if "mask" in self.options.extras:
+            _write_bytes_atomic(extras_path(extras_root, frame, "mask"), _encode_png(part_id, self.options.png_compression))
+
+    def _write_flow(self, frames: list[Frame], j: int, buffered: dict, qs: np.ndarray, ts: np.ndarray) -> None:
+        n, g = self.options.frames, self.options.gap
+        depth, part = buffered[j]
+        for neighbour, direction in ((max(j - g, 0), "prev"), (min(j + g, n - 1), "next")):
+            distance = abs(neighbour - j)
+            if distance == 0:
+                continue
+            depth_n, part_n = buffered[neighbour]
+            flow, valid = gtflow.rigid_flow(
+                depth, part, (qs[j], ts[j]), (qs[neighbour], ts[neighbour]), self.camera.K, depth_n, part_n
+            )
+            path = extras_path(self.root / "extras", frames[j], "flow", distance, direction)
+            _write_bytes_atomic(path, _encode_npz(flow=flow, valid=valid))
+
+
+# ------------------------------------------------------------------------------------------ workers
+
+
+def _worker_main(tasks, results, options: GeneratorOptions, root: str, threads: int) -> None:
+    """A worker process: one GL context, sequences from ``tasks`` until None."""
+    configure_llvmpipe_threads(threads)
+    try:
+        with SequenceWriter(options, Path(root)) as writer:
+            while True:
+                job = tasks.get()
+                if job is None:
+                    break
+                results.put(("done", writer.write_sequence(job, progress=lambda n: results.put(("frames", n)))))
+    except BaseException as exc:  # report everything, the parent decides
+        results.put(("error", type(exc).__name__, str(exc), traceback.format_exc()))
+
+
+def _raise_worker_error(name: str, message: str, trace: str) -> None:
+    if name == "RenderingUnavailable":
+        raise RenderingUnavailable(message)
+    if name == "DataError":
+        raise DataError(message)
+    raise RuntimeError(f"a generator worker failed with {name}: {message}\n{trace}")
+
+
+def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, workers: int, bar) -> list[SequenceResult]:
+    mp = multiprocessing.get_context("spawn")  # a fresh interpreter: GL state must not be forked
+    tasks, results = mp.Queue(), mp.Queue()
+    for job in jobs:
+        tasks.put(job)
+    for _ in range(workers):
+        tasks.put(None)
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    procs = [mp.Process(target=_worker_main, args=(tasks, results, options, str(root), threads), daemon=True) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    done: list[SequenceResult] = []
+    try:
+        while len(done) < len(jobs):
+            try:
+                message = results.get(timeout=1.0)
+            except queue.Empty:
+                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise RuntimeError(
+                        f"a generator worker died (exit code {dead[0].exitcode}); if its traceback shows your "
+                        "script running again, guard the script's code with `if __name__ == \"__main__\":`"
+                    ) from None
+                continue
+            if message[0] == "frames":
+                bar.update(message[1])
+            elif message[0] == "done":
+                done.append(message[1])
+            else:
+                _raise_worker_error(*message[1:])
+        for p in procs:
+            p.join()
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join()
+    return sorted(done, key=lambda r: r.index)
+
+
+def _run_in_process(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, bar) -> list[SequenceResult]:
+    configure_llvmpipe_threads(os.cpu_count() or 1)
+    with SequenceWriter(options, root) as writer:
+        return [writer.write_sequence(job, progress=bar.update) for job in jobs]
+
+
+# ------------------------------------------------------------------------------------------ folder
+
+
+def prepare_output(out: Path, overwrite: bool) -> None:
+    """Create ``out``; refuse a non-empty folder unless ``overwrite``, which first removes
+    dataset.json (so the folder stops looking complete) and then what this generator writes."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise DataError(f"{out}: folder is not empty; choose another --out or pass --overwrite to replace it")
+        (out / "dataset.json").unlink(missing_ok=True)
+        for name in GENERATED_ENTRIES:
+            path = out / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _dataset_info(options: GeneratorOptions, model: SpacecraftModel, splits: dict, results: list[SequenceResult]) -> dict:
+    split_of = {name: split for split, names in splits.items() for name in names}
+    lo, hi = options.range_m
+    t0, t1 = options.distance_thresholds_m
+    return {
+        "source": "synthetic",
+        "image_size": [options.width, options.height],
+        "fps": float(options.fps),
+        "num_keypoints": int(len(model.keypoints)),
+        "generator": {
+            "name": "spacepose.synthetic",
+            "version": __version__,
+            "model": model.name,
+            "parts": {str(pid): part.name for pid, part in model.parts.items()},
+            "options": options.to_json(),
+            "distance_bins_m": {"close": [lo, t0], "mid": [t0, t1], "far": [t1, hi]},
+            "notes": {
+                "camera": "pinhole renders: camera.json has distCoeffs = 0",
+                "earth": "the background (Earth, stars) is fixed within a sequence",
+                "bbox": "extent of the rendered mask in pixel edges; projected keypoints when not in view",
+                "visibility": "inside the image and not self-occluded (rendered depth test)",
+                "flow": "extras flow t -> t +- gap from depth and poses; clamped at sequence ends, named by the actual distance",
+            },
+        },
+        "extras": {"kinds": list(options.extras), "gap": options.gap},
+        "sequences": {r.name: {"split": split_of[r.name], **r.info} for r in results},
+    }
+
+
+def generate_dataset(out: Path, options: GeneratorOptions | None = None, progress: bool = True) -> Path:
+    """Write a synthetic dataset into ``out`` (see the module docstring) and return ``out``.
+
+    Raises ConfigError for bad options, DataError for an unusable ``out`` and RenderingUnavailable
+    when no headless OpenGL is available. With more than one worker the workers are spawned
+    processes, so a calling script needs the usual ``if __name__ == "__main__":`` guard.
+    """
+    from tqdm import tqdm
+
+    options = options or GeneratorOptions()
+    options.validate()
+    out = Path(out)
+    prepare_output(out, options.overwrite)
+    model = proba2_model()
+    neutral.write_camera_json(out / "camera.json", options.camera())
+    neutral.write_points_json(out / "points.json", model.keypoints, model.keypoint_names)
+    splits = assign_splits(options.sequences, tuple(options.splits))
+    jobs = [SequenceJob(i, sequence_name(i)) for i in range(options.sequences)]
+    workers = options.workers or (os.cpu_count() or 1)
+    workers = max(1, min(workers, len(jobs)))
+    with tqdm(total=len(jobs) * options.frames, unit="frame", desc="generate", disable=not progress) as bar:
+        if workers == 1:
+            results = _run_in_process(jobs, options, out, bar)
+        else:
+            results = _run_in_workers(jobs, options, out, workers, bar)
+    by_name = {r.name: r for r in results}
+    for split, names in splits.items():
+        frames = [f for name in names for f in by_name[name].frames]
+        neutral.write_table_csv(out / f"{split}.csv", frames, len(model.keypoints))
+    neutral.write_split_lists(out, splits)
+    if options.preview:
+        from spacepose.synthetic.preview import write_contact_sheet
+
+        write_contact_sheet(out / "preview.png", results)
+    neutral.write_dataset_json(out / "dataset.json", _dataset_info(options, model, splits, results))
+    return out
