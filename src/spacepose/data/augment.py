@@ -1,0 +1,102 @@
+"""Training augmentation of a triplet; every draw comes from a numpy Generator passed in.
+
+Geometry (``CropJitter``): scale, shift and in-plane rotation of the crop, composed into the one
+affine that all three frames share (``crop.crop_affine``), so the motion between them is kept and
+keypoints, flow and predictions move with the same transform. No flips: a mirrored spacecraft is
+not a valid view of a chiral body.
+
+Photometry (``Photometric``), in the order a camera applies it: blur (optics), then one tone curve
+of gamma, contrast around the triplet's mean brightness and brightness offset (exposure), then
+Gaussian sensor noise. The blur and tone curve are shared by the three frames (one camera, a
+second apart: the same exposure, which also keeps the brightness constancy the flow estimator
+relies on); the noise is drawn independently per frame, as sensor noise is. Frames that are the
+same image (clamped edges, single-frame mode) are augmented once, so they stay identical.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import cv2
+import numpy as np
+
+from spacepose.config import AugmentConfig
+
+# Standard-normal quantiles at the centres of 256 equal-probability bins, rescaled to unit
+# variance: indexing them with uniform random bytes draws Gaussian noise ~10x faster than
+# Generator.standard_normal (8 bits of noise is all an 8-bit image can hold).
+_NORMAL_BINS = np.array([NormalDist().inv_cdf((k + 0.5) / 256.0) for k in range(256)])
+_NORMAL_BINS /= _NORMAL_BINS.std()
+
+
+@dataclass(frozen=True)
+class CropJitter:
+    """Crop geometry jitter: side multiplier, centre shift (fractions of the side, image axes),
+    in-plane rotation in degrees. The default is the identity."""
+
+    scale: float = 1.0
+    shift: tuple[float, float] = (0.0, 0.0)
+    rotation_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Photometric:
+    """Photometric parameters of one triplet. gamma, contrast: factors (1 = none); brightness:
+    offset, fraction of full range; noise_std: sensor noise sigma, fraction of full range;
+    blur_sigma: Gaussian blur in crop px (0 = none)."""
+
+    gamma: float = 1.0
+    contrast: float = 1.0
+    brightness: float = 0.0
+    noise_std: float = 0.0
+    blur_sigma: float = 0.0
+
+
+def sample_crop_jitter(rng: np.random.Generator, cfg: AugmentConfig) -> CropJitter:
+    """Uniform draws: scale in [1 - s, 1 + s], shift in [-f, f]^2, rotation in [-r, r] degrees."""
+    scale = rng.uniform(1.0 - cfg.scale, 1.0 + cfg.scale)
+    shift = rng.uniform(-cfg.shift, cfg.shift, size=2)
+    rotation = rng.uniform(-cfg.rotation_deg, cfg.rotation_deg)
+    return CropJitter(float(scale), (float(shift[0]), float(shift[1])), float(rotation))
+
+
+def sample_photometric(rng: np.random.Generator, cfg: AugmentConfig) -> Photometric:
+    """Uniform draws within the config's ranges; blur with probability ``blur_prob``."""
+    gamma = rng.uniform(1.0 - cfg.gamma, 1.0 + cfg.gamma)
+    contrast = rng.uniform(1.0 - cfg.contrast, 1.0 + cfg.contrast)
+    brightness = rng.uniform(-cfg.brightness, cfg.brightness)
+    noise_std = rng.uniform(0.0, cfg.noise_std)
+    blur = rng.uniform(0.0, cfg.blur_sigma) if rng.random() < cfg.blur_prob else 0.0
+    return Photometric(float(gamma), float(contrast), float(brightness), float(noise_std), float(blur))
+
+
+def tone_curve(params: Photometric, mean: float) -> np.ndarray:
+    """uint8 (256,) lookup table: x -> clip((x^gamma - m) * contrast + m + brightness), x in [0, 1],
+    where m = mean^gamma is the pivot (``mean`` the frames' mean intensity in [0, 1])."""
+    x = np.arange(256, dtype=np.float64) / 255.0
+    pivot = mean**params.gamma
+    y = (x**params.gamma - pivot) * params.contrast + pivot + params.brightness
+    return np.clip(np.rint(y * 255.0), 0, 255).astype(np.uint8)
+
+
+def add_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    """uint8 image + Gaussian noise of sigma ``std`` (fraction of full range), saturated to uint8."""
+    table = np.rint(_NORMAL_BINS * std * 255.0).astype(np.int16)
+    if not table.any():
+        return image
+    random_bytes = np.frombuffer(rng.bytes(image.size), dtype=np.uint8).reshape(image.shape)
+    return cv2.add(image, cv2.LUT(random_bytes, table), dtype=cv2.CV_8U)
+
+
+def apply_photometric(images: list[np.ndarray], params: Photometric, rng: np.random.Generator) -> list[np.ndarray]:
+    """Augment the distinct frames of one triplet: a list of uint8 (H, W, 3) crops -> new crops.
+
+    Blur and tone curve are shared; noise is drawn per image from ``rng`` in list order.
+    """
+    if params.blur_sigma >= 0.1:
+        images = [cv2.GaussianBlur(image, (0, 0), params.blur_sigma) for image in images]
+    mean = float(np.mean([cv2.mean(image)[:3] for image in images])) / 255.0
+    lut = tone_curve(params, mean)
+    images = [cv2.LUT(image, lut) for image in images]
+    return [add_noise(image, params.noise_std, rng) for image in images]

@@ -1,0 +1,313 @@
+"""Training samples: ``TripletDataset`` turns the sequences of a split into network inputs.
+
+One sample is a triplet (t - g, t, t + g) of one sequence (``triplets``), cropped with one shared
+affine around frame t's spacecraft box (``crop``), optionally augmented (``augment``), with its
+heatmap targets (``spacepose.heatmaps``): H_t standard; H_{t-g}, H_{t+g} motion-aware ellipses
+of t's keypoints along their displacement to the neighbour, or the neighbours' own plain maps
+(``cfg.data.heatmap.neighbour_target``). The returned dict is the contract of
+docs/architecture.md; ``torch.utils.data.default_collate`` batches it.
+
+Labels of a frame: ``Frame.keypoints_2d`` when stored, else ``dataset.keypoints_3d`` projected
+with the frame's pose and the camera (OpenCV distortion); points behind the camera get NaN.
+Visibility: ``Frame.visibility`` when stored, else True for finite keypoints inside the image.
+The crop box: the caller's ``boxes``, else ``Frame.bbox``, else the box of frame t's keypoints.
+
+Decoding: each distinct image of a triplet is decoded once. For JPEG files whose crop shrinks
+the image by 2x or more, OpenCV's reduced decode (cv2.IMREAD_REDUCED_COLOR_2/4/8) is used and the
+affine adjusted to it: libjpeg scales in the DCT, so it is 2-3x faster and anti-aliased. PNGs are
+decoded in full and warped bilinearly (as mmpose does): OpenCV's reduced PNG decode costs the
+same (it decodes in full, then shrinks) and at 1/4 samples only 2 of every 4 pixels, so it buys
+neither speed nor much anti-aliasing (benchmarks/results/loader.md).
+
+Threads: each worker should use one core. A worker forked from a process that has used
+OpenCV's thread pool runs OpenCV serially by itself, and calling cv2.setNumThreads in such a
+worker deadlocks, so the dataset never calls it; to keep workers single-threaded also when the
+main process has not touched OpenCV yet, call ``cv2.setNumThreads(1)`` in the main process before
+iterating (``benchmarks/bench_loader.py`` does).
+
+Randomness: ``sample(index, rng)`` takes a numpy Generator. ``__getitem__`` seeds one from torch's
+per-worker seed (which the DataLoader derives from its generator every epoch) and the index, so a
+DataLoader with a seeded ``generator`` (and the same number of workers) yields identical batches
+run after run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import cv2
+import numpy as np
+import torch
+import torch.utils.data
+
+from spacepose.config import Config, ConfigError
+from spacepose.data.augment import CropJitter, apply_photometric, sample_crop_jitter, sample_photometric
+from spacepose.data.crop import crop_affine, decode_reduction, image_to_crop, reduced_affine, warp_flow, warp_to_crop
+from spacepose.data.records import Dataset, DataError, Frame, extras_path
+from spacepose.data.triplets import Triplet, sample_triplets
+from spacepose.geometry import bounding_box, project_camera_points, transform_points
+from spacepose.heatmaps import build_codecs
+
+JPEG_SUFFIXES = (".jpg", ".jpeg", ".jpe")
+
+
+def frame_keypoints(frame: Frame, dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints (N, 2) float64 full-image px and visibility (N,) bool of one frame.
+
+    Stored 2D keypoints win; else the 3D keypoints are projected with the frame's pose (NaN for
+    points behind the camera); an unlabelled frame gives NaN keypoints, all invisible.
+    """
+    n = dataset.num_keypoints
+    if frame.keypoints_2d is not None:
+        keypoints = np.asarray(frame.keypoints_2d, dtype=np.float64)
+        if keypoints.shape != (n, 2):
+            raise DataError(f"{frame.image_path}: keypoints_2d has shape {keypoints.shape}; expected ({n}, 2)")
+    elif frame.has_pose:
+        camera_points = transform_points(frame.q, frame.t, dataset.keypoints_3d)
+        keypoints = project_camera_points(camera_points, dataset.camera.K, dataset.camera.dist)
+        keypoints[camera_points[:, 2] <= 0] = np.nan
+    else:
+        return np.full((n, 2), np.nan), np.zeros(n, dtype=bool)
+    finite = np.isfinite(keypoints).all(axis=1)
+    if frame.visibility is not None:
+        visibility = np.asarray(frame.visibility, dtype=bool)
+        if visibility.shape != (n,):
+            raise DataError(f"{frame.image_path}: visibility has shape {visibility.shape}; expected ({n},)")
+        return keypoints, visibility & finite
+    cam = dataset.camera
+    with np.errstate(invalid="ignore"):
+        inside = (
+            (keypoints[:, 0] >= -0.5) & (keypoints[:, 0] < cam.width - 0.5)
+            & (keypoints[:, 1] >= -0.5) & (keypoints[:, 1] < cam.height - 0.5)
+        )
+    return keypoints, finite & inside
+
+
+def frame_box(frame: Frame, keypoints: np.ndarray) -> np.ndarray | None:
+    """The crop box (4,) of a frame: its annotated bbox, else the box of its finite keypoints
+    (all of them, inside the image or not), else None."""
+    if frame.bbox is not None:
+        return np.asarray(frame.bbox, dtype=np.float64).reshape(4)
+    finite = np.isfinite(keypoints).all(axis=1)
+    if not finite.any():
+        return None
+    return bounding_box(keypoints, finite)
+
+
+def read_image(path: Path, flag: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    """uint8 (H, W, 3) BGR image, or DataError naming the file. (RGB order is made on the crops.)"""
+    image = cv2.imread(str(path), flag)
+    if image is None:
+        reason = "does not exist" if not Path(path).exists() else "is not a readable image"
+        raise DataError(f"{path}: image {reason}")
+    return image
+
+
+def _nan_pose(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    if not frame.has_pose:
+        return np.full(4, np.nan), np.full(3, np.nan)
+    return np.asarray(frame.q, dtype=np.float64).reshape(4), np.asarray(frame.t, dtype=np.float64).reshape(3)
+
+
+class TripletDataset(torch.utils.data.Dataset):
+    """Triplet samples of one split, as the dict of docs/architecture.md (module docstring).
+
+    dataset: the records; split: its name; cfg: sizes, gap, edge policy, codecs and augmentation;
+    train: augment (when ``cfg.data.augment.enabled``); with_flow: also return the oracle flow
+    read from the generator's extras; single_frame: neighbours repeat frame t (the N-MA baseline;
+    default ``not cfg.model.motion_aware``); boxes: optional crop boxes (4,) keyed by
+    (sequence_index, frame_index), for unlabelled frames; reduced_decode: decode JPEGs at 1/2, 1/4
+    or 1/8 size when the crop shrinks the image at least that much.
+    """
+
+    def __init__(
+        self,
+        dataset: Dataset,
+        split: str,
+        cfg: Config,
+        train: bool,
+        with_flow: bool = False,
+        single_frame: bool | None = None,
+        boxes: Mapping[tuple[int, int], np.ndarray] | None = None,
+        reduced_decode: bool = True,
+    ):
+        if dataset.num_keypoints != cfg.num_keypoints:
+            raise ConfigError(
+                f"num_keypoints = {cfg.num_keypoints} but the dataset at {dataset.root} has "
+                f"{dataset.num_keypoints} 3D keypoints; set num_keypoints={dataset.num_keypoints}"
+            )
+        if with_flow and dataset.extras_root is None:
+            raise DataError(
+                f"{dataset.root}: with_flow needs ground-truth flow extras, but the dataset has no extras folder"
+            )
+        self.dataset = dataset
+        self.split = split
+        self.sequences = dataset.split(split)
+        self.cfg = cfg
+        self.train = train
+        self.augment = train and cfg.data.augment.enabled
+        self.with_flow = with_flow
+        self.single_frame = (not cfg.model.motion_aware) if single_frame is None else bool(single_frame)
+        self.boxes = boxes
+        self.reduced_decode = reduced_decode
+        self.input_size = (int(cfg.data.input_size[0]), int(cfg.data.input_size[1]))
+        self.standard_codec, self.motion_codec = build_codecs(cfg)
+        self.triplets: list[Triplet] = sample_triplets(
+            self.sequences, cfg.data.gap, cfg.data.edge_policy, cfg.data.target_stride, self.single_frame
+        )
+
+    def __len__(self) -> int:
+        return len(self.triplets)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        # OpenCV threads in workers: a forked worker whose parent has used OpenCV's thread pool
+        # runs OpenCV serially already, and calling cv2.setNumThreads there deadlocks (OpenCV
+        # 5.1, measured), so workers leave the pool alone; see the module docstring.
+        info = torch.utils.data.get_worker_info()
+        rng = self._generator(index, info) if self.augment else None
+        return self.sample(index, rng)
+
+    @staticmethod
+    def _generator(index: int, info: object | None) -> np.random.Generator:
+        """A Generator seeded by (torch's per-worker seed, index): new each epoch (the DataLoader
+        draws new worker seeds from its generator), the same for the same generator seed and
+        number of workers."""
+        if info is not None:
+            seed = int(info.seed)
+        else:
+            # Main process: a fresh draw from torch's global generator, so torch.manual_seed
+            # fixes the whole run and each epoch still gets new augmentations.
+            seed = int(torch.randint(0, 2**62, (1,)).item())
+        return np.random.default_rng([seed, int(index)])
+
+    def sample(self, index: int, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+        """The sample of triplet ``index``; when training, augmented with draws from ``rng``
+        (no augmentation when ``rng`` is None)."""
+        triplet = self.triplets[index]
+        sequence = self.sequences[triplet.sequence_index]
+        slots = triplet.frames
+        frames = [sequence.frames[i] for i in slots]
+        labels = [frame_keypoints(frame, self.dataset) for frame in frames]
+        target_frame = frames[1]
+
+        augment = self.augment and rng is not None
+        jitter = sample_crop_jitter(rng, self.cfg.data.augment) if augment else CropJitter()
+        box = self._box(triplet, target_frame, labels[1][0])
+        try:
+            affine = crop_affine(
+                box, self.input_size, self.cfg.data.crop_margin, jitter.scale, jitter.shift, jitter.rotation_deg
+            )
+        except ValueError as exc:
+            raise DataError(f"{target_frame.image_path}: {exc}") from None
+
+        distinct = sorted(set(slots))
+        crops = [self._read_crop(sequence.frames[i], affine) for i in distinct]
+        if augment:
+            crops = apply_photometric(crops, sample_photometric(rng, self.cfg.data.augment), rng)
+        by_frame = dict(zip(distinct, crops))
+        # (3, H, W, 3) BGR -> (3, 3, H, W) RGB in one copy.
+        images = np.stack([by_frame[i] for i in slots])[..., ::-1].transpose(0, 3, 1, 2)
+
+        crop_keypoints = [image_to_crop(keypoints, affine) for keypoints, _ in labels]
+        heatmaps, weights = self._targets(crop_keypoints, [visibility for _, visibility in labels])
+        q, t = _nan_pose(target_frame)
+        sample = {
+            "images": torch.from_numpy(np.ascontiguousarray(images)),
+            "heatmaps": torch.from_numpy(heatmaps),
+            "weights": torch.from_numpy(weights),
+            "affine": torch.from_numpy(affine),
+            "keypoints": torch.from_numpy(crop_keypoints[1].astype(np.float32)),
+            "visibility": torch.from_numpy(labels[1][1].copy()),
+            "q": torch.from_numpy(q),
+            "t": torch.from_numpy(t),
+            "sequence_index": torch.tensor(triplet.sequence_index, dtype=torch.int64),
+            "frame_index": torch.tensor(triplet.target, dtype=torch.int64),
+        }
+        if self.with_flow:
+            flow, valid = self._flow(sequence.frames, triplet, affine)
+            sample["flow"] = torch.from_numpy(flow)
+            sample["flow_valid"] = torch.from_numpy(valid)
+        return sample
+
+    def _box(self, triplet: Triplet, frame: Frame, keypoints: np.ndarray) -> np.ndarray:
+        key = (triplet.sequence_index, triplet.target)
+        if self.boxes is not None and key in self.boxes:
+            return np.asarray(self.boxes[key], dtype=np.float64).reshape(4)
+        box = frame_box(frame, keypoints)
+        if box is None:
+            raise DataError(
+                f"{frame.image_path}: no bbox, keypoints or pose to crop around; pass boxes= for unlabelled frames"
+            )
+        return box
+
+    def _read_crop(self, frame: Frame, affine: np.ndarray) -> np.ndarray:
+        """Decode one frame (reduced when it loses nothing) and warp it: uint8 (H, W, 3) BGR."""
+        factor, flag = 1, cv2.IMREAD_COLOR
+        if self.reduced_decode and frame.image_path.suffix.lower() in JPEG_SUFFIXES:
+            factor, flag = decode_reduction(affine)
+        image = read_image(frame.image_path, flag)
+        camera = self.dataset.camera
+        height, width = image.shape[:2]
+        if abs(height * factor - camera.height) >= factor or abs(width * factor - camera.width) >= factor:
+            raise DataError(
+                f"{frame.image_path}: image is {width * factor}x{height * factor} px but the camera "
+                f"is {camera.width}x{camera.height}"
+            )
+        return warp_to_crop(image, reduced_affine(affine, factor) if factor > 1 else affine, self.input_size)
+
+    def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Heatmaps (3, N, h, w) and weights (3, N) for H_{t-g}, H_t, H_{t+g}."""
+        target_maps, target_weights = self.standard_codec.encode(keypoints[1], visibility[1])
+        maps, weights = [], []
+        for slot in (0, 1, 2):
+            if slot == 1:
+                maps.append(target_maps)
+                weights.append(target_weights)
+            elif self.cfg.data.heatmap.neighbour_target == "motion_aware":
+                m, w = self.motion_codec.encode(keypoints[1], visibility[1], keypoints[slot] - keypoints[1])
+                maps.append(m)
+                weights.append(w)
+            else:
+                m, w = self.standard_codec.encode(keypoints[slot], visibility[slot])
+                maps.append(m)
+                weights.append(w)
+        return np.stack(maps), np.stack(weights)
+
+    def _flow(self, frames: list[Frame], triplet: Triplet, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Oracle flow t -> t-g and t -> t+g in crop px: (2, 2, H, W) float32 and (2, H, W) bool.
+
+        The extras are named by the actual frame distance, which is below g at clamped edges; a
+        neighbour that is t itself has zero flow, valid everywhere.
+        """
+        out_h, out_w = self.input_size
+        flows = np.zeros((2, 2, out_h, out_w), dtype=np.float32)
+        valids = np.ones((2, out_h, out_w), dtype=bool)
+        target = frames[triplet.target]
+        for slot, (neighbour, direction) in enumerate(((triplet.prev, "prev"), (triplet.next, "next"))):
+            distance = abs(neighbour - triplet.target)
+            if distance == 0:
+                continue
+            path = extras_path(self.dataset.extras_root, target, "flow", distance, direction)
+            flow, valid = self._read_flow(path)
+            flows[slot], valids[slot] = warp_flow(flow, valid, affine, self.input_size)
+        return flows, valids
+
+    def _read_flow(self, path: Path) -> tuple[np.ndarray, np.ndarray]:
+        camera = self.dataset.camera
+        try:
+            with np.load(path) as data:
+                flow = np.asarray(data["flow"], dtype=np.float32)
+                valid = np.asarray(data["valid"], dtype=bool)
+        except FileNotFoundError:
+            raise DataError(
+                f"{path}: ground-truth flow missing (generate flow extras for this gap, or use data.edge_policy=skip)"
+            ) from None
+        except (OSError, ValueError, KeyError) as exc:
+            raise DataError(f"{path}: not a flow file with arrays 'flow' (H, W, 2) and 'valid' (H, W): {exc}") from None
+        expected = (camera.height, camera.width)
+        if flow.shape != expected + (2,) or valid.shape != expected:
+            raise DataError(
+                f"{path}: flow {flow.shape} / valid {valid.shape}; expected {expected + (2,)} / {expected}"
+            )
+        return flow, valid
