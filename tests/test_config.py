@@ -24,6 +24,7 @@ def test_overrides_are_typed():
     cfg = load_config("cpu", ["train.epochs=3", "data.input_size=[64,96]", "model.encoder.frozen=true"])
     assert cfg.train.epochs == 3 and cfg.data.input_size == (64, 96) and cfg.model.encoder.frozen
     assert cfg.heatmap_size == (16, 24)
+    assert load_config("cpu", ["train.lr=3e-4"]).train.lr == 3e-4  # YAML 1.1 reads this as a string
     with pytest.raises(ConfigError, match="expected an integer"):
         load_config("cpu", ["train.epochs=many"])
 

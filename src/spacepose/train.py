@@ -146,32 +146,25 @@ class EpochSampler(Sampler[int]):
 # ----------------------------------------------------------------------------------------------
 # Schedule and RNG state
 
-# With a time budget (train.max_minutes) the cosine schedule is fitted to the steps the budget
-# allows, measured over steps CALIBRATION_WARMUP..BUDGET_CALIBRATION_STEPS (the first steps pay for
-# worker start-up and allocator warm-up).
-BUDGET_CALIBRATION_STEPS = 25
-CALIBRATION_WARMUP = 20
+BUDGET_TRAIN_SHARE = 0.97  # of train.max_minutes spent on optimiser steps; the rest validates and saves
 
 
-def _steps_within_budget(total_steps: int, step: int, measured_s: float, remaining_s: float,
-                         steps_per_epoch: int, val_every: int, validates: bool) -> int:
-    """How many optimiser steps in all fit in ``remaining_s`` at the measured pace, capped at the plan.
+def budget_progress(elapsed_s: float, budget_s: float) -> float:
+    """Fraction of a time budget spent, in [0, 1]."""
+    return min(1.0, max(0.0, elapsed_s / budget_s))
 
-    Keeps 15% of the remaining time for validation passes, epoch-start worker spawns and the final
-    checkpoint when the run validates (5% otherwise).
+
+def lr_factor(step: int, total_steps: int, warmup_steps: int, min_ratio: float, progress: float | None = None) -> float:
+    """Linear warm-up from ~0 to 1 over ``warmup_steps``, then cosine from 1 to ``min_ratio``.
+
+    The cosine runs over the steps after warm-up, or over ``progress`` in [0, 1] when given (a
+    run with a time budget anneals over its wall time, so it ends annealed whatever the pace).
     """
-    seconds_per_step = measured_s / (BUDGET_CALIBRATION_STEPS - CALIBRATION_WARMUP)
-    reserve = 0.15 if validates else 0.05
-    fit = int(remaining_s * (1 - reserve) / max(seconds_per_step, 1e-9))
-    return max(step + 1, min(total_steps, step + fit))
-
-
-def lr_factor(step: int, total_steps: int, warmup_steps: int, min_ratio: float) -> float:
-    """Linear warm-up from ~0 to 1 over ``warmup_steps``, then cosine from 1 to ``min_ratio``."""
     if warmup_steps > 0 and step < warmup_steps:
         return (step + 1) / warmup_steps
-    span = max(1, total_steps - warmup_steps)
-    progress = min(1.0, (step - warmup_steps) / span)
+    if progress is None:
+        span = max(1, total_steps - warmup_steps)
+        progress = min(1.0, (step - warmup_steps) / span)
     return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
@@ -379,11 +372,20 @@ def train(
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.train.lr, weight_decay=cfg.train.weight_decay)
     steps_per_epoch = max(1, len(sampler) // (micro * accumulation))
-    # Mutable so that a time budget can shorten the schedule once the step time is known.
-    schedule = {"total_steps": steps_per_epoch * cfg.train.epochs}
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, schedule["total_steps"], cfg.train.warmup_steps, cfg.train.min_lr_ratio)
-    )
+    # With train.max_minutes the cosine follows the wall time spent (time_spent_s before this
+    # process plus this process's time), and training stops when the budget is spent.
+    budget_s = cfg.train.max_minutes * 60
+    schedule = {"total_steps": steps_per_epoch * cfg.train.epochs, "time_spent_s": 0.0}
+    clock = {"start": time.monotonic()}
+
+    def spent_s() -> float:
+        return schedule["time_spent_s"] + time.monotonic() - clock["start"]
+
+    def factor(s: int) -> float:
+        progress = budget_progress(spent_s(), budget_s) if budget_s > 0 else None
+        return lr_factor(s, schedule["total_steps"], cfg.train.warmup_steps, cfg.train.min_lr_ratio, progress)
+
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
     use_scaler = ctx.device.type == "cuda" and cfg.train.amp == "fp16"
     scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
 
@@ -398,6 +400,7 @@ def train(
         epoch, step, batch_in_epoch = state["epoch"], state["step"], state["batch_in_epoch"]
         best = state.get("best")
         schedule.update(state["schedule"])
+        clock["start"] = time.monotonic()
     ddp_model = model
     if ctx.enabled:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
@@ -415,30 +418,38 @@ def train(
 
         writer = SummaryWriter(str(run_dir / "tb"))
     log = JsonlLog(run_dir / "log.jsonl" if ctx.is_main else None)
-    deadline = time.monotonic() + cfg.train.max_minutes * 60 if cfg.train.max_minutes > 0 else None
-    started = budget_start = time.monotonic()
+    started = time.monotonic()
     last_metrics: dict[str, float] = {}
     stopped_early = False
     model.train()
 
-    def checkpoint(path_name: str, metrics: dict[str, float]) -> None:
-        states = [None] * ctx.world_size if ctx.enabled else None
-        if ctx.enabled:
-            dist.all_gather_object(states, rng_state())
+    def gather_rng() -> Any:
+        """Every rank's RNG state (a collective call under DDP: all ranks must make it)."""
+        if not ctx.enabled:
+            return rng_state()
+        states: list[Any] = [None] * ctx.world_size
+        dist.all_gather_object(states, rng_state())
+        return states
+
+    def checkpoint(path_name: str, metrics: dict[str, float], rng: Any) -> None:
+        """Rank 0 writes the training state; ``rng`` from gather_rng()."""
         if ctx.is_main:
             save_checkpoint(run_dir / path_name, {
                 "model": model.state_dict(), "config": config_to_dict(cfg), "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(),
-                "rng": states if ctx.enabled else rng_state(), "epoch": epoch, "step": step,
-                "batch_in_epoch": batch_in_epoch, "best": best, "metrics": metrics, "schedule": dict(schedule),
+                "rng": rng, "epoch": epoch, "step": step,
+                "batch_in_epoch": batch_in_epoch, "best": best, "metrics": metrics,
+                "schedule": {**schedule, "time_spent_s": spent_s()},
             })
 
     try:
         while epoch < cfg.train.epochs:
             sampler.set_epoch(epoch, start=batch_in_epoch * micro * accumulation)
+            # Augmentation drawn from (seed, epoch, sample index) alone: a resumed run sees the same.
+            train_set.set_epoch_seed(cfg.train.seed * 100003 + epoch)
             loader = DataLoader(
                 train_set, batch_size=micro, sampler=sampler, drop_last=True,
-                generator=torch.Generator().manual_seed(cfg.train.seed * 7919 + epoch * 31 + batch_in_epoch),
+                generator=torch.Generator().manual_seed(cfg.train.seed * 7919 + epoch),
                 **loader_kwargs,
             )
             batches = iter(loader)
@@ -473,7 +484,7 @@ def train(
                         scaler.scale(loss / accumulation).backward()
                     for k, v in terms.items():
                         terms_sum[k] = terms_sum.get(k, 0.0) + float(v) / accumulation
-                    terms_sum["loss"] = terms_sum.get("loss", 0.0) + float(loss) / accumulation
+                    terms_sum["loss"] = terms_sum.get("loss", 0.0) + float(loss.detach()) / accumulation
                 if cfg.train.grad_clip > 0:
                     scaler.unscale_(optimizer)
                     grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.train.grad_clip))
@@ -498,15 +509,9 @@ def train(
                     for k, v in record.items():
                         if k not in ("kind", "epoch", "step") and isinstance(v, float) and math.isfinite(v):
                             writer.add_scalar(f"train/{k}", v, step)
-                if deadline is not None and step == BUDGET_CALIBRATION_STEPS and not resume:
-                    schedule["total_steps"] = _steps_within_budget(
-                        schedule["total_steps"], step, time.monotonic() - budget_start, deadline - time.monotonic(),
-                        steps_per_epoch, cfg.train.val_every, val_loader is not None)
-                    log.write({"kind": "schedule", "step": step, "total_steps": schedule["total_steps"]})
-                if step == BUDGET_CALIBRATION_STEPS - CALIBRATION_WARMUP:
-                    budget_start = time.monotonic()
-                out_of_time = deadline is not None and time.monotonic() > deadline
-                if (max_steps is not None and step >= max_steps) or out_of_time or step >= schedule["total_steps"]:
+                # Stop a little early so the final validation and checkpoint fit in the budget.
+                out_of_time = budget_s > 0 and spent_s() > budget_s * BUDGET_TRAIN_SHARE
+                if (max_steps is not None and step >= max_steps) or out_of_time:
                     stopped_early = True
                     break
             bar.close()
@@ -531,8 +536,8 @@ def train(
                     if writer is not None and isinstance(v, float) and math.isfinite(v):
                         writer.add_scalar(f"val/{k}", v, step)
                 if improved:
-                    checkpoint("best.pt", last_metrics)
-            checkpoint("last.pt", last_metrics)
+                    checkpoint("best.pt", last_metrics, rng_state())
+            checkpoint("last.pt", last_metrics, gather_rng())
             if stopped_early:
                 break
     finally:
@@ -541,11 +546,38 @@ def train(
             writer.close()
     if ctx.is_main:
         if not (run_dir / "best.pt").exists():
-            checkpoint("best.pt", last_metrics)
+            checkpoint("best.pt", last_metrics, rng_state())
         export_safetensors(model, cfg, run_dir / "model.safetensors")
     if ctx.enabled:
-        dist.barrier()
+        _check_ranks_agree(model, run_dir, ctx)
     return TrainResult(run_dir, epoch, step, best, last_metrics, stopped_early)
+
+
+def parameter_fingerprint(model: torch.nn.Module) -> str:
+    """SHA-256 of every parameter's bytes: equal exactly when the weights are equal.
+
+    Buffers are left out: BatchNorm running statistics are updated locally by each rank's last
+    forward pass (DDP broadcasts rank 0's at the start of each forward), and rank 0's are saved.
+    """
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name, tensor in model.named_parameters():
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _check_ranks_agree(model: torch.nn.Module, run_dir: Path, ctx: DistributedContext) -> None:
+    """After DDP training every rank must hold the same weights; rank 0 records the fingerprints."""
+    fingerprints: list[str | None] = [None] * ctx.world_size
+    dist.all_gather_object(fingerprints, parameter_fingerprint(model))
+    if ctx.is_main:
+        identical = len(set(fingerprints)) == 1
+        (run_dir / "ddp_ranks.json").write_text(json.dumps({"fingerprints": fingerprints, "identical": identical}))
+        if not identical:
+            print(f"warning: the {ctx.world_size} processes ended with different weights; see {run_dir / 'ddp_ranks.json'}")
+    dist.barrier()
 
 
 def _fill_flow_cache(model, cfg: Config, dataset: Dataset, split: str, run_dir: Path,
@@ -578,7 +610,7 @@ def _cached_flow_for(batch: dict[str, torch.Tensor], cache: FlowCache, base_set,
     """Cached flows for a batch, warped from the base crops into the batch's augmented crops."""
     indices = batch["sample_index"].cpu()
     flow = cache.fetch(indices)
-    base_affine = torch.stack([torch.as_tensor(base_set.crop_affine(int(i))) for i in indices])
+    base_affine = torch.stack([torch.as_tensor(base_set.base_affine(int(i))) for i in indices])
     return warp_cached_flow(flow, base_affine, batch["affine"].cpu())
 
 

@@ -151,6 +151,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self.single_frame = (not cfg.model.motion_aware) if single_frame is None else bool(single_frame)
         self.boxes = boxes
         self.reduced_decode = reduced_decode
+        self.epoch_seed: int | None = None
         self.input_size = (int(cfg.data.input_size[0]), int(cfg.data.input_size[1]))
         self.standard_codec, self.motion_codec = build_codecs(cfg)
         self.triplets: list[Triplet] = sample_triplets(
@@ -164,9 +165,26 @@ class TripletDataset(torch.utils.data.Dataset):
         # OpenCV threads in workers: a forked worker whose parent has used OpenCV's thread pool
         # runs OpenCV serially already, and calling cv2.setNumThreads there deadlocks (OpenCV
         # 5.1, measured), so workers leave the pool alone; see the module docstring.
-        info = torch.utils.data.get_worker_info()
-        rng = self._generator(index, info) if self.augment else None
+        rng = None
+        if self.augment:
+            if self.epoch_seed is not None:
+                rng = np.random.default_rng([self.epoch_seed, int(index)])
+            else:
+                rng = self._generator(index, torch.utils.data.get_worker_info())
         return self.sample(index, rng)
+
+    def set_epoch_seed(self, seed: int | None) -> None:
+        """Seed augmentation by (seed, index) alone: independent of workers and batch order, so a
+        training run resumed mid-epoch draws the same augmentations (the training loop sets it
+        per epoch). None returns to the per-worker seeding of ``_generator``."""
+        self.epoch_seed = None if seed is None else int(seed)
+
+    def base_affine(self, index: int) -> np.ndarray:
+        """The un-augmented crop affine (2, 3) of sample ``index``: full image px -> crop px."""
+        triplet = self.triplets[index]
+        frame = self.sequences[triplet.sequence_index].frames[triplet.target]
+        box = self._box(triplet, frame, frame_keypoints(frame, self.dataset)[0])
+        return crop_affine(box, self.input_size, self.cfg.data.crop_margin)
 
     @staticmethod
     def _generator(index: int, info: object | None) -> np.random.Generator:
@@ -223,6 +241,7 @@ class TripletDataset(torch.utils.data.Dataset):
             "t": torch.from_numpy(t),
             "sequence_index": torch.tensor(triplet.sequence_index, dtype=torch.int64),
             "frame_index": torch.tensor(triplet.target, dtype=torch.int64),
+            "sample_index": torch.tensor(index, dtype=torch.int64),
         }
         if self.with_flow:
             flow, valid = self._flow(sequence.frames, triplet, affine)

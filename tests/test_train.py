@@ -1,0 +1,228 @@
+"""Training: it learns, resumes exactly, survives a crash mid-checkpoint, stops on NaN, runs under torchrun."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from spacepose.checkpoint import load_checkpoint
+from spacepose.config import Config, ConfigError, load_config, preset_names
+from spacepose.data import load_dataset
+from spacepose.data.samples import TripletDataset
+from spacepose.models import build_model, heatmap_loss
+from spacepose.synthetic import GeneratorOptions, generate_dataset
+from spacepose import train as train_module
+from spacepose.train import EpochSampler, TrainingError, batch_plan, lr_factor, train, warp_cached_flow
+
+TINY = [
+    "data.input_size=[32,32]", "data.gap=2", "data.workers=0",
+    "model.encoder.patch_size=8", "model.head.num_deconv=1", "model.encoder.embed_dim=32",
+    "model.encoder.depth=1", "model.encoder.num_heads=2", "model.fusion.num_heads=2",
+    "model.head.deconv_channels=16", "model.head.fusion_channels=8", "model.head.dilations=[1,2]",
+    "train.batch_size=4", "train.epochs=3", "train.warmup_steps=2", "train.threads=1",
+    "train.log_every=1", "eval.batch_size=8",
+]
+
+
+def tiny_config(*extra: str) -> Config:
+    return load_config("cpu", TINY + list(extra))
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("data") / "synthetic"
+    options = GeneratorOptions(sequences=4, frames=10, width=128, height=96, seed=11, splits=(50.0, 25.0, 25.0),
+                               workers=1, extras=("flow",), gap=2)
+    generate_dataset(out, options, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tiny_data: Path):
+    return load_dataset(tiny_data)
+
+
+def test_lr_schedule_warms_up_then_decays():
+    values = [lr_factor(s, 100, 10, 0.01) for s in range(100)]
+    assert values[0] == pytest.approx(0.1) and values[9] == pytest.approx(1.0)
+    assert all(a >= b for a, b in zip(values[10:], values[11:]))
+    assert values[-1] == pytest.approx(0.01, abs=2e-3)
+
+
+def test_batch_plan_keeps_global_batch():
+    cfg = load_config("paper")
+    assert batch_plan(cfg, 4) == (32, 1)
+    cfg.train.micro_batch = 8
+    assert batch_plan(cfg, 4) == (8, 4)
+    cfg.train.micro_batch = 48
+    with pytest.raises(ConfigError, match="multiple"):
+        batch_plan(cfg, 4)
+
+
+def test_epoch_sampler_shards_and_restarts():
+    shards = [EpochSampler(10, seed=3, rank=r, world_size=2) for r in range(2)]
+    for s in shards:
+        s.set_epoch(1)
+    a, b = shards[0].indices(), shards[1].indices()
+    assert len(a) == len(b) == 5 and sorted(a + b) == list(range(10))
+    shards[0].set_epoch(1, start=2)
+    assert list(shards[0]) == a[2:]
+    shards[0].set_epoch(2)
+    assert shards[0].indices() != a
+
+
+def test_presets_build():
+    for name in preset_names():
+        cfg = load_config(name, ["model.encoder.weights=null", "model.flow.weights=null"])
+        model = build_model(cfg)
+        trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
+        assert trainable > 0
+        if name == "fe":
+            assert all(not p.requires_grad for p in model.encoder.parameters())
+
+
+def test_overfits_a_fixed_batch(tiny_dataset):
+    torch.manual_seed(0)
+    cfg = tiny_config("train.lr=3e-3", "data.augment.enabled=false")
+    samples = TripletDataset(tiny_dataset, "train", cfg, train=False)
+    batch = torch.utils.data.default_collate([samples[i] for i in range(4)])
+    model = build_model(cfg)
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.train.lr)
+    losses = []
+    for _ in range(40):
+        loss, _ = heatmap_loss(model(batch["images"]), batch["heatmaps"], batch["weights"], cfg.loss)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_run_folder_contents(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    result = train(tiny_config(), tiny_dataset, run, progress=False)
+    assert result.epochs == 3 and result.steps > 0
+    for name in ("config.yaml", "last.pt", "best.pt", "model.safetensors", "log.jsonl"):
+        assert (run / name).exists(), name
+    state = load_checkpoint(run / "last.pt")
+    assert state["epoch"] == 3 and "pck10" in state["metrics"]
+    assert any(p.name.startswith("events") for p in (run / "tb").iterdir())
+
+
+def _next_step_loss(run: Path) -> float:
+    import json
+
+    records = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    return [r for r in records if r["kind"] == "step"][-1]["loss"]
+
+
+def test_resume_gives_the_same_next_step(tiny_dataset, tmp_path):
+    cfg = tiny_config()
+    steps_per_epoch = len(TripletDataset(tiny_dataset, "train", cfg, train=True)) // cfg.train.batch_size
+    stop_at = steps_per_epoch + 1  # mid-epoch, after an epoch boundary
+    straight = tmp_path / "straight"
+    train(cfg, tiny_dataset, straight, progress=False, max_steps=stop_at + 1)
+    resumed = tmp_path / "resumed"
+    train(cfg, tiny_dataset, resumed, progress=False, max_steps=stop_at)
+    train(cfg, tiny_dataset, resumed, resume=True, progress=False, max_steps=stop_at + 1)
+    assert _next_step_loss(resumed) == pytest.approx(_next_step_loss(straight), rel=1e-6)
+    a = load_checkpoint(straight / "last.pt")["model"]
+    b = load_checkpoint(resumed / "last.pt")["model"]
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
+
+
+def test_crash_during_checkpoint_write_keeps_previous(tiny_dataset, tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    train(tiny_config("train.epochs=1"), tiny_dataset, run, progress=False)
+    before = load_checkpoint(run / "last.pt")
+
+    def broken_save(obj, handle, *args, **kwargs):
+        handle.write(b"partial bytes of a checkpoint")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        train(tiny_config("train.epochs=2"), tiny_dataset, run, resume=True, progress=False)
+    monkeypatch.undo()
+    after = load_checkpoint(run / "last.pt")
+    assert after["step"] == before["step"]
+    assert not [p for p in run.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_nan_loss_stops_with_a_clear_message(tiny_dataset, tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    train(tiny_config("train.epochs=1"), tiny_dataset, run, progress=False)
+    good_step = load_checkpoint(run / "last.pt")["step"]
+
+    def nan_loss(outputs, targets, weights, cfg):
+        loss = outputs["final"].sum() * float("nan")
+        return loss, {"final": loss.detach()}
+
+    monkeypatch.setattr("spacepose.models.heatmap_loss", nan_loss)
+    with pytest.raises(TrainingError, match="last good checkpoint"):
+        train(tiny_config("train.epochs=2"), tiny_dataset, run, resume=True, progress=False)
+    assert load_checkpoint(run / "last.pt")["step"] == good_step
+
+
+def test_flow_cache_matches_live_flow(tiny_dataset, tmp_path):
+    cfg = tiny_config("data.augment.enabled=false", "train.flow_cache=true")
+    base = TripletDataset(tiny_dataset, "train", cfg, train=False)
+    model = build_model(cfg)
+    cache = train_module.FlowCache(tmp_path / "cache", len(base), cfg.data.input_size)
+    sample = base[0]
+    live = model.compute_flow(sample["images"][None])
+    cache.store(np.array([0]), live)
+    fetched = cache.fetch(torch.tensor([0]))
+    assert torch.allclose(fetched, live, atol=0.05)  # float16 storage
+    affine = torch.as_tensor(sample["affine"])[None]
+    assert torch.allclose(warp_cached_flow(fetched, affine, affine), fetched, atol=1e-4)
+
+
+def test_warp_cached_flow_follows_the_affine():
+    # A uniform flow field seen through a crop scaled by 2 doubles and stays uniform inside.
+    h = w = 16
+    flow = torch.zeros(1, 2, 2, h, w)
+    flow[:, :, 0] = 1.5
+    flow[:, :, 1] = -0.5
+    base = torch.tensor([[[1.0, 0, 0], [0, 1.0, 0]]], dtype=torch.float64)
+    zoom = torch.tensor([[[2.0, 0, -8.0], [0, 2.0, -8.0]]], dtype=torch.float64)
+    warped = warp_cached_flow(flow, base, zoom)
+    centre = warped[0, :, :, 4:12, 4:12]
+    assert torch.allclose(centre[:, 0], torch.full_like(centre[:, 0], 3.0), atol=1e-5)
+    assert torch.allclose(centre[:, 1], torch.full_like(centre[:, 1], -1.0), atol=1e-5)
+
+
+def test_cli_fails_before_work(tmp_path, capsys):
+    from spacepose.cli import main
+
+    assert main(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "run")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: {epochs: [}\n")
+    assert main(["train", "--config", str(bad), "--data", str(tmp_path), "--out", str(tmp_path / "run")]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_two_gloo_processes_end_identical(tiny_data, tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "spacepose",
+        "train", "--data", str(tiny_data), "--out", str(run), "--device", "cpu", "--no-progress",
+        *TINY, "train.epochs=1",
+    ]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    import json
+
+    check = json.loads((run / "ddp_ranks.json").read_text())
+    assert len(check["fingerprints"]) == 2
+    assert check["fingerprints"][0] == check["fingerprints"][1] and check["identical"]
+    assert (run / "last.pt").exists() and (run / "model.safetensors").exists()
