@@ -31,6 +31,10 @@ TINY = [
     "model.head.dilations=[1,2]",
     "data.input_size=[64,64]",
     "model.flow.model=oracle",
+    # Pinned, so the tests do not follow the cpu preset's tuning: ViT-style p16 patches, 2 deconvs.
+    "model.encoder.patch_size=16",
+    "model.encoder.conv_stem=false",
+    "model.head.num_deconv=2",
 ]
 
 
@@ -169,7 +173,8 @@ def test_deformable_fusion_is_exactly_the_average_at_init() -> None:
     fusion = DeformableHeatmapFusion(num_keypoints=11, channels=16, dilations=(3, 6, 9, 12, 15))
     prev_map, next_map = torch.rand(2, 11, 24, 20), torch.rand(2, 11, 24, 20)
     out = fusion(prev_map, next_map)
-    torch.testing.assert_close(out, (prev_map + next_map) / 2, rtol=0, atol=1e-6)
+    # Up to float32 rounding of grid_sample coordinate normalisation on the CPU path.
+    torch.testing.assert_close(out, (prev_map + next_map) / 2, rtol=0, atol=5e-6)
     # And it can learn: the offset and mask predictors and the kernels receive gradient.
     (out * torch.randn_like(out)).sum().backward()
     branch = fusion.branches[0]

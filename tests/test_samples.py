@@ -229,6 +229,7 @@ def test_sample_matches_the_contract_and_collates(tmp_path):
         "t": (torch.float64, (3,)),
         "sequence_index": (torch.int64, ()),
         "frame_index": (torch.int64, ()),
+        "sample_index": (torch.int64, ()),
     }
     assert set(item) == set(expected)
     for key, (dtype, shape) in expected.items():

@@ -88,6 +88,10 @@ class EncoderConfig:
     drop_path: float = 0.1
     weights: str | None = None
     frozen: bool = False
+    # A convolutional stem (3x3 stride-2 convolutions, Xiao et al. 2021) in place of the p x p patch
+    # projection: far more data-efficient when training from scratch (the cpu preset); keep it off
+    # to load ImageNet/ViTPose weights, whose patch projection it replaces.
+    conv_stem: bool = False
 
 
 @dataclass

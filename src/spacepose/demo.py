@@ -36,10 +36,13 @@ from spacepose.config import load_config
 class DemoPlan:
     """What the demo generates and how it spends its time."""
 
-    sequences: int = 36
-    frames: int = 80
-    width: int = 640
-    height: int = 480
+    # Many short sequences with brisk tumbling: held-out sequences then show attitudes near the
+    # training ones, which a network trained from scratch for minutes needs.
+    sequences: int = 240
+    frames: int = 20
+    width: int = 512
+    height: int = 384
+    rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0
     minutes: float = 15.0
     eval_reserve_minutes: float = 1.5  # kept for the two evaluations and the report
@@ -60,6 +63,7 @@ def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
     options = GeneratorOptions(
         sequences=plan.sequences, frames=plan.frames, width=plan.width, height=plan.height, seed=plan.seed,
         splits=(70.0, 15.0, 15.0), background="mixed", lighting="mixed", overwrite=True,
+        rotation_rate_deg_s=plan.rotation_rate_deg_s,
     )
     return generate_dataset(data, options, progress=progress)
 

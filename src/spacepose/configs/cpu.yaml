@@ -1,18 +1,23 @@
-# The default: a small ViT and OpenCV DIS flow, sized to learn on a 2-core CPU in minutes.
+# The default: a small ViT with a convolutional stem and OpenCV DIS flow, sized to learn on a
+# 2-core CPU in minutes. 64x64 crops give 16x16 heatmaps at stride 4, so the deformable fusion uses
+# small dilations (the paper's 3..15 span a 64x48 map). Full-circle in-plane rotation augmentation:
+# a camera roll about the optical axis is a valid view of a crop-centred spacecraft, and it spreads
+# a few thousand frames over far more attitudes.
 name: cpu
 num_keypoints: 8
 data:
   gap: 7
-  input_size: [128, 128]
+  input_size: [64, 64]
   workers: 2
+  augment: {rotation_deg: 180.0}
 model:
   motion_aware: true
-  encoder: {embed_dim: 192, depth: 4, num_heads: 3, patch_size: 16, drop_path: 0.0, weights: null}
+  encoder: {embed_dim: 96, depth: 4, num_heads: 3, patch_size: 8, drop_path: 0.0, weights: null, conv_stem: true}
   flow: {model: dis, weights: null}
   fusion: {blocks: 1, num_heads: 3}
-  head: {deconv_channels: 64, fusion_channels: 32}
+  head: {num_deconv: 1, deconv_channels: 32, fusion_channels: 16, dilations: [2, 4]}
 train:
-  epochs: 30
+  epochs: 60
   batch_size: 32
   lr: 1.0e-3
   warmup_steps: 50

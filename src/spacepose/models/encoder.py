@@ -90,6 +90,28 @@ class WeightsReport:
         return "\n".join(lines)
 
 
+class ConvStem(nn.Sequential):
+    """(B, 3, H, W) -> (B, D, H/p, W/p): log2(p) x (3x3 stride-2 conv, BatchNorm, ReLU), then a 1x1 conv.
+
+    Channels double from D / 2**(n-1) up to D. Replaces the ViT's p x p patch projection; convolutions
+    give the small-data inductive bias a from-scratch ViT lacks ("Early convolutions help
+    transformers see better", Xiao et al., NeurIPS 2021).
+    """
+
+    def __init__(self, embed_dim: int, patch_size: int) -> None:
+        steps = int(round(math.log2(patch_size)))
+        if 2**steps != patch_size:
+            raise ValueError(f"conv_stem needs a power-of-two patch size, got {patch_size}")
+        layers: list[nn.Module] = []
+        channels = 3
+        for i in range(steps):
+            out = max(16, embed_dim // 2 ** (steps - 1 - i))
+            layers += [nn.Conv2d(channels, out, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(out), nn.ReLU(inplace=True)]
+            channels = out
+        layers.append(nn.Conv2d(channels, embed_dim, 1))
+        super().__init__(*layers)
+
+
 class ViTEncoder(nn.Module):
     """A timm ViT as a dense feature extractor.
 
@@ -124,6 +146,9 @@ class ViTEncoder(nn.Module):
             class_token=False,
             dynamic_img_size=True,
         )
+        if cfg.conv_stem:
+            # timm's PatchEmbed only calls self.proj(x) and expects (B, D, H/p, W/p) back.
+            self.vit.patch_embed.proj = ConvStem(cfg.embed_dim, cfg.patch_size)
         # Constants, not state: the same normalisation whatever the weights' origin.
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
@@ -353,8 +378,9 @@ def _load_into(vit: VisionTransformer, state_dict: dict[str, torch.Tensor], repo
     if "pos_embed" in state_dict and state_dict["pos_embed"].dim() == 3:
         state_dict["pos_embed"] = _adapt_pos_embed(state_dict["pos_embed"], has_class_token, vit, report)
     kernel = state_dict.get("patch_embed.proj.weight")
-    model_kernel = vit.patch_embed.proj.weight
-    if kernel is not None and kernel.dim() == 4 and kernel.shape[:2] == model_kernel.shape[:2]:
+    # A conv stem (EncoderConfig.conv_stem) has no single patch kernel to resample.
+    model_kernel = vit.patch_embed.proj.weight if isinstance(vit.patch_embed.proj, nn.Conv2d) else None
+    if kernel is not None and model_kernel is not None and kernel.dim() == 4 and kernel.shape[:2] == model_kernel.shape[:2]:
         if kernel.shape[-2:] != model_kernel.shape[-2:]:
             state_dict["patch_embed.proj.weight"] = resample_patch_embed(kernel, list(model_kernel.shape[-2:]))
             report.notes.append(

@@ -120,6 +120,7 @@ class DeformableBranch(nn.Module):
         identity = torch.zeros(num_keypoints, 1, kernel_size, kernel_size)
         identity[:, :, kernel_size // 2, kernel_size // 2] = 1.0
         self.weight = nn.Parameter(identity)
+        self.force_torchvision = False  # the model summary counts FLOPs through torchvision's op
 
     def forward(self, features: torch.Tensor, heatmaps: torch.Tensor) -> torch.Tensor:
         offset = self.offset(features)
@@ -130,7 +131,8 @@ class DeformableBranch(nn.Module):
             # Same function either way (tests check they agree, gradients included): torchvision's
             # kernel on accelerators, a grid_sample formulation on the CPU, where torchvision's
             # backward pass is ~10x slower (benchmarks/results/training.md).
-            conv = deform_conv2d if heatmaps.device.type != "cpu" else depthwise_deform_conv2d
+            cpu_path = heatmaps.device.type == "cpu" and not self.force_torchvision
+            conv = depthwise_deform_conv2d if cpu_path else deform_conv2d
             return conv(
                 heatmaps.float(),
                 offset.float(),

@@ -19,6 +19,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from spacepose.config import Config
 from spacepose.models.flow import DISFlow, OracleFlow
+from spacepose.models.heads import DeformableBranch
 
 # Stage name -> the network attributes that make it up.
 STAGES = (
@@ -127,11 +128,18 @@ def _count_flops(model: nn.Module, cfg: Config, input_size: tuple[int, int]) -> 
     )
     was_training = model.training
     model.eval()
+    # Count deformable convolutions through torchvision's op (its FLOP formula is registered above)
+    # also on the CPU, where the branches otherwise take an equivalent grid_sample path.
+    branches = [m for m in model.modules() if isinstance(m, DeformableBranch)]
+    for branch in branches:
+        branch.force_torchvision = True
     try:
         with torch.no_grad(), counter:
             model(images, flow=flow)
     finally:
         model.train(was_training)
+        for branch in branches:
+            branch.force_torchvision = False
     # Counts are hierarchical (a module's include its children's). Take, per attribute, its own
     # entry, or for a ModuleList (never called itself) the sum over its elements.
     root = type(model).__name__
