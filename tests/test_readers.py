@@ -20,6 +20,7 @@ from data_fixtures import (
     write_spark_fixture,
 )
 
+from spacepose.atomic import atomic_write_text
 from spacepose.data import detect_format, load_dataset
 from spacepose.data.neutral import write_dataset_json, write_points_json, write_table_csv
 from spacepose.data.records import FORMAT_TAG, DataError, Frame
@@ -29,7 +30,6 @@ from spacepose.data.table import (
     read_image_size,
     read_points_json,
     read_table,
-    write_text_atomic,
 )
 
 
@@ -152,10 +152,10 @@ def test_write_table_csv_rejects_non_finite_labels(tmp_path):
 
 def test_write_text_atomic_keeps_old_file_on_failure(tmp_path):
     path = tmp_path / "a.txt"
-    write_text_atomic(path, "old")
+    atomic_write_text(path, "old")
 
     with pytest.raises(TypeError):
-        write_text_atomic(path, 123)  # type: ignore[arg-type]  # fails while writing
+        atomic_write_text(path, 123)  # type: ignore[arg-type]  # fails while writing
     assert path.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
 

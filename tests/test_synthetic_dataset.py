@@ -236,8 +236,10 @@ def test_cli_writes_a_dataset(tmp_path, capsys):
     out = tmp_path / "cli"
     args = _parse(
         ["--out", str(out), "--sequences", "2", "--frames", "2", "--size", "48x32", "--seed", "1", "--splits", "50/50/0",
-         "--background", "space", "--lighting", "hard", "--extras", "depth", "--workers", "1", "--no-progress"]
+         "--background", "space", "--lighting", "hard", "--extras", "depth", "--workers", "1", "--no-progress",
+         "--rotation-rate", "2,9"]
     )
+    assert cli.options_from_args(args).rotation_rate_deg_s == (2.0, 9.0)
     assert cli.run(args) == 0
     info = json.loads((out / "dataset.json").read_text())
     assert info["image_size"] == [48, 32] and info["extras"]["kinds"] == ["depth"]
@@ -246,7 +248,8 @@ def test_cli_writes_a_dataset(tmp_path, capsys):
     assert "wrote 2 sequences" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv", [["--size", "48by32"], ["--splits", "70/30"], ["--extras", "depth,normals"]])
+@pytest.mark.parametrize("argv", [["--size", "48by32"], ["--splits", "70/30"], ["--extras", "depth,normals"],
+                                  ["--rotation-rate", "9,2"], ["--rotation-rate", "fast"]])
 def test_cli_rejects_malformed_values(tmp_path, argv):
     with pytest.raises(SystemExit):
         _parse(["--out", str(tmp_path)] + argv)

@@ -11,14 +11,13 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import cv2
 import numpy as np
 
+from spacepose.atomic import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported)
 from spacepose.data.records import Camera, DataError
 from spacepose.geometry import project_camera_points, transform_points
 
@@ -27,29 +26,6 @@ PREDICTION_COLUMNS = ("filename", "sequence", "Tx", "Ty", "Tz", "Qx", "Qy", "Qz"
 GT_COLOUR = (0, 200, 0)  # RGB green
 PRED_COLOUR = (255, 60, 170)  # RGB pink
 OVERLAY_SIDE = 512  # px, longer side of an overlay image
-
-
-# ----------------------------------------------------------------------------------------------
-# Atomic writers
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary sibling and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _json_ready(value: Any) -> Any:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from spacepose.atomic import atomic_write_text
 from spacepose.data.records import (
     BBOX_COLUMNS,
     FORMAT_TAG,
@@ -50,7 +51,6 @@ from spacepose.data.table import (
     resolve_split_lists,
     table_to_frames,
     write_json_atomic,
-    write_text_atomic,
 )
 
 UNITS = "m"
@@ -119,7 +119,7 @@ def write_table_csv(path: Path, frames: list[Frame], num_keypoints: int) -> None
     writer.writerow(header)
     for frame in frames:
         writer.writerow(_table_row(frame, num_keypoints, with_kp, with_box))
-    write_text_atomic(path, buffer.getvalue())
+    atomic_write_text(path, buffer.getvalue())
 
 
 def _num(x: float) -> str:
@@ -171,7 +171,7 @@ def write_split_lists(root: Path, splits: dict[str, list[str]]) -> None:
         bad = [n for n in names if not n or any(c.isspace() for c in n)]
         if not split or bad:
             raise ValueError(f"split {split!r}: empty or whitespace-containing names {bad}")
-        write_text_atomic(Path(root) / "splits" / f"{split}.txt", "".join(f"{n}\n" for n in names))
+        atomic_write_text(Path(root) / "splits" / f"{split}.txt", "".join(f"{n}\n" for n in names))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -26,13 +26,13 @@ import math
 import os
 import re
 import struct
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from spacepose.atomic import atomic_write_text
 from spacepose.data.records import (
     BBOX_COLUMNS,
     POSE_COLUMNS,
@@ -54,26 +54,9 @@ _MISSING_SHOWN = 5  # how many missing image files an error message lists
 # Atomic writes
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` so that readers see the old file or the whole new one.
-
-    The text goes to a temporary file in the same folder (same file system), then ``os.replace``.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write ``data`` as indented JSON, atomically (see ``write_text_atomic``)."""
-    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+    """Write ``data`` as indented JSON, atomically."""
+    atomic_write_text(path, json.dumps(data, indent=2) + "\n")
 
 
 # --------------------------------------------------------------------------------------------------

@@ -38,6 +38,17 @@ def parse_splits(text: str) -> tuple[float, float, float]:
     return values
 
 
+def parse_rate_range(text: str) -> tuple[float, float]:
+    """"2,8" -> (2.0, 8.0): the range of tumbling rates in degrees per second."""
+    try:
+        low, high = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in degrees per second (e.g. 1,6), got {text!r}") from None
+    if not 0 <= low <= high:
+        raise argparse.ArgumentTypeError(f"expected 0 <= MIN <= MAX, got {text!r}")
+    return low, high
+
+
 def parse_extras(text: str) -> tuple[str, ...]:
     """'depth,mask,flow' -> ('depth', 'mask', 'flow'); '' -> ()."""
     names = tuple(n.strip() for n in text.split(",") if n.strip())
@@ -69,6 +80,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preview", action="store_true", help="also write preview.png, a contact sheet")
     parser.add_argument("--workers", type=int, default=d.workers, help="worker processes (default 0: one per core)")
     parser.add_argument("--overwrite", action="store_true", help="replace the generated files in a non-empty --out")
+    parser.add_argument("--rotation-rate", type=parse_rate_range, default=d.rotation_rate_deg_s, metavar="MIN,MAX",
+                        help="tumbling rate range, degrees per second (default %s,%s)" % d.rotation_rate_deg_s)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -89,6 +102,7 @@ def options_from_args(args: argparse.Namespace) -> GeneratorOptions:
         motion_blur=args.motion_blur,
         antialias=args.antialias,
         horizontal_fov_deg=args.fov,
+        rotation_rate_deg_s=tuple(args.rotation_rate),
         preview=args.preview,
         workers=args.workers,
         overwrite=args.overwrite,

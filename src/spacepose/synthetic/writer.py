@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from spacepose import __version__
+from spacepose.atomic import atomic_write_bytes
 from spacepose.config import ConfigError
 from spacepose.data import neutral
 from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
@@ -202,14 +203,6 @@ class SequenceResult:
     info: dict = field(default_factory=dict)
 
 
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
-
-
 def _encode_png(image: np.ndarray, level: int) -> bytes:
     params = [cv2.IMWRITE_PNG_COMPRESSION, level]
     if hasattr(cv2, "IMWRITE_PNG_FILTER"):
@@ -317,7 +310,7 @@ class SequenceWriter:
                 bbox=box,
             )
             bgr = cv2.cvtColor(out.rgba, cv2.COLOR_RGBA2BGR)
-            _write_bytes_atomic(frame.image_path, _encode_png(bgr, opts.png_compression))
+            atomic_write_bytes(frame.image_path, _encode_png(bgr, opts.png_compression), durable=False)
             self._write_extras(frame, out.depth, out.part_id)
             frames.append(frame)
             if flow_extras:
@@ -347,9 +340,9 @@ class SequenceWriter:
     def _write_extras(self, frame: Frame, depth: np.ndarray, part_id: np.ndarray) -> None:
         extras_root = self.root / "extras"
         if "depth" in self.options.extras:
-            _write_bytes_atomic(extras_path(extras_root, frame, "depth"), _encode_npz(depth=depth))
+            atomic_write_bytes(extras_path(extras_root, frame, "depth"), _encode_npz(depth=depth), durable=False)
         if "mask" in self.options.extras:
-            _write_bytes_atomic(extras_path(extras_root, frame, "mask"), _encode_png(part_id, self.options.png_compression))
+            atomic_write_bytes(extras_path(extras_root, frame, "mask"), _encode_png(part_id, self.options.png_compression), durable=False)
 
     def _write_flow(self, frames: list[Frame], j: int, buffered: dict, qs: np.ndarray, ts: np.ndarray) -> None:
         n, g = self.options.frames, self.options.gap
@@ -363,7 +356,7 @@ class SequenceWriter:
                 depth, part, (qs[j], ts[j]), (qs[neighbour], ts[neighbour]), self.camera.K, depth_n, part_n
             )
             path = extras_path(self.root / "extras", frames[j], "flow", distance, direction)
-            _write_bytes_atomic(path, _encode_npz(flow=flow, valid=valid))
+            atomic_write_bytes(path, _encode_npz(flow=flow, valid=valid), durable=False)
 
 
 # ------------------------------------------------------------------------------------------ workers

@@ -1,0 +1,49 @@
+"""Atomic file output: readers see the old file or the whole new one, never a half-written file.
+
+Everything spacepose writes for users (datasets, checkpoints, reports) goes through here: the data go
+to a temporary file in the target's folder (same file system), are flushed to disk, then
+``os.replace`` puts them in place. On any error the temporary file is removed and the old file kept.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path | str, durable: bool = True) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on a clean exit it replaces ``path``.
+
+    ``durable`` flushes the data to disk before the rename (checkpoints, reports); bulk outputs
+    whose completeness another file marks (the generator's frames, dataset.json written last) skip it.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        if durable:
+            with open(tmp, "rb+") as handle:  # the data reach the disk before the rename does
+                os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: Path | str, data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_output(path, durable) as tmp:
+        tmp.write_bytes(data)
+
+
+def atomic_write_text(path: Path | str, text: str) -> None:
+    """Write ``text`` (UTF-8, newlines as given) to ``path`` atomically."""
+    if not isinstance(text, str):
+        raise TypeError(f"atomic_write_text needs a str, got {type(text).__name__}")
+    atomic_write_bytes(path, text.encode("utf-8"))
