@@ -42,10 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from spacepose.checkpoint import CheckpointError
+    from spacepose.train import TrainingError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.run(args) or 0)
-    except (DataError, ConfigError, FileNotFoundError) as exc:
+    except (DataError, ConfigError, CheckpointError, TrainingError, FileNotFoundError) as exc:
         print(f"spacepose {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
