@@ -226,3 +226,23 @@ def test_two_gloo_processes_end_identical(tiny_data, tmp_path):
     assert len(check["fingerprints"]) == 2
     assert check["fingerprints"][0] == check["fingerprints"][1] and check["identical"]
     assert (run / "last.pt").exists() and (run / "model.safetensors").exists()
+
+
+def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset, tmp_path):
+    single = tmp_path / "n-ma"
+    train(tiny_config("train.epochs=1", "model.motion_aware=false"), tiny_dataset, single, progress=False)
+    source = load_checkpoint(single / "best.pt")["model"]
+    run = tmp_path / "ma"
+    train(tiny_config("train.epochs=1", "train.lr=0.0", f"train.init_from={single / 'best.pt'}"), tiny_dataset, run,
+          progress=False, max_steps=1)
+    import json
+
+    report = json.loads((run / "init_from.json").read_text())
+    assert "decoders.0.final.weight" in report["loaded"] and "decoders.1.final.weight" in report["loaded"]
+    assert any(name.startswith("fusion.") for name in report["missing"])
+    model = load_checkpoint(run / "last.pt")["model"]
+    for key in ("encoder.vit.pos_embed", "decoders.1.final.weight"):
+        original = source[key.replace("decoders.1.", "decoder.")]
+        assert torch.equal(model[key], original), key
+    with pytest.raises(Exception, match="no tensor"):
+        train_module.init_from_checkpoint(torch.nn.Linear(3, 2), single / "best.pt")

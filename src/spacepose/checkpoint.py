@@ -99,3 +99,35 @@ def export_safetensors(model: torch.nn.Module, cfg: Config, path: Path) -> None:
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_output(path) as tmp:
         save_file(tensors, str(tmp), metadata={"config": json.dumps(config_to_dict(cfg))})
+
+
+def init_from_checkpoint(model: torch.nn.Module, path: Path) -> dict[str, list[str]]:
+    """Copy into ``model`` the parameters and buffers of checkpoint ``path`` that fit it.
+
+    A tensor is copied when the model has one of the same name and shape. One renaming rule
+    lets a single-frame (N-MA) run seed a motion-aware one: its ``decoder.*`` also fills every
+    ``decoders.<i>.*`` (the pair decoders have the single-frame decoder's architecture). Returns
+    {"loaded": names filled, "skipped": checkpoint names not used, "missing": model names left at
+    their initialisation}; CheckpointError when nothing fits (a checkpoint of another model).
+    """
+    source = load_checkpoint(path)["model"]
+    target = model.state_dict()
+    mapped: dict[str, torch.Tensor] = {}
+    used: set[str] = set()
+    for name, tensor in source.items():
+        candidates = [name]
+        if name.startswith("decoder."):
+            rest = name[len("decoder."):]
+            candidates += [key for key in target if key.startswith("decoders.") and key.split(".", 2)[2] == rest]
+        for candidate in candidates:
+            if candidate in target and tuple(target[candidate].shape) == tuple(tensor.shape):
+                mapped[candidate] = tensor
+                used.add(name)
+    if not mapped:
+        raise CheckpointError(f"train.init_from = {path}: no tensor of the checkpoint fits this model")
+    model.load_state_dict({**target, **mapped})
+    return {
+        "loaded": sorted(mapped),
+        "skipped": sorted(set(source) - used),
+        "missing": sorted(set(target) - set(mapped)),
+    }

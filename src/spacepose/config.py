@@ -72,6 +72,13 @@ class DataConfig:
     input_size: tuple[int, int] = (256, 256)  # (H, W) of the crop fed to the model
     crop_margin: float = 1.2  # crop side = margin * max(bbox width, bbox height)
     workers: int = 2
+    # Training samples from memory (spacepose.data.cache): every training triplet decoded once
+    # into context crops ``cache_context`` times the crop's side, then augmented a batch at a time
+    # on the training device. Decoding dominates a sample's cost on small inputs; the cpu preset
+    # trains ~5x faster with it. Refused above ``cache_max_gb`` of crops.
+    cache: bool = False
+    cache_context: float = 2.0
+    cache_max_gb: float = 8.0
     heatmap: HeatmapConfig = field(default_factory=HeatmapConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
@@ -157,6 +164,10 @@ class TrainConfig:
     best_metric: str = "pck10"  # a key of the validation metrics, higher is better unless it is an error
     max_minutes: float = 0.0  # stop after this wall time (0 = no limit); a final checkpoint is kept
     flow_cache: bool = False
+    # Initialise the model from another run's checkpoint (fine-tuning, mmpose's ``load_from``):
+    # parameters of the same name and shape are copied, and a single-frame (N-MA) checkpoint's
+    # decoder seeds both pair decoders of a motion-aware model (checkpoint.init_from_checkpoint).
+    init_from: str | None = None
     seed: int = 0
     threads: int = 0  # torch intra-op threads per process; 0 leaves torch's default
     log_every: int = 10  # steps
@@ -395,3 +406,7 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("model.encoder.embed_dim must be divisible by model.fusion.num_heads")
     if cfg.train.batch_size < 1:
         raise ConfigError("train.batch_size must be >= 1")
+    if cfg.data.cache:
+        if cfg.data.cache_context < 1.0:
+            raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")
+

@@ -1,15 +1,21 @@
 """``spacepose demo``: the whole system on the embedded synthetic default, on a CPU, in minutes.
 
 1. generate a small Proba-2-like dataset (train / val / test sequences) with ``spacepose generate``'s
-   generator;
-2. train the ``cpu`` preset's motion-aware model (MA) and its single-frame baseline (N-MA) for the
-   same share of the time budget each;
-3. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``);
-4. write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary.
+   generator: many short sequences at a small image size, since the cpu preset sees 64x64 crops;
+2. train the ``cpu`` preset's single-frame baseline (N-MA) from scratch;
+3. train the motion-aware model (MA) initialised from the N-MA run (``train.init_from``: encoder and
+   both pair decoders; the cross-attention fusion and deformable fusion start fresh). The paper
+   starts both from ImageNet weights; with none to download, the N-MA run plays that part, and
+   the MA model then learns to use motion in the remaining minutes. So MA has seen N-MA's training
+   plus its own: the comparison tells what motion adds on top of the single-frame model, not two
+   equal budgets (benchmarks/results/training.md has equal-budget runs);
+4. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``),
+   write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary.
 
-The time budget (``--minutes``, 15 by default) is split up front: generation and evaluation are
-measured as they go and the training budgets take what is left, so the demo ends on time on a
-slower machine too (each training run fits its cosine schedule to its budget).
+The time budget (``--minutes``, 15 by default) is spent as it goes: generation is measured, N-MA
+gets ``nma_share`` of what is left after the evaluation reserve, and MA everything up to the
+reserve, so the demo ends on time on a slower machine too (each run fits its cosine schedule to
+its budget).
 
 Output folder:
   data/           the generated dataset (reused when present and complete)
@@ -36,17 +42,19 @@ from spacepose.config import load_config
 class DemoPlan:
     """What the demo generates and how it spends its time."""
 
-    # Many short sequences with brisk tumbling: held-out sequences then show attitudes near the
-    # training ones, which a network trained from scratch for minutes needs.
-    sequences: int = 240
-    frames: int = 20
-    width: int = 512
-    height: int = 384
+    # Many short sequences with brisk tumbling: the held-out sequences then show attitudes near
+    # training ones, which a network trained from scratch for minutes needs (more sequences
+    # helped far more than longer ones in the tuning runs of benchmarks/results/training.md).
+    sequences: int = 1000
+    frames: int = 16
+    width: int = 256
+    height: int = 192
+    splits: tuple[float, float, float] = (84.0, 8.0, 8.0)
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0
     minutes: float = 15.0
-    eval_reserve_minutes: float = 1.5  # kept for the two evaluations and the report
-    ma_share: float = 0.55  # of the training time; N-MA (no flow, cheaper per step) gets the rest
+    eval_reserve_minutes: float = 2.2  # kept for the two evaluations and the report
+    nma_share: float = 0.58  # of the training time left after generation
 
 
 def _elapsed_minutes(start: float) -> float:
@@ -62,7 +70,7 @@ def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
         return data
     options = GeneratorOptions(
         sequences=plan.sequences, frames=plan.frames, width=plan.width, height=plan.height, seed=plan.seed,
-        splits=(70.0, 15.0, 15.0), background="mixed", lighting="mixed", overwrite=True,
+        splits=plan.splits, background="mixed", lighting="mixed", overwrite=True,
         rotation_rate_deg_s=plan.rotation_rate_deg_s,
     )
     return generate_dataset(data, options, progress=progress)
@@ -85,29 +93,29 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
     dataset = load_dataset(data)
     timings["generate_min"] = _elapsed_minutes(start)
 
-    train_minutes = plan.minutes - timings["generate_min"] - plan.eval_reserve_minutes
-    if train_minutes < 1.0:
-        raise ValueError(f"--minutes {plan.minutes} leaves {train_minutes:.1f} min to train; give the demo more time")
-    runs = {
-        "MA": ("ma", [], plan.ma_share * train_minutes),
-        "N-MA": ("n-ma", ["model.motion_aware=false", "name=n-ma"], (1 - plan.ma_share) * train_minutes),
-    }
-    results = {}
-    for step_no, (label, (folder, overrides, minutes)) in enumerate(runs.items(), start=2):
+    runs = {"N-MA": "n-ma", "MA": "ma"}
+    for step_no, (label, folder) in enumerate(runs.items(), start=2):
+        left = plan.minutes - _elapsed_minutes(start) - plan.eval_reserve_minutes
+        minutes = left * plan.nma_share if label == "N-MA" else left
+        if minutes < 0.5:
+            raise ValueError(f"--minutes {plan.minutes} leaves {minutes:.1f} min to train {label}; give the demo more time")
+        overrides = [f"train.max_minutes={minutes:.3f}", f"train.seed={plan.seed}", f"name={folder}"]
+        if label == "N-MA":
+            overrides.append("model.motion_aware=false")
+        else:
+            # Fine-tuning: a gentler peak rate than from scratch, a short warm-up for the new parts.
+            overrides += [f"train.init_from={out / 'n-ma' / 'best.pt'}", "train.lr=5e-4", "train.warmup_steps=20"]
         print(f"[demo] {step_no}/4 training {label} for up to {minutes:.1f} min")
-        cfg = load_config("cpu", overrides + [f"train.max_minutes={minutes:.3f}", f"train.seed={plan.seed}"])
-        if label == "MA":
-            cfg.name = "ma"
+        cfg = load_config("cpu", overrides)
         t0 = time.monotonic()
         train(cfg, dataset, out / folder, progress=progress)
         timings[f"train_{folder}_min"] = _elapsed_minutes(t0)
-        results[label] = cfg
 
     print("[demo] 4/4 evaluating on the held-out test sequences")
     from spacepose.checkpoint import load_model
 
     metrics = {}
-    for label, (folder, _, _) in runs.items():
+    for label, folder in reversed(list(runs.items())):
         t0 = time.monotonic()
         model, cfg = load_model(out / folder / "best.pt")
         metrics[label] = evaluate_model(

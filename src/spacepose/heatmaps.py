@@ -89,6 +89,33 @@ def gaussian_maps(
     return maps
 
 
+def gaussian_maps_torch(
+    centres: torch.Tensor,
+    sigma_major: torch.Tensor,
+    sigma_minor: torch.Tensor,
+    major_axis: torch.Tensor,
+    size: tuple[int, int],
+) -> torch.Tensor:
+    """``gaussian_maps`` for torch tensors of any leading shape, on their device.
+
+    centres: (..., 2) heatmap px; sigma_major, sigma_minor: (...) heatmap px; major_axis: (..., 2)
+    unit vectors; size: (h, w). Returns float32 (..., h, w), computed in float64 like the numpy
+    version (same values to float32 rounding), with the same 3-sigma support.
+    """
+    h, w = size
+    device = centres.device
+    c = centres.double()
+    axis = major_axis.double()
+    dx = torch.arange(w, dtype=torch.float64, device=device) - c[..., 0, None, None]  # (..., 1, w)
+    dy = torch.arange(h, dtype=torch.float64, device=device)[:, None] - c[..., 1, None, None]  # (..., h, 1)
+    ax, ay = axis[..., 0, None, None], axis[..., 1, None, None]
+    along = dx * ax + dy * ay
+    across = dy * ax - dx * ay
+    q = (along / sigma_major.double()[..., None, None]) ** 2 + (across / sigma_minor.double()[..., None, None]) ** 2
+    maps = torch.exp(-0.5 * q)
+    return torch.where(q <= SUPPORT_SIGMAS**2, maps, torch.zeros_like(maps)).float()
+
+
 def _check_keypoints(keypoints: np.ndarray, visibility: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     keypoints = np.asarray(keypoints, dtype=np.float64)
     visibility = np.asarray(visibility, dtype=bool)
@@ -152,6 +179,27 @@ class HeatmapCodec:
         axis = np.tile([1.0, 0.0], (n, 1))
         maps = self._draw(centres, keep, np.full(n, self.sigma), axis)
         return maps, keep.astype(np.float32)
+
+    def weights_torch(self, centres_hm: torch.Tensor, visibility: torch.Tensor) -> torch.Tensor:
+        """``weights`` for torch tensors (..., N, 2), (..., N) -> (..., N) bool."""
+        h, w = self.heatmap_size
+        x, y = centres_hm[..., 0], centres_hm[..., 1]
+        inside = (x >= -0.5) & (x < w - 0.5) & (y >= -0.5) & (y < h - 0.5)  # False for NaN
+        return visibility.bool() & inside
+
+    def encode_batch(self, keypoints: torch.Tensor, visibility: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``encode`` over a batch, on the tensors' device (the cached-sample training path).
+
+        keypoints: (B, N, 2) crop px (NaN allowed); visibility: (B, N) bool. Returns heatmaps float32
+        (B, N, h, w) and weights float32 (B, N), equal to stacking ``encode`` per sample.
+        """
+        centres = (keypoints.double() + 0.5) / self.stride - 0.5
+        keep = self.weights_torch(centres, visibility)
+        sigma = torch.full(keep.shape, self.sigma, dtype=torch.float64, device=keypoints.device)
+        axis = torch.zeros(keep.shape + (2,), dtype=torch.float64, device=keypoints.device)
+        axis[..., 0] = 1.0
+        maps = gaussian_maps_torch(torch.nan_to_num(centres), sigma, sigma, axis, self.heatmap_size)
+        return maps * keep[..., None, None], keep.float()
 
     def decode(self, heatmaps: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
         """Keypoints from maps of shape (..., N, h, w), numpy or torch (any dtype, any device).
@@ -243,6 +291,28 @@ class MotionAwareHeatmapCodec(HeatmapCodec):
         sigma_major, axis = self.ellipse(displacement)
         maps = self._draw(centres, keep, sigma_major, axis)
         return maps, keep.astype(np.float32)
+
+
+    def encode_batch(  # type: ignore[override]
+        self, keypoints: torch.Tensor, visibility: torch.Tensor, displacement: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``encode`` over a batch on the tensors' device: keypoints, displacement (B, N, 2) crop px,
+        visibility (B, N) bool -> heatmaps float32 (B, N, h, w), weights float32 (B, N)."""
+        centres = (keypoints.double() + 0.5) / self.stride - 0.5
+        d_hm = displacement.double() / self.stride
+        m = torch.linalg.vector_norm(d_hm, dim=-1)
+        finite = torch.isfinite(d_hm).all(dim=-1)
+        keep = self.weights_torch(centres, visibility) & finite
+        moving = finite & (m >= self.motion_threshold) & (m > 0)
+        safe_m = torch.where(moving, m, torch.ones_like(m))
+        elongated = torch.clamp(self.sigma * (1.0 + self.elongation * safe_m), max=self.sigma_max)
+        sigma_major = torch.where(moving, elongated, torch.full_like(m, self.sigma))
+        unit_x = torch.zeros_like(d_hm)
+        unit_x[..., 0] = 1.0
+        axis = torch.where(moving[..., None], torch.nan_to_num(d_hm) / safe_m[..., None], unit_x)
+        sigma_minor = torch.full_like(m, self.sigma)
+        maps = gaussian_maps_torch(torch.nan_to_num(centres), sigma_major, sigma_minor, axis, self.heatmap_size)
+        return maps * keep[..., None, None], keep.float()
 
 
 def _gaussian_kernel(sigma: float, radius: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:

@@ -39,7 +39,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
-from spacepose.checkpoint import export_safetensors, load_checkpoint, save_checkpoint, config_of
+from spacepose.checkpoint import config_of, export_safetensors, init_from_checkpoint, load_checkpoint, save_checkpoint
 from spacepose.config import Config, ConfigError, config_to_dict, load_config, save_config
 from spacepose.data.records import DataError, Dataset
 
@@ -337,6 +337,7 @@ def train(
     """
     from tqdm import tqdm
 
+    from spacepose.data.cache import CachedTriplets, MaterializedSamples
     from spacepose.data.samples import TripletDataset
     from spacepose.models import build_model, heatmap_loss
 
@@ -350,6 +351,10 @@ def train(
     seed_everything(cfg.train.seed + ctx.rank)
 
     oracle = cfg.model.motion_aware and cfg.model.flow.model == "oracle"
+    if cfg.data.cache and oracle:
+        raise ConfigError("data.cache = true does not carry the oracle flow; add data.cache=false for model.flow.model=oracle")
+    if cfg.data.cache and cfg.train.flow_cache and cfg.model.motion_aware:
+        raise ConfigError("data.cache = true computes the flow of each augmented batch; add train.flow_cache=false")
     train_set = TripletDataset(dataset, train_split, cfg, train=True, with_flow=oracle)
     if len(train_set) == 0:
         raise DataError(f"{dataset.root}: split '{train_split}' yields no training triplets")
@@ -359,14 +364,26 @@ def train(
                          persistent_workers=False)
     if cfg.data.workers > 0:
         loader_kwargs["prefetch_factor"] = 4
+    # data.cache: decode once, augment whole batches on the device (spacepose.data.cache).
+    cached = CachedTriplets.build(train_set, cfg.data.workers, progress and ctx.is_main) if cfg.data.cache else None
     val_loader = None
     if val_split is not None and val_split in dataset.splits and ctx.is_main:
         val_set = TripletDataset(dataset, val_split, cfg, train=False, with_flow=oracle)
+        if cfg.data.cache:
+            val_set = MaterializedSamples(val_set, cfg.data.workers, cfg.eval.batch_size, progress)
         # Its own generator: validation must not consume the global RNG, or a resumed run would differ.
         val_loader = DataLoader(val_set, batch_size=cfg.eval.batch_size, shuffle=False,
-                                generator=torch.Generator().manual_seed(0), **loader_kwargs)
+                                generator=torch.Generator().manual_seed(0),
+                                **(loader_kwargs if not cfg.data.cache else {}))
 
-    model = build_model(cfg).to(ctx.device)
+    model = build_model(cfg)
+    if cfg.train.init_from and not resume:
+        report = init_from_checkpoint(model, Path(cfg.train.init_from))
+        if ctx.is_main:
+            (run_dir / "init_from.json").write_text(json.dumps({"checkpoint": cfg.train.init_from, **report}, indent=1))
+            print(f"train.init_from: {len(report['loaded'])} tensors from {cfg.train.init_from}, "
+                  f"{len(report['missing'])} left at their initialisation (see {run_dir / 'init_from.json'})")
+    model = model.to(ctx.device)
     if ctx.enabled and ctx.device.type == "cuda":
         model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
     params = [p for p in model.parameters() if p.requires_grad]
@@ -446,13 +463,18 @@ def train(
         while epoch < cfg.train.epochs:
             sampler.set_epoch(epoch, start=batch_in_epoch * micro * accumulation)
             # Augmentation drawn from (seed, epoch, sample index) alone: a resumed run sees the same.
-            train_set.set_epoch_seed(cfg.train.seed * 100003 + epoch)
-            loader = DataLoader(
-                train_set, batch_size=micro, sampler=sampler, drop_last=True,
-                generator=torch.Generator().manual_seed(cfg.train.seed * 7919 + epoch),
-                **loader_kwargs,
-            )
-            batches = iter(loader)
+            epoch_seed = cfg.train.seed * 100003 + epoch
+            if cached is not None:
+                batches = cached.batches(list(sampler), micro, epoch_seed,
+                                         first_batch=batch_in_epoch * accumulation, device=ctx.device)
+            else:
+                train_set.set_epoch_seed(epoch_seed)
+                loader = DataLoader(
+                    train_set, batch_size=micro, sampler=sampler, drop_last=True,
+                    generator=torch.Generator().manual_seed(cfg.train.seed * 7919 + epoch),
+                    **loader_kwargs,
+                )
+                batches = iter(loader)
             steps_left = (len(sampler) // micro) // accumulation
             bar = tqdm(total=steps_per_epoch, initial=batch_in_epoch, desc=f"epoch {epoch + 1}/{cfg.train.epochs}",
                        disable=not (progress and ctx.is_main), leave=False, dynamic_ncols=True)

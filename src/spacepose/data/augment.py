@@ -15,11 +15,14 @@ same image (clamped edges, single-frame mode) are augmented once, so they stay i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from statistics import NormalDist
 
 import cv2
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 from spacepose.config import AugmentConfig
 
@@ -100,3 +103,84 @@ def apply_photometric(images: list[np.ndarray], params: Photometric, rng: np.ran
     lut = tone_curve(params, mean)
     images = [cv2.LUT(image, lut) for image in images]
     return [add_noise(image, params.noise_std, rng) for image in images]
+
+
+# ----------------------------------------------------------------------------------------------
+# The same augmentation for whole batches of tensors (the cached-sample path, spacepose.data.cache)
+
+
+def sample_crop_jitter_batch(
+    count: int, cfg: AugmentConfig, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``sample_crop_jitter`` for ``count`` samples: (scale (B,), shift (B, 2), rotation_deg (B,)),
+    float64 on the CPU, uniform in the same ranges."""
+
+    def uniform(shape: tuple[int, ...], low: float, high: float) -> torch.Tensor:
+        return low + (high - low) * torch.rand(shape, generator=generator, dtype=torch.float64)
+
+    scale = uniform((count,), 1.0 - cfg.scale, 1.0 + cfg.scale)
+    shift = uniform((count, 2), -cfg.shift, cfg.shift)
+    rotation = uniform((count,), -cfg.rotation_deg, cfg.rotation_deg)
+    return scale, shift, rotation
+
+
+def apply_photometric_batch(
+    images: torch.Tensor, same_as_target: torch.Tensor, cfg: AugmentConfig, generator: torch.Generator
+) -> torch.Tensor:
+    """``sample_photometric`` + ``apply_photometric`` for a batch of triplets, on their device.
+
+    images: (B, F, 3, H, W) float in [0, 1] (F frames of a triplet, the target at F // 2);
+    same_as_target: (B, F) bool, frames that are frame t itself (clamped edges): they get the
+    target's noise, so they stay identical, as in the per-sample path. Blur (probability
+    ``blur_prob``) and the tone curve are shared by a triplet's frames, noise is drawn per frame.
+    One difference from ``apply_photometric``: the pivot ``m`` is the mean over all F frames, so a
+    repeated frame counts twice. Returns float (B, F, 3, H, W) in [0, 1] (not yet quantised).
+    """
+    batch, frames = images.shape[:2]
+    device = images.device
+
+    def uniform(shape: tuple[int, ...], low: float, high: float) -> torch.Tensor:
+        return (low + (high - low) * torch.rand(shape, generator=generator, dtype=torch.float64)).to(device)
+
+    gamma = uniform((batch,), 1.0 - cfg.gamma, 1.0 + cfg.gamma)
+    contrast = uniform((batch,), 1.0 - cfg.contrast, 1.0 + cfg.contrast)
+    brightness = uniform((batch,), -cfg.brightness, cfg.brightness)
+    noise_std = uniform((batch,), 0.0, cfg.noise_std)
+    blur_sigma = uniform((batch,), 0.0, cfg.blur_sigma)
+    blurred = uniform((batch,), 0.0, 1.0) < cfg.blur_prob
+    blur_sigma = torch.where(blurred & (blur_sigma >= 0.1), blur_sigma, torch.zeros_like(blur_sigma))
+
+    out = images
+    if bool((blur_sigma > 0).any()):
+        out = _blur_batch(out, blur_sigma)
+    view = (batch, 1, 1, 1, 1)
+    mean = out.mean(dim=(1, 2, 3, 4)).double().clamp_min(1e-6)
+    pivot = mean ** gamma
+    g = gamma.to(out.dtype).view(view)
+    out = (out.clamp_min(0.0) ** g - pivot.to(out.dtype).view(view)) * contrast.to(out.dtype).view(view)
+    out = out + (pivot + brightness).to(out.dtype).view(view)
+    noise = torch.randn(out.shape, generator=generator, dtype=out.dtype).to(device)
+    target_noise = noise[:, frames // 2 : frames // 2 + 1].expand_as(noise)
+    noise = torch.where(same_as_target.to(device).view(batch, frames, 1, 1, 1), target_noise, noise)
+    out = out + noise * noise_std.to(out.dtype).view(view)
+    return out.clamp(0.0, 1.0)
+
+
+def _blur_batch(images: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+    """Separable Gaussian blur of (B, F, C, H, W) with one sigma (B,) per sample (0: unchanged),
+    reflect-padded like cv2.GaussianBlur's default border (BORDER_REFLECT_101)."""
+    batch, frames, channels, height, width = images.shape
+    radius = max(1, int(math.ceil(3.0 * float(sigma.max()))))
+    x = torch.arange(-radius, radius + 1, dtype=torch.float64, device=images.device)
+    safe = torch.where(sigma > 0, sigma, torch.ones_like(sigma))
+    kernel = torch.exp(-0.5 * (x[None, :] / safe[:, None]) ** 2)
+    delta = (x == 0).double()[None, :].expand_as(kernel)
+    kernel = torch.where((sigma > 0)[:, None], kernel, delta)
+    kernel = (kernel / kernel.sum(dim=1, keepdim=True)).to(images.dtype)  # (B, taps)
+    per_channel = kernel.repeat_interleave(frames * channels, dim=0)  # (B * F * C, taps)
+    flat = images.reshape(1, batch * frames * channels, height, width)
+    flat = F.pad(flat, (radius, radius, 0, 0), mode="reflect")
+    flat = F.conv2d(flat, per_channel[:, None, None, :], groups=flat.shape[1])
+    flat = F.pad(flat, (0, 0, radius, radius), mode="reflect")
+    flat = F.conv2d(flat, per_channel[:, None, :, None], groups=flat.shape[1])
+    return flat.reshape(batch, frames, channels, height, width)

@@ -16,6 +16,8 @@ import math
 
 import cv2
 import numpy as np
+import torch
+import torch.nn.functional as F
 
 # Decode reductions OpenCV offers (cv2.IMREAD_REDUCED_COLOR_2/4/8), largest first.
 _REDUCED_FLAGS = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2))
@@ -133,3 +135,50 @@ def warp_flow(
     crop_valid = coverage > 1.0 - 1e-4
     crop_flow[:, ~crop_valid] = 0.0
     return np.ascontiguousarray(crop_flow), crop_valid
+
+
+def crop_affine_batch(
+    boxes: torch.Tensor,
+    input_size: tuple[int, int],
+    margin: float,
+    scale: torch.Tensor,
+    shift: torch.Tensor,
+    rotation_deg: torch.Tensor,
+) -> torch.Tensor:
+    """``crop_affine`` for a batch: boxes (B, 4), scale (B,), shift (B, 2), rotation_deg (B,) ->
+    (B, 2, 3) float64 affines (full-image px -> crop px), same arithmetic, on the boxes' device."""
+    boxes = boxes.double()
+    side = margin * torch.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]) * scale.double()
+    out_h, out_w = input_size
+    centre = 0.5 * (boxes[:, :2] + boxes[:, 2:]) + shift.double() * side[:, None]
+    zoom = min(out_h, out_w) / side
+    angle = torch.deg2rad(rotation_deg.double())
+    cos, sin = torch.cos(angle) * zoom, torch.sin(angle) * zoom
+    linear = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # (B, 2, 2)
+    crop_centre = torch.tensor([(out_w - 1) / 2.0, (out_h - 1) / 2.0], dtype=torch.float64, device=boxes.device)
+    translation = crop_centre - (linear @ centre[:, :, None])[:, :, 0]
+    return torch.cat([linear, translation[:, :, None]], dim=2)
+
+
+def warp_batch(images: torch.Tensor, source_to_crop: torch.Tensor, input_size: tuple[int, int]) -> torch.Tensor:
+    """Bilinear warp of a batch, zero outside: ``warp_to_crop`` on tensors, on their device.
+
+    images: (B, C, H_src, W_src) float; source_to_crop: (B, 2, 3) affines, source px -> crop px
+    (OpenCV pixel centres in both). Returns (B, C, H, W) float: each crop pixel samples the source
+    at the inverse affine, as cv2.warpAffine does (grid_sample with align_corners=False puts pixel
+    centres at the same places).
+    """
+    out_h, out_w = input_size
+    src_h, src_w = images.shape[-2:]
+    a = source_to_crop.double()
+    linear_inv = torch.linalg.inv(a[:, :, :2])
+    offset_inv = -(linear_inv @ a[:, :, 2:])[:, :, 0]
+    ys, xs = torch.meshgrid(
+        torch.arange(out_h, dtype=torch.float64, device=images.device),
+        torch.arange(out_w, dtype=torch.float64, device=images.device), indexing="ij",
+    )
+    pixels = torch.stack([xs, ys], dim=-1).reshape(1, -1, 2)  # (1, H*W, 2)
+    source = pixels @ linear_inv.transpose(1, 2) + offset_inv[:, None, :]  # (B, H*W, 2) source px
+    size = torch.tensor([src_w, src_h], dtype=torch.float64, device=images.device)
+    grid = ((2.0 * source + 1.0) / size - 1.0).reshape(-1, out_h, out_w, 2).to(images.dtype)
+    return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)

@@ -265,6 +265,12 @@ class TripletDataset(torch.utils.data.Dataset):
         factor, flag = 1, cv2.IMREAD_COLOR
         if self.reduced_decode and frame.image_path.suffix.lower() in JPEG_SUFFIXES:
             factor, flag = decode_reduction(affine)
+        image = self.read_frame(frame, flag, factor)
+        return warp_to_crop(image, reduced_affine(affine, factor) if factor > 1 else affine, self.input_size)
+
+    def read_frame(self, frame: Frame, flag: int = cv2.IMREAD_COLOR, factor: int = 1) -> np.ndarray:
+        """Decode one frame (at 1 / ``factor`` with the matching reduced ``flag``): uint8 (H, W, 3)
+        BGR; DataError naming the file unless its size is the camera's."""
         image = read_image(frame.image_path, flag)
         camera = self.dataset.camera
         height, width = image.shape[:2]
@@ -273,7 +279,7 @@ class TripletDataset(torch.utils.data.Dataset):
                 f"{frame.image_path}: image is {width * factor}x{height * factor} px but the camera "
                 f"is {camera.width}x{camera.height}"
             )
-        return warp_to_crop(image, reduced_affine(affine, factor) if factor > 1 else affine, self.input_size)
+        return image
 
     def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Heatmaps (3, N, h, w) and weights (3, N) for H_{t-g}, H_t, H_{t+g}."""
