@@ -21,6 +21,7 @@ Results are printed as a Markdown table; record them in benchmarks/results/gener
 from __future__ import annotations
 
 import argparse
+import itertools
 import dataclasses
 import multiprocessing
 import os
@@ -113,6 +114,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--backgrounds", nargs="+", default=["space", "earth"], choices=("earth", "space", "mixed"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--png-compression", type=int, nargs="+", default=[1], help="zlib levels to measure (0: stored)")
     args = parser.parse_args()
 
     from spacepose.synthetic.renderer import configure_llvmpipe_threads
@@ -123,31 +125,31 @@ def main() -> None:
     print(f"date: {time.strftime('%Y-%m-%d %H:%M')}; workers {args.workers}; {args.frames} frames a worker; shadows on")
     print()
     print(
-        "| size | background | render + GT (frames/s) | full writer with PNG (frames/s) | writer / render "
+        "| size | background | PNG level | render + GT (frames/s) | full writer with PNG (frames/s) | writer / render "
         "| CPU ms/frame render + GT | CPU ms/frame writer | CPU ratio | worker start-up (s) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
-    for side in args.sizes:
-        for background in args.backgrounds:
-            options = GeneratorOptions(
-                sequences=args.workers,
-                frames=args.frames,
-                width=side,
-                height=side,
-                seed=args.seed,
-                background=background,
-                workers=args.workers,
-            )
-            render = bench_render(options, args.workers)
-            written = bench_writer(options, args.workers)
-            cpu = bench_cpu(options, min(args.frames, 100))
-            ratio = written["fps"] / render["fps"]
-            print(
-                f"| {side}x{side} | {background} | {render['fps']:.0f} | {written['fps']:.0f} | {ratio:.2f} "
-                f"| {cpu['render_ms']:.1f} | {cpu['writer_ms']:.1f} | {cpu['render_ms'] / cpu['writer_ms']:.2f} "
-                f"| {render['startup_s']:.1f} |",
-                flush=True,
-            )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for side, background, level in itertools.product(args.sizes, args.backgrounds, args.png_compression):
+        options = GeneratorOptions(
+            sequences=args.workers,
+            frames=args.frames,
+            width=side,
+            height=side,
+            seed=args.seed,
+            background=background,
+            workers=args.workers,
+            png_compression=level,
+        )
+        render = bench_render(options, args.workers)
+        written = bench_writer(options, args.workers)
+        cpu = bench_cpu(options, min(args.frames, 100))
+        ratio = written["fps"] / render["fps"]
+        print(
+            f"| {side}x{side} | {background} | {level} | {render['fps']:.0f} | {written['fps']:.0f} | {ratio:.2f} "
+            f"| {cpu['render_ms']:.1f} | {cpu['writer_ms']:.1f} | {cpu['render_ms'] / cpu['writer_ms']:.2f} "
+            f"| {render['startup_s']:.1f} |",
+            flush=True,
+        )
     print()
     print(f"load average after: {os.getloadavg()}")
 

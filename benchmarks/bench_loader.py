@@ -8,10 +8,11 @@ an existing dataset (``--source PATH``). Then it reports
 - per-stage times of one training sample in this process (decode, warp, augmentation, heatmaps),
 - PNG and JPEG decode at full and reduced size (cv2.IMREAD_REDUCED_COLOR_2/4),
 - heatmap decoding (argmax, DARK) of a validation batch,
-- the headline: triplets/s through a DataLoader with ``--workers`` workers, augmentation on.
+- the headline: triplets/s through a DataLoader with ``--workers`` workers, augmentation on,
+- and the cached path (``data.cache``): cache build rate, then augmented batches/s from memory.
 
     python benchmarks/bench_loader.py [--source blobs|synthetic|PATH] [--workers 2]
-        [--format png|png-fast|jpg] [--batch-size 32] [--input-size 256 256] [--triplets 960]
+        [--format png|png-fast|png-stored|jpg] [--batch-size 32] [--input-size 256 256] [--triplets 960]
         [--out benchmarks/results/loader.md]
 
 The recorded results are in benchmarks/results/loader.md.
@@ -60,6 +61,7 @@ def panel_texture(rng: np.random.Generator) -> np.ndarray:
 WRITE_FORMATS = {
     "png": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1]),
     "png-fast": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FAST_FILTERS]),
+    "png-stored": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 0, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]),
     "jpg": (".jpg", [cv2.IMWRITE_JPEG_QUALITY, 95]),
 }
 
@@ -195,6 +197,27 @@ def loader_throughput(data: TripletDataset, workers: int, batch_size: int, tripl
     return seen / (time.perf_counter() - timer), first
 
 
+def cached_throughput(data: TripletDataset, workers: int, batch_size: int, triplets: int,
+                      threads: int) -> tuple[float, float]:
+    """The cached path (data.cache): (triplets/s of building the cache with ``workers`` workers,
+    triplets/s of augmented batches from it in this process with ``threads`` torch threads)."""
+    from spacepose.data.cache import CachedTriplets
+
+    start = time.perf_counter()
+    cache = CachedTriplets.build(data, workers)
+    build_rate = len(cache) / (time.perf_counter() - start)
+    torch.set_num_threads(threads)
+    order = torch.randperm(len(cache), generator=torch.Generator().manual_seed(0)).tolist()
+    order = (order * (triplets // max(1, len(order)) + 2))[: triplets + batch_size]
+    batches = cache.batches(order, batch_size, seed=0)
+    next(batches)  # warm-up
+    start = time.perf_counter()
+    seen = sum(batch["images"].shape[0] for batch in batches)
+    rate = seen / (time.perf_counter() - start)
+    torch.set_num_threads(1)
+    return build_rate, rate
+
+
 def table(rows: list[tuple[str, float]], unit: str) -> str:
     lines = [f"| stage | {unit} |", "|---|---|"]
     lines += [f"| {name} | {value:.2f} |" for name, value in rows]
@@ -242,6 +265,7 @@ def main() -> None:
         decoding = heatmap_decode_times(cfg, args.repeats)
         rate, first = loader_throughput(data, args.workers, args.batch_size, args.triplets)
         single_rate, _ = loader_throughput(data, 0, args.batch_size, max(args.triplets // 4, args.batch_size))
+        build_rate, cached_rate = cached_throughput(data, args.workers, args.batch_size, args.triplets, args.workers)
     load_after = os.getloadavg()
     source = f"{args.source} ({args.format})" if args.source == "blobs" else args.source
     format_option = f" --format {args.format}" if args.source == "blobs" else ""
@@ -254,6 +278,9 @@ def main() -> None:
         f"- load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f}",
         f"- **{rate:.1f} triplets/s** with {args.workers} workers, batch {args.batch_size}, augmentation on "
         f"({single_rate:.1f} triplets/s in the main process alone; first batch after {first:.2f} s)",
+        f"- cached path (`data.cache=true`): **{cached_rate:.1f} triplets/s** of augmented batches in the main "
+        f"process ({args.workers} torch threads), after building the cache once at {build_rate:.1f} triplets/s "
+        f"({args.workers} workers)",
     ])
     report = "\n\n".join([
         f"### {datetime.now():%Y-%m-%d %H:%M} — {source}, {args.input_size[0]}x{args.input_size[1]}",

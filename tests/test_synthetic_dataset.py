@@ -265,3 +265,17 @@ def test_cli_reports_missing_egl(tmp_path, monkeypatch, capsys):
     args = _parse(["--out", str(tmp_path / "x"), "--sequences", "1", "--frames", "1", "--size", "32x32", "--workers", "1", "--no-progress"])
     assert cli.run(args) == 2
     assert "apt-get install libegl1 libgl1-mesa-dri" in capsys.readouterr().err
+
+
+def test_png_levels_are_lossless_and_level_zero_stores():
+    rng = np.random.default_rng(0)
+    image = cv2.GaussianBlur(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), (0, 0), 1.5)
+    stored = writer._encode_png(image, 0)
+    packed = writer._encode_png(image, 1)
+    for data in (stored, packed):
+        assert np.array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), image)
+    assert len(stored) >= image.size and len(packed) < len(stored)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    args = parser.parse_args(["--out", "x", "--png-compression", "0"])
+    assert cli.options_from_args(args).png_compression == 0

@@ -246,3 +246,12 @@ def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset,
         assert torch.equal(model[key], original), key
     with pytest.raises(Exception, match="no tensor"):
         train_module.init_from_checkpoint(torch.nn.Linear(3, 2), single / "best.pt")
+
+
+def test_cached_samples_refuse_what_they_cannot_carry(tiny_dataset, tmp_path):
+    with pytest.raises(ConfigError, match="oracle"):
+        train(tiny_config("model.flow.model=oracle"), tiny_dataset, tmp_path / "a", progress=False)
+    with pytest.raises(ConfigError, match="flow_cache=false"):
+        train(tiny_config("train.flow_cache=true"), tiny_dataset, tmp_path / "b", progress=False)
+    result = train(tiny_config("data.cache=false", "train.epochs=1"), tiny_dataset, tmp_path / "c", progress=False)
+    assert result.steps > 0  # the per-sample loader path still trains

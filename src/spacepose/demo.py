@@ -2,24 +2,25 @@
 
 1. generate a small Proba-2-like dataset (train / val / test sequences) with ``spacepose generate``'s
    generator: many short sequences at a small image size, since the cpu preset sees 64x64 crops;
-2. train the ``cpu`` preset's single-frame baseline (N-MA) from scratch;
-3. train the motion-aware model (MA) initialised from the N-MA run (``train.init_from``: encoder and
-   both pair decoders; the cross-attention fusion and deformable fusion start fresh). The paper
-   starts both from ImageNet weights; with none to download, the N-MA run plays that part, and
-   the MA model then learns to use motion in the remaining minutes. So MA has seen N-MA's training
-   plus its own: the comparison tells what motion adds on top of the single-frame model, not two
-   equal budgets (benchmarks/results/training.md has equal-budget runs);
+2. train the ``cpu`` preset's single-frame model from scratch (``single-frame/``). The paper
+   starts from ImageNet weights; with none to download, this run plays that part for both arms;
+3. from it (``train.init_from``), train for the same wall time each: the motion-aware model (MA:
+   encoder and both pair decoders start from the single-frame run, the cross-attention fusion and
+   deformable fusion fresh) and the single-frame baseline N-MA continued without motion. Same
+   start, same data, same minutes: the difference is what motion buys at this budget (MA does
+   fewer, costlier steps: the flow, the second pair and the fusion);
 4. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``),
    write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary.
 
-The time budget (``--minutes``, 15 by default) is spent as it goes: generation is measured, N-MA
-gets ``nma_share`` of what is left after the evaluation reserve, and MA everything up to the
-reserve, so the demo ends on time on a slower machine too (each run fits its cosine schedule to
-its budget).
+The time budget (``--minutes``, 15 by default) is spent as it goes: generation is measured, the
+single-frame stage gets ``init_share`` of what is left after the evaluation reserve, and the two
+arms split the rest equally, so the demo ends on time on a slower machine too (each run fits its
+cosine schedule to its budget).
 
 Output folder:
   data/           the generated dataset (reused when present and complete)
-  ma/, n-ma/      training runs (config.yaml, best.pt, last.pt, model.safetensors, log.jsonl, tb/)
+  single-frame/, ma/, n-ma/   training runs (config.yaml, best.pt, last.pt, model.safetensors,
+                  log.jsonl, tb/, init_from.json)
   eval-ma/, eval-n-ma/   evaluation reports (report.md, metrics.json, plots, overlays, predictions.csv)
   comparison.md   MA vs N-MA
   summary.json    the headline numbers and the time each stage took
@@ -53,8 +54,8 @@ class DemoPlan:
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0
     minutes: float = 15.0
-    eval_reserve_minutes: float = 2.2  # kept for the two evaluations and the report
-    nma_share: float = 0.58  # of the training time left after generation
+    eval_reserve_minutes: float = 1.0  # kept for the two evaluations and the report (~0.4 min here)
+    init_share: float = 0.46  # of the training time left after generation, for the shared stage
 
 
 def _elapsed_minutes(start: float) -> float:
@@ -87,35 +88,38 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
     start = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
+    steps: dict[str, int] = {}
 
     print(f"[demo] 1/4 generating {plan.sequences} sequences x {plan.frames} frames at {plan.width}x{plan.height}")
     data = generate_demo_data(out, plan, progress)
     dataset = load_dataset(data)
     timings["generate_min"] = _elapsed_minutes(start)
 
-    runs = {"N-MA": "n-ma", "MA": "ma"}
-    for step_no, (label, folder) in enumerate(runs.items(), start=2):
+    stages = [("single-frame", "single-frame"), ("MA", "ma"), ("N-MA", "n-ma")]
+    for step_no, (label, folder) in enumerate(stages):
         left = plan.minutes - _elapsed_minutes(start) - plan.eval_reserve_minutes
-        minutes = left * plan.nma_share if label == "N-MA" else left
+        minutes = (left * plan.init_share, left / 2, left)[step_no]
         if minutes < 0.5:
             raise ValueError(f"--minutes {plan.minutes} leaves {minutes:.1f} min to train {label}; give the demo more time")
         overrides = [f"train.max_minutes={minutes:.3f}", f"train.seed={plan.seed}", f"name={folder}"]
-        if label == "N-MA":
+        if label != "MA":
             overrides.append("model.motion_aware=false")
-        else:
+        if step_no > 0:
             # Fine-tuning: a gentler peak rate than from scratch, a short warm-up for the new parts.
-            overrides += [f"train.init_from={out / 'n-ma' / 'best.pt'}", "train.lr=5e-4", "train.warmup_steps=20"]
-        print(f"[demo] {step_no}/4 training {label} for up to {minutes:.1f} min")
+            overrides += [f"train.init_from={out / 'single-frame' / 'best.pt'}", "train.lr=5e-4", "train.warmup_steps=20"]
+        print(f"[demo] {2 + min(step_no, 1)}/4 training {label} for up to {minutes:.1f} min")
         cfg = load_config("cpu", overrides)
         t0 = time.monotonic()
-        train(cfg, dataset, out / folder, progress=progress)
+        result = train(cfg, dataset, out / folder, progress=progress)
         timings[f"train_{folder}_min"] = _elapsed_minutes(t0)
+        steps[folder] = result.steps
 
+    runs = {"MA": "ma", "N-MA": "n-ma"}
     print("[demo] 4/4 evaluating on the held-out test sequences")
     from spacepose.checkpoint import load_model
 
     metrics = {}
-    for label, folder in reversed(list(runs.items())):
+    for label, folder in runs.items():
         t0 = time.monotonic()
         model, cfg = load_model(out / folder / "best.pt")
         metrics[label] = evaluate_model(
@@ -127,12 +131,14 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
     table = comparison_table(collect([out / "eval-ma", out / "eval-n-ma"], names=["MA", "N-MA"]))
     atomic_write_text(out / "comparison.md", "# MA vs N-MA on the synthetic test sequences\n\n" + table + "\n")
     timings["total_min"] = _elapsed_minutes(start)
-    keys = ("pck10_pred", "pck5_pred", "pck1_pred", "pck10_gt", "e_t", "e_q_deg", "e_pose", "failure_rate")
+    keys = ("pck10_pred", "pck5_pred", "pck1_pred", "pck10_gt", "e_t", "e_t_median", "e_q_deg", "e_q_deg_median",
+            "e_pose", "failure_rate")
     summary = {
         "out": str(out),
         "test_frames": int(metrics["MA"]["metrics"]["frames"]) if "metrics" in metrics["MA"] else None,
         "results": {label: {k: m.get("metrics", m).get(k) for k in keys} for label, m in metrics.items()},
         "timings": timings,
+        "optimizer_steps": steps,
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     print()

@@ -24,3 +24,4 @@ train:
   warmup_steps: 50
   amp: none
   threads: 2
+  val_every: 2  # validation costs ~0.1 min an epoch here; the final epoch always validates

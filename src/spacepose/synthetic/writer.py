@@ -92,7 +92,9 @@ class GeneratorOptions:
     shadow_map_size: int = 0  # 0: next power of two of the longer image side
     exposure_s: float = 0.05  # motion blur: exposure centred on each frame time
     blur_subframes: int = 5
-    png_compression: int = 1  # zlib level 0..9; 1 is much faster than OpenCV's default 3
+    # zlib level 0..9; 1 is much faster than OpenCV's default 3. 0 stores the pixels (no row
+    # filter either): ~10x faster to encode and to decode than 1, for files of the raw size.
+    png_compression: int = 1
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad option."""
@@ -208,7 +210,9 @@ def _encode_png(image: np.ndarray, level: int) -> bytes:
     if hasattr(cv2, "IMWRITE_PNG_FILTER"):
         # One fixed row filter instead of libpng's per-row adaptive choice: ~2-3x faster to encode
         # (11 ms instead of 32 ms for a 1024 x 1024 black-space frame) for about the same size.
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+        # Stored (level 0) files gain nothing from a filter, and decoding skips undoing it.
+        row_filter = cv2.IMWRITE_PNG_FILTER_NONE if level == 0 else cv2.IMWRITE_PNG_FILTER_SUB
+        params += [cv2.IMWRITE_PNG_FILTER, row_filter]
     ok, buffer = cv2.imencode(".png", image, params)
     if not ok:
         raise RuntimeError("OpenCV could not encode a PNG")
