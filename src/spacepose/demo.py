@@ -14,7 +14,7 @@
 
 The time budget (``--minutes``, 15 by default) is spent as it goes: generation is measured, the
 single-frame stage gets ``init_share`` of what is left after the evaluation reserve, and the two
-arms split the rest equally, so the demo ends on time on a slower machine too (each run fits its
+arms get equal training minutes from the rest, so the demo ends on time on a slower machine too (each run fits its
 cosine schedule to its budget).
 
 Output folder:
@@ -56,6 +56,7 @@ class DemoPlan:
     minutes: float = 15.0
     eval_reserve_minutes: float = 1.0  # kept for the two evaluations and the report (~0.4 min here)
     init_share: float = 0.46  # of the training time left after generation, for the shared stage
+    run_overhead_minutes: float = 0.25  # per arm, outside train.max_minutes
 
 
 def _elapsed_minutes(start: float) -> float:
@@ -96,9 +97,16 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
     timings["generate_min"] = _elapsed_minutes(start)
 
     stages = [("single-frame", "single-frame"), ("MA", "ma"), ("N-MA", "n-ma")]
+    arm_minutes = 0.0
     for step_no, (label, folder) in enumerate(stages):
         left = plan.minutes - _elapsed_minutes(start) - plan.eval_reserve_minutes
-        minutes = (left * plan.init_share, left / 2, left)[step_no]
+        if step_no == 0:
+            minutes = left * plan.init_share
+        else:
+            # Both arms get the same training minutes, fixed before the first one starts; each
+            # run also spends ~0.2 min outside its budget (sample cache, final validation, files).
+            arm_minutes = arm_minutes or (left - 2 * plan.run_overhead_minutes) / 2
+            minutes = arm_minutes
         if minutes < 0.5:
             raise ValueError(f"--minutes {plan.minutes} leaves {minutes:.1f} min to train {label}; give the demo more time")
         overrides = [f"train.max_minutes={minutes:.3f}", f"train.seed={plan.seed}", f"name={folder}"]
