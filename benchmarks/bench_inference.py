@@ -7,7 +7,7 @@ weights (speed does not depend on the weights):
   heads      fusion + decoders + deformable fusion    (MA) / the decoder (N-MA)
   decode+pnp heatmap decoding and cv2.solvePnPRansac per frame
 and reports ms/frame per stage, frames/s, the MA / N-MA latency ratio (the headline), and achieved
-GFLOP/s (FlopCounterMode) against the machine's measured float32 matmul peak.
+GFLOP/s (FLOPs from spacepose.models.model_summary: matrix products, convolutions, attention) against the machine's measured float32 matmul peak.
 
     python benchmarks/bench_inference.py [--presets cpu paper] [--batches 1 32] [--repeats 3]
         [--device cpu|cuda] [--amp bf16] [--out benchmarks/results/inference.json]
@@ -27,12 +27,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.flop_counter import FlopCounterMode
 
 from spacepose.config import load_config
 from spacepose.data.records import Camera
 from spacepose.heatmaps import build_codecs
-from spacepose.models import build_model
+from spacepose.models import build_model, model_summary
 from spacepose.pose import solve_pose
 
 
@@ -59,13 +58,6 @@ def matmul_peak_gflops(device: torch.device, dtype: torch.dtype, size: int = 204
     b = torch.randn(size, size, device=device, dtype=dtype)
     seconds, _ = timed(lambda: a @ b, device, repeats)
     return 2 * size**3 / seconds / 1e9
-
-
-def count_flops(fn) -> int:
-    counter = FlopCounterMode(display=False)
-    with counter:
-        fn()
-    return counter.get_total_flops()
 
 
 def stage_functions(model, cfg, images: torch.Tensor):
@@ -109,9 +101,11 @@ def bench(preset: str, motion_aware: bool, batch: int, device: torch.device, amp
     keypoints_3d = rng.uniform(-0.5, 0.5, (cfg.num_keypoints, 3))
     camera = Camera(np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]), np.zeros(0), w, h)
     result = {"preset": preset, "model": "MA" if motion_aware else "N-MA", "batch": batch, "stages_ms_per_frame": {}}
+    # FLOPs per frame from the model summary (batch 1, deformable convolutions counted by formula);
+    # FlopCounterMode's module tracker does not run under inference_mode.
+    flops = batch * sum(stage.flops or 0 for stage in model_summary(model, cfg).stages)
     with torch.inference_mode(), autocast:
         total, out = timed(lambda: model(images), device, repeats)
-        flops = count_flops(lambda: model(images))
         for name, fn in stage_functions(model, cfg, images).items():
             seconds, _ = timed(fn, device, repeats)
             result["stages_ms_per_frame"][name] = 1000 * seconds / batch
