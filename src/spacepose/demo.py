@@ -18,7 +18,7 @@ arms get equal training minutes from the rest, so the demo ends on time on a slo
 cosine schedule to its budget).
 
 Output folder:
-  data/           the generated dataset (reused when present and complete)
+  data/           the generated dataset (reused when it was generated with the same plan)
   single-frame/, ma/, n-ma/   training runs (config.yaml, best.pt, last.pt, model.safetensors,
                   log.jsonl, tb/, init_from.json)
   eval-ma/, eval-n-ma/   evaluation reports (report.md, metrics.json, plots, overlays, predictions.csv)
@@ -29,7 +29,9 @@ Output folder:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,14 +70,27 @@ def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
     from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
 
     data = out / "data"
-    if (data / "dataset.json").exists():
-        return data
     options = GeneratorOptions(
         sequences=plan.sequences, frames=plan.frames, width=plan.width, height=plan.height, seed=plan.seed,
         splits=plan.splits, background="mixed", lighting="mixed", overwrite=True,
         rotation_rate_deg_s=plan.rotation_rate_deg_s,
     )
+    if _same_generator_options(data / "dataset.json", options):
+        return data
     return generate_dataset(data, options, progress=progress)
+
+
+def _same_generator_options(path: Path, options) -> bool:
+    """Whether ``path`` (a dataset.json) records a complete dataset generated with ``options``."""
+    if not path.exists():
+        return False
+    try:
+        recorded = json.loads(path.read_text())["generator"]["options"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    expected = json.loads(json.dumps(dataclasses.asdict(options)))
+    keys = ("sequences", "frames", "width", "height", "seed", "splits", "rotation_rate_deg_s")
+    return all(recorded.get(key) == expected[key] for key in keys)
 
 
 def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> dict:
@@ -97,6 +112,11 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
     timings["generate_min"] = _elapsed_minutes(start)
 
     stages = [("single-frame", "single-frame"), ("MA", "ma"), ("N-MA", "n-ma")]
+    # The demo's own run and report folders are products of this run: an earlier demo's would mix
+    # its logs (log.jsonl appends) and checkpoints with these.
+    for folder in [f for _, f in stages] + ["eval-ma", "eval-n-ma"]:
+        if (out / folder).exists():
+            shutil.rmtree(out / folder)
     arm_minutes = 0.0
     for step_no, (label, folder) in enumerate(stages):
         left = plan.minutes - _elapsed_minutes(start) - plan.eval_reserve_minutes
