@@ -40,7 +40,7 @@ import torch.utils.data
 from spacepose.config import Config, ConfigError
 from spacepose.data.augment import apply_photometric_batch, sample_crop_jitter_batch
 from spacepose.data.crop import crop_affine, crop_affine_batch, warp_batch, warp_to_crop
-from spacepose.data.samples import TripletDataset, _nan_pose, frame_keypoints
+from spacepose.data.samples import TripletDataset, frame_keypoints, frame_pose
 from spacepose.heatmaps import build_codecs
 
 
@@ -84,7 +84,7 @@ class _SequenceContextCrops(torch.utils.data.Dataset):
             frames = triplet.frames
             labels = [frame_keypoints(sequence.frames[i], dataset) for i in frames]
             target_frame = sequence.frames[triplet.target]
-            box = self.samples._box(triplet, target_frame, labels[1][0])
+            box = self.samples.crop_box(triplet, target_frame, labels[1][0])
             affine = crop_affine(box, self.size, self.margin)
             crops = []
             for slot in self.slots:
@@ -98,7 +98,7 @@ class _SequenceContextCrops(torch.utils.data.Dataset):
             keypoints.append(np.stack([k for k, _ in labels]))
             visibility.append(np.stack([v for _, v in labels]))
             same.append([position == triplet.target for position in frames])
-            poses.append(np.concatenate(_nan_pose(target_frame)))
+            poses.append(np.concatenate(frame_pose(target_frame)))
             targets.append(triplet.target)
         return {
             "indices": np.asarray(indices, dtype=np.int64),
@@ -201,7 +201,9 @@ class CachedTriplets:
         if augment:
             scale, shift, rotation = sample_crop_jitter_batch(count, cfg.data.augment, generator)
         else:
-            scale, shift, rotation = torch.ones(count, dtype=torch.float64), torch.zeros(count, 2, dtype=torch.float64), torch.zeros(count, dtype=torch.float64)
+            scale = torch.ones(count, dtype=torch.float64)
+            shift = torch.zeros(count, 2, dtype=torch.float64)
+            rotation = torch.zeros(count, dtype=torch.float64)
         boxes = self.boxes[indices]
         affine = crop_affine_batch(boxes, tuple(cfg.data.input_size), cfg.data.crop_margin, scale, shift, rotation)
         context_affine = self.context_affine[indices]
@@ -213,7 +215,8 @@ class CachedTriplets:
         frames = images.shape[1]
         flat = images.reshape((count * frames,) + images.shape[2:]).float() / 255.0
         per_frame = context_to_crop.repeat_interleave(frames, dim=0).to(device)
-        crops = warp_batch(flat, per_frame, tuple(cfg.data.input_size)).reshape((count, frames, 3) + tuple(cfg.data.input_size))
+        size = tuple(cfg.data.input_size)
+        crops = warp_batch(flat, per_frame, size).reshape((count, frames, 3) + size)
         if augment:
             same = self.same_as_target[indices][:, [1]] if frames == 1 else self.same_as_target[indices]
             crops = apply_photometric_batch(crops, same, cfg.data.augment, generator)

@@ -104,7 +104,8 @@ def read_image(path: Path, flag: int = cv2.IMREAD_COLOR) -> np.ndarray:
     return image
 
 
-def _nan_pose(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+def frame_pose(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    """(q (4,) xyzw, t (3,) m) float64 of a frame, NaN when it has no pose."""
     if not frame.has_pose:
         return np.full(4, np.nan), np.full(3, np.nan)
     return np.asarray(frame.q, dtype=np.float64).reshape(4), np.asarray(frame.t, dtype=np.float64).reshape(3)
@@ -183,7 +184,7 @@ class TripletDataset(torch.utils.data.Dataset):
         """The un-augmented crop affine (2, 3) of sample ``index``: full image px -> crop px."""
         triplet = self.triplets[index]
         frame = self.sequences[triplet.sequence_index].frames[triplet.target]
-        box = self._box(triplet, frame, frame_keypoints(frame, self.dataset)[0])
+        box = self.crop_box(triplet, frame, frame_keypoints(frame, self.dataset)[0])
         return crop_affine(box, self.input_size, self.cfg.data.crop_margin)
 
     @staticmethod
@@ -211,7 +212,7 @@ class TripletDataset(torch.utils.data.Dataset):
 
         augment = self.augment and rng is not None
         jitter = sample_crop_jitter(rng, self.cfg.data.augment) if augment else CropJitter()
-        box = self._box(triplet, target_frame, labels[1][0])
+        box = self.crop_box(triplet, target_frame, labels[1][0])
         try:
             affine = crop_affine(
                 box, self.input_size, self.cfg.data.crop_margin, jitter.scale, jitter.shift, jitter.rotation_deg
@@ -229,7 +230,7 @@ class TripletDataset(torch.utils.data.Dataset):
 
         crop_keypoints = [image_to_crop(keypoints, affine) for keypoints, _ in labels]
         heatmaps, weights = self._targets(crop_keypoints, [visibility for _, visibility in labels])
-        q, t = _nan_pose(target_frame)
+        q, t = frame_pose(target_frame)
         sample = {
             "images": torch.from_numpy(np.ascontiguousarray(images)),
             "heatmaps": torch.from_numpy(heatmaps),
@@ -249,7 +250,9 @@ class TripletDataset(torch.utils.data.Dataset):
             sample["flow_valid"] = torch.from_numpy(valid)
         return sample
 
-    def _box(self, triplet: Triplet, frame: Frame, keypoints: np.ndarray) -> np.ndarray:
+    def crop_box(self, triplet: Triplet, frame: Frame, keypoints: np.ndarray) -> np.ndarray:
+        """The box (4,) image px a triplet's crop centres on: the caller's ``boxes``, else the frame's
+        bbox, else the box of its keypoints; DataError naming the image when there is none."""
         key = (triplet.sequence_index, triplet.target)
         if self.boxes is not None and key in self.boxes:
             return np.asarray(self.boxes[key], dtype=np.float64).reshape(4)
