@@ -406,7 +406,5 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("model.encoder.embed_dim must be divisible by model.fusion.num_heads")
     if cfg.train.batch_size < 1:
         raise ConfigError("train.batch_size must be >= 1")
-    if cfg.data.cache:
-        if cfg.data.cache_context < 1.0:
-            raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")
-
+    if cfg.data.cache and cfg.data.cache_context < 1.0:
+        raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")

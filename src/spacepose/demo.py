@@ -14,8 +14,8 @@
 
 The time budget (``--minutes``, 15 by default) is spent as it goes: generation is measured, the
 single-frame stage gets ``init_share`` of what is left after the evaluation reserve, and the two
-arms get equal training minutes from the rest, so the demo ends on time on a slower machine too (each run fits its
-cosine schedule to its budget).
+arms get equal training minutes from the rest, so the demo ends on time on a slower machine too
+(each run fits its cosine schedule to its budget).
 
 Output folder:
   data/           the generated dataset (reused when it was generated with the same plan)

@@ -292,7 +292,6 @@ class MotionAwareHeatmapCodec(HeatmapCodec):
         maps = self._draw(centres, keep, sigma_major, axis)
         return maps, keep.astype(np.float32)
 
-
     def encode_batch(  # type: ignore[override]
         self, keypoints: torch.Tensor, visibility: torch.Tensor, displacement: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:

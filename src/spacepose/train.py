@@ -39,6 +39,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
+from spacepose.atomic import atomic_write_text
 from spacepose.checkpoint import config_of, export_safetensors, init_from_checkpoint, load_checkpoint, save_checkpoint
 from spacepose.config import Config, ConfigError, config_to_dict, load_config, save_config
 from spacepose.data.records import DataError, Dataset
@@ -380,7 +381,7 @@ def train(
     if cfg.train.init_from and not resume:
         report = init_from_checkpoint(model, Path(cfg.train.init_from))
         if ctx.is_main:
-            (run_dir / "init_from.json").write_text(json.dumps({"checkpoint": cfg.train.init_from, **report}, indent=1))
+            atomic_write_text(run_dir / "init_from.json", json.dumps({"checkpoint": cfg.train.init_from, **report}, indent=1))
             print(f"train.init_from: {len(report['loaded'])} tensors from {cfg.train.init_from}, "
                   f"{len(report['missing'])} left at their initialisation (see {run_dir / 'init_from.json'})")
     model = model.to(ctx.device)

@@ -139,6 +139,10 @@ class CachedTriplets:
     sequence_index: torch.Tensor
     frame_index: torch.Tensor
 
+    def __post_init__(self) -> None:
+        # The heatmap codecs of the config, built once rather than per batch.
+        self.codecs = build_codecs(self.cfg)
+
     def __len__(self) -> int:
         return int(self.images.shape[0])
 
@@ -162,9 +166,9 @@ class CachedTriplets:
                 "raise it, lower data.cache_context, or set data.cache=false"
             )
         size = context_size(cfg)
-        # The context window: crop_affine's side is margin * box side, so scaling the margin by the
-        # same factor as the output size keeps the pixels per image pixel of the plain crop.
-        margin = cfg.data.crop_margin * size[0] / cfg.data.input_size[0]
+        # The context window: crop_affine's zoom is min(H, W) / (margin * box side), so scaling the
+        # margin by the same factor as min(H, W) keeps the pixels per image pixel of the plain crop.
+        margin = cfg.data.crop_margin * min(size) / min(cfg.data.input_size)
         job = _SequenceContextCrops(samples, size, margin, slots)
         n = cfg.num_keypoints
         images = torch.zeros((total, len(slots), 3) + size, dtype=torch.uint8)
@@ -227,7 +231,7 @@ class CachedTriplets:
         keypoints_full = self.keypoints[indices]  # (B, 3, N, 2)
         crop_keypoints = keypoints_full @ affine[:, None, :, :2].transpose(-1, -2) + affine[:, None, None, :, 2]
         visibility = self.visibility[indices]
-        heatmaps, weights = _targets(cfg, crop_keypoints.to(device), visibility.to(device))
+        heatmaps, weights = _targets(cfg, self.codecs, crop_keypoints.to(device), visibility.to(device))
         return {
             "images": crops,
             "heatmaps": heatmaps,
@@ -266,10 +270,11 @@ def _compose(outer: torch.Tensor, inner: torch.Tensor) -> torch.Tensor:
     return torch.cat([linear, offset], dim=2)
 
 
-def _targets(cfg: Config, keypoints: torch.Tensor, visibility: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _targets(cfg: Config, codecs: tuple, keypoints: torch.Tensor, visibility: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Heatmaps (B, 3, N, h, w) and weights (B, 3, N) of ``TripletDataset._targets`` for a batch:
-    keypoints (B, 3, N, 2) crop px and visibility (B, 3, N) of frames t-g, t, t+g."""
-    standard, motion = build_codecs(cfg)
+    keypoints (B, 3, N, 2) crop px and visibility (B, 3, N) of frames t-g, t, t+g; codecs:
+    ``build_codecs(cfg)``."""
+    standard, motion = codecs
     target_maps, target_weights = standard.encode_batch(keypoints[:, 1], visibility[:, 1])
     maps, weights = [], []
     for slot in (0, 1, 2):
