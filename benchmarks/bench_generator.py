@@ -84,8 +84,8 @@ def bench_cpu(options, frames: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp, SequenceWriter(options, Path(tmp)) as writer:
         _, trajectory, scene, _ = sample_sequence_plan(0, options)
         qs, ts = trajectory.pose_at(np.arange(frames) / options.fps)
-        writer.renderer.set_scene(scene)
         start = time.process_time()
+        writer.renderer.set_scene(scene)  # the per-sequence background, which the writer draws too
         for k in range(frames):
             o = writer.renderer.render(qs[k], ts[k], noise_seed=k)
             labels.frame_labels(qs[k], ts[k], writer.model.keypoints, writer.camera.K, o.depth, o.part_id)
@@ -95,6 +95,41 @@ def bench_cpu(options, frames: int) -> dict:
         writer.write_sequence(SequenceJob(0, "RT000"))
         out["writer_ms"] = 1000 * (time.process_time() - start) / frames
     return out
+
+
+def bench_png_encoders(options, repeats: int = 15) -> list[tuple[str, float, int]]:
+    """(encoder, median ms, KB) of encoding one rendered frame of ``options`` as PNG level 1."""
+    import cv2
+
+    from spacepose.data import png
+    from spacepose.synthetic.writer import SequenceWriter, sample_sequence_plan
+
+    with tempfile.TemporaryDirectory() as tmp, SequenceWriter(options, Path(tmp)) as writer:
+        _, trajectory, scene, _ = sample_sequence_plan(0, options)
+        q, t = trajectory.pose_at(np.array([0.0]))
+        writer.renderer.set_scene(scene)
+        bgr = cv2.cvtColor(writer.renderer.render(q[0], t[0], noise_seed=0).rgba, cv2.COLOR_RGBA2BGR)
+
+    def timed(encode) -> tuple[float, int]:
+        encoded = encode()
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            encode()
+            times.append(time.perf_counter() - start)
+        return 1000 * float(np.median(times)), len(encoded) // 1024
+
+    isal = png.isal_zlib
+    rows = [("spacepose.data.png, ISA-L (the writer's)", *timed(lambda: png.encode_png(bgr, 1)))]
+    png.isal_zlib = None
+    try:
+        rows.append(("spacepose.data.png, zlib (no isal installed)", *timed(lambda: png.encode_png(bgr, 1))))
+    finally:
+        png.isal_zlib = isal
+    sub = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    rows.append(("cv2.imencode, SUB filter (the writer before 2026-12-15)", *timed(lambda: cv2.imencode(".png", bgr, sub)[1])))
+    rows.append(("cv2.imencode, adaptive filters", *timed(lambda: cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])[1])))
+    return rows
 
 
 def bench_writer(options, workers: int) -> dict:
@@ -114,7 +149,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--backgrounds", nargs="+", default=["space", "earth"], choices=("earth", "space", "mixed"))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--png-compression", type=int, nargs="+", default=[1], help="zlib levels to measure (0: stored)")
+    parser.add_argument("--png-compression", type=int, nargs="+", default=[1], help="PNG deflate levels to measure (0: stored)")
     args = parser.parse_args()
 
     from spacepose.synthetic.renderer import configure_llvmpipe_threads
@@ -150,6 +185,15 @@ def main() -> None:
             f"| {render['startup_s']:.1f} |",
             flush=True,
         )
+    print()
+    print("PNG level 1 encoding of one rendered frame, this process:")
+    print()
+    print("| size | background | encoder | ms | KB |")
+    print("|---|---|---|---|---|")
+    for side, background in itertools.product(args.sizes, args.backgrounds):
+        options = GeneratorOptions(sequences=1, frames=1, width=side, height=side, seed=args.seed, background=background)
+        for name, ms, kb in bench_png_encoders(options):
+            print(f"| {side}x{side} | {background} | {name} | {ms:.1f} | {kb} |", flush=True)
     print()
     print(f"load average after: {os.getloadavg()}")
 

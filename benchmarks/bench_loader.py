@@ -12,7 +12,7 @@ an existing dataset (``--source PATH``). Then it reports
 - and the cached path (``data.cache``): cache build rate, then augmented batches/s from memory.
 
     python benchmarks/bench_loader.py [--source blobs|synthetic|PATH] [--workers 2]
-        [--format png|png-fast|png-stored|jpg] [--batch-size 32] [--input-size 256 256] [--triplets 960]
+        [--format png|png-opencv|png-fast|png-stored|jpg] [--batch-size 32] [--input-size 256 256] [--triplets 960]
         [--out benchmarks/results/loader.md]
 
 The recorded results are in benchmarks/results/loader.md.
@@ -21,6 +21,7 @@ The recorded results are in benchmarks/results/loader.md.
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import platform
 import tempfile
@@ -35,7 +36,8 @@ from torch.utils.data import DataLoader
 
 from spacepose.config import Config
 from spacepose.data.augment import apply_photometric, sample_crop_jitter, sample_photometric
-from spacepose.data.crop import crop_affine, image_to_crop, warp_to_crop
+from spacepose.data.crop import crop_affine, crop_footprint, image_to_crop, warp_to_crop
+from spacepose.data.png import encode_png, read_image_window
 from spacepose.data.records import Camera, Dataset, Frame, Sequence
 from spacepose.data.samples import TripletDataset, frame_box, frame_keypoints, read_image
 from spacepose.geometry import project_points, quat_from_axis_angle
@@ -56,19 +58,31 @@ def panel_texture(rng: np.random.Generator) -> np.ndarray:
     return np.clip(texture, 0, 255).astype(np.uint8)
 
 
-# How blob frames are written: PNG as the project's generator writes it (zlib level 1, libpng's
-# adaptive row filters), PNG restricted to the fast-to-undo filters, or JPEG quality 95.
+# How blob frames are written: "png" as the project's generator writes them (spacepose.data.png:
+# SUB-filtered rows, ISA-L deflate at level 1, which the loader decodes only down to the crop's
+# window), "png-opencv" as OpenCV writes them at level 1 (libpng's adaptive row filters: what PNGs
+# from other tools look like, decoded in full), PNG restricted to the fast-to-undo filters, stored
+# PNG, or JPEG quality 95.
 WRITE_FORMATS = {
-    "png": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1]),
+    "png": (".png", None),
+    "png-opencv": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1]),
     "png-fast": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FAST_FILTERS]),
     "png-stored": (".png", [cv2.IMWRITE_PNG_COMPRESSION, 0, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]),
     "jpg": (".jpg", [cv2.IMWRITE_JPEG_QUALITY, 95]),
 }
 
 
+def write_image(path: Path, image: np.ndarray, image_format: str) -> None:
+    _, write_params = WRITE_FORMATS[image_format]
+    if write_params is None:
+        path.write_bytes(encode_png(image, 1))
+    else:
+        cv2.imwrite(str(path), image, write_params)
+
+
 def write_blob_dataset(root: Path, sequences: int = 4, frames: int = 60, seed: int = 0, image_format: str = "png") -> Dataset:
     """Frames of a textured box moving and turning in front of stars; returns its records."""
-    suffix, write_params = WRITE_FORMATS[image_format]
+    suffix, _ = WRITE_FORMATS[image_format]
     rng = np.random.default_rng(seed)
     texture = panel_texture(rng)
     K = np.array([[FOCAL, 0.0, 639.5], [0.0, FOCAL, 359.5], [0.0, 0.0, 1.0]])
@@ -91,7 +105,7 @@ def write_blob_dataset(root: Path, sequences: int = 4, frames: int = 60, seed: i
             cv2.fillConvexPoly(mask, cv2.convexHull(np.round(corners * 16).astype(np.int32)), 255, shift=4)
             image = np.where(mask[..., None] > 0, np.roll(texture, 7 * i, axis=1), stars)
             path = folder / f"img{i:03d}_{name}{suffix}"
-            cv2.imwrite(str(path), image, write_params)
+            write_image(path, image, image_format)
             box = np.concatenate([corners.min(axis=0), corners.max(axis=0)])
             records.append(Frame(path, name, i, i / 10.0, q, t, bbox=box))
         split.append(Sequence(name, records))
@@ -139,6 +153,8 @@ def stage_times(data: TripletDataset, repeats: int) -> list[tuple[str, float]]:
     crop_keypoints = [image_to_crop(k, affine) for k, _ in labels]
     return [
         ("decode 3 images (full)", median_ms(lambda: [read_image(f.image_path) for f in frames], repeats)),
+        ("decode 3 crop windows (what a sample decodes)", median_ms(
+            lambda: [data.read_frame_window(f, [affine], data.input_size) for f in frames], repeats)),
         ("warp 3 crops", median_ms(lambda: [warp_to_crop(image, affine, data.input_size) for image in images], repeats)),
         ("photometric augmentation", median_ms(
             lambda: apply_photometric(crops, sample_photometric(rng, cfg.data.augment), rng), repeats)),
@@ -150,16 +166,23 @@ def stage_times(data: TripletDataset, repeats: int) -> list[tuple[str, float]]:
 
 
 def decode_formats(data: TripletDataset, repeats: int) -> list[tuple[str, float]]:
-    """ms per image: one frame rewritten in each of WRITE_FORMATS, decoded full and reduced."""
-    image = read_image(data.sequences[0].frames[len(data.sequences[0].frames) // 2].image_path)
+    """ms per image: one frame rewritten in each of WRITE_FORMATS, decoded full, reduced and as
+    the window of its crop."""
+    frame = data.sequences[0].frames[len(data.sequences[0].frames) // 2]
+    image = read_image(frame.image_path)
+    keypoints, _ = frame_keypoints(frame, data.dataset)
+    affine = crop_affine(frame_box(frame, keypoints), data.input_size, data.cfg.data.crop_margin)
+    rows_, columns = crop_footprint([affine], data.input_size)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_loader_") as folder:
-        for image_format, (suffix, write_params) in WRITE_FORMATS.items():
+        for image_format, (suffix, _) in WRITE_FORMATS.items():
             file = Path(folder) / f"{image_format}{suffix}"
-            cv2.imwrite(str(file), image, write_params)
+            write_image(file, image, image_format)
             for name, flag in (("full", cv2.IMREAD_COLOR), ("1/2", cv2.IMREAD_REDUCED_COLOR_2), ("1/4", cv2.IMREAD_REDUCED_COLOR_4)):
                 rows.append((f"{image_format} {name} ({file.stat().st_size // 1024} KB)",
                              median_ms(lambda: cv2.imread(str(file), flag), repeats)))
+            rows.append((f"{image_format} crop window (rows {max(0, rows_[0])}-{rows_[1]})",
+                         median_ms(lambda: read_image_window(file, rows_, columns), repeats)))
     return rows
 
 
@@ -203,8 +226,10 @@ def cached_throughput(data: TripletDataset, workers: int, batch_size: int, tripl
     triplets/s of augmented batches from it in this process with ``threads`` torch threads)."""
     from spacepose.data.cache import CachedTriplets
 
+    subset = copy.copy(data)  # the first ``triplets`` triplets: a large dataset's cache need not fit
+    subset.triplets = data.triplets[:triplets]
     start = time.perf_counter()
-    cache = CachedTriplets.build(data, workers)
+    cache = CachedTriplets.build(subset, workers)
     build_rate = len(cache) / (time.perf_counter() - start)
     torch.set_num_threads(threads)
     order = torch.randperm(len(cache), generator=torch.Generator().manual_seed(0)).tolist()

@@ -13,6 +13,7 @@ from spacepose.data import samples as samples_module
 from spacepose.data.augment import Photometric, apply_photometric, tone_curve
 from spacepose.data.crop import (
     crop_affine,
+    crop_footprint,
     crop_to_image,
     decode_reduction,
     image_to_crop,
@@ -20,6 +21,7 @@ from spacepose.data.crop import (
     warp_flow,
     warp_to_crop,
 )
+from spacepose.data.png import decode_png_window, encode_png
 from spacepose.data.records import Camera, Dataset, DataError, Frame, Sequence, extras_path
 from spacepose.data.samples import TripletDataset, frame_keypoints
 from spacepose.data.triplets import Triplet, sample_triplets, sequence_triplets
@@ -49,9 +51,11 @@ def render(q: np.ndarray, t: np.ndarray) -> np.ndarray:
     return image
 
 
-def make_dataset(root: Path, lengths=(12, 9), suffix=".png", keypoints_2d=False, bbox="silhouette") -> Dataset:
+def make_dataset(root: Path, lengths=(12, 9), suffix=".png", keypoints_2d=False, bbox="silhouette",
+                 encoder="opencv") -> Dataset:
     """Sequences of the box spacecraft; bbox: "silhouette" (its projected corners' box, as an
-    annotation would give), "corner" (a fixed box on the upper-left) or None (no annotation)."""
+    annotation would give), "corner" (a fixed box on the upper-left) or None (no annotation);
+    encoder: "opencv" (cv2.imwrite) or "spacepose" (the generator's PNG encoder)."""
     sequences = []
     for s, length in enumerate(lengths):
         name = f"RT{s:03d}"
@@ -60,7 +64,10 @@ def make_dataset(root: Path, lengths=(12, 9), suffix=".png", keypoints_2d=False,
         for i in range(length):
             q, t = pose(i + 5 * s)
             path = root / "images" / name / f"img{i:03d}_{name}{suffix}"
-            cv2.imwrite(str(path), render(q, t))
+            if encoder == "spacepose":
+                path.write_bytes(encode_png(render(q, t), 1))
+            else:
+                cv2.imwrite(str(path), render(q, t))
             uv = project_points(q, t, KEYPOINTS_3D, K, DIST) if keypoints_2d else None
             corners = project_points(q, t, CORNERS, K, DIST)
             boxes = {"silhouette": np.concatenate([corners.min(0), corners.max(0)]), "corner": np.array([10.0, 10.0, 60.0, 50.0])}
@@ -207,6 +214,17 @@ def test_photometric_is_shared_but_noise_is_per_frame():
     assert np.std(difference) == pytest.approx(np.sqrt(2) * 0.02 * 255, rel=0.15)
     identity = tone_curve(Photometric(), 0.3)
     assert np.array_equal(identity, np.arange(256))
+
+
+def test_brightness_is_an_exposure_gain():
+    """A darker exposure scales every level (black stays black, dim pixels stay visible); a
+    brighter one scales them up and saturates only the top."""
+    x = np.arange(256)
+    darker = tone_curve(Photometric(brightness=-0.2), 0.05).astype(int)
+    assert darker[0] == 0 and np.all(darker[1:] <= x[1:]) and np.all(darker[3:] > 0)
+    assert np.abs(darker - np.rint(0.8 * x)).max() <= 1
+    brighter = tone_curve(Photometric(brightness=0.2), 0.05).astype(int)
+    assert brighter[0] == 0 and brighter[100] == 120 and brighter[255] == 255
 
 
 # ---------------------------------------------------------------- dataset
@@ -358,8 +376,8 @@ def test_single_frame_mode_reads_one_image(tmp_path, monkeypatch):
     data = TripletDataset(dataset, "train", cfg, train=True)
     assert data.single_frame
     calls = []
-    original = samples_module.read_image
-    monkeypatch.setattr(samples_module, "read_image", lambda path, flag=cv2.IMREAD_COLOR: calls.append(path) or original(path, flag))
+    original = samples_module.read_image_window
+    monkeypatch.setattr(samples_module, "read_image_window", lambda path, *a, **k: calls.append(path) or original(path, *a, **k))
     item = data.sample(5, np.random.default_rng(0))
     assert len(calls) == 1
     assert torch.equal(item["images"][0], item["images"][1]) and torch.equal(item["images"][2], item["images"][1])
@@ -367,6 +385,24 @@ def test_single_frame_mode_reads_one_image(tmp_path, monkeypatch):
     calls.clear()
     TripletDataset(dataset, "train", cfg, train=False, single_frame=False).sample(5)
     assert len(calls) == 3
+
+
+def test_window_decoded_samples_equal_full_decodes(tmp_path):
+    """The generator's PNGs are decoded only down to the crop's window; the crops are those of
+    the full frames (to the interpolation's rounding)."""
+    dataset = make_dataset(tmp_path, lengths=(6,), encoder="spacepose")
+    data = TripletDataset(dataset, "train", small_config(), train=True)
+    partial = 0
+    for index in range(len(data)):
+        frame = dataset.splits["train"][0].frames[data.triplets[index].target]
+        no_photometric = data.sample(index, None)
+        rows, columns = crop_footprint([no_photometric["affine"].numpy()], data.input_size)
+        assert decode_png_window(frame.image_path.read_bytes(), rows, columns) is not None  # the fast path
+        partial += rows[1] < HEIGHT
+        full = warp_to_crop(cv2.imread(str(frame.image_path)), no_photometric["affine"].numpy(), data.input_size)
+        difference = no_photometric["images"][1].numpy().transpose(1, 2, 0)[..., ::-1].astype(int) - full
+        assert np.abs(difference).max() <= 1
+    assert partial > 0  # some crops end above the last row: those rows were never inflated
 
 
 def test_reduced_jpeg_decode_keeps_the_crop_in_place(tmp_path, monkeypatch):

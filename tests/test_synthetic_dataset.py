@@ -270,8 +270,8 @@ def test_cli_reports_missing_egl(tmp_path, monkeypatch, capsys):
 def test_png_levels_are_lossless_and_level_zero_stores():
     rng = np.random.default_rng(0)
     image = cv2.GaussianBlur(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), (0, 0), 1.5)
-    stored = writer._encode_png(image, 0)
-    packed = writer._encode_png(image, 1)
+    stored = writer.encode_png(image, 0)  # the writer's encoder (spacepose.data.png; tests/test_png.py)
+    packed = writer.encode_png(image, 1)
     for data in (stored, packed):
         assert np.array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR), image)
     assert len(stored) >= image.size and len(packed) < len(stored)

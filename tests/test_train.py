@@ -18,7 +18,15 @@ from spacepose.data.samples import TripletDataset
 from spacepose.models import build_model, heatmap_loss
 from spacepose.synthetic import GeneratorOptions, generate_dataset
 from spacepose import train as train_module
-from spacepose.train import EpochSampler, TrainingError, batch_plan, lr_factor, train, warp_cached_flow
+from spacepose.train import (
+    EpochSampler,
+    TrainingError,
+    batch_plan,
+    lr_factor,
+    train,
+    warm_start_stages,
+    warp_cached_flow,
+)
 
 TINY = [
     "data.input_size=[32,32]", "data.gap=2", "data.workers=0",
@@ -26,7 +34,7 @@ TINY = [
     "model.encoder.depth=1", "model.encoder.num_heads=2", "model.fusion.num_heads=2",
     "model.head.deconv_channels=16", "model.head.fusion_channels=8", "model.head.dilations=[1,2]",
     "train.batch_size=4", "train.epochs=3", "train.warmup_steps=2", "train.threads=1",
-    "train.log_every=1", "eval.batch_size=8",
+    "train.log_every=1", "eval.batch_size=8", "train.warm_start=0",
 ]
 
 
@@ -255,3 +263,44 @@ def test_cached_samples_refuse_what_they_cannot_carry(tiny_dataset, tmp_path):
         train(tiny_config("train.flow_cache=true"), tiny_dataset, tmp_path / "b", progress=False)
     result = train(tiny_config("data.cache=false", "train.epochs=1"), tiny_dataset, tmp_path / "c", progress=False)
     assert result.steps > 0  # the per-sample loader path still trains
+
+
+def test_warm_start_splits_the_budget():
+    cfg = tiny_config("train.warm_start=0.6", "train.max_minutes=10", "train.lr=2e-3")
+    single, motion = warm_start_stages(cfg, Path("w/best.pt"), spent_minutes=6.4)
+    assert not single.model.motion_aware and single.train.max_minutes == pytest.approx(6.0)
+    assert single.train.warm_start == 0 and single.train.init_from is None
+    assert motion.model.motion_aware and motion.train.init_from == str(Path("w/best.pt"))
+    assert motion.train.max_minutes == pytest.approx(3.6) and motion.train.lr == pytest.approx(1e-3)
+    assert warm_start_stages(cfg, Path("w/best.pt"))[1].train.max_minutes == pytest.approx(4.0)  # after a resume
+    with pytest.raises(TrainingError, match="lower train.warm_start"):
+        warm_start_stages(cfg, Path("w/best.pt"), spent_minutes=9.9)
+    single, motion = warm_start_stages(tiny_config("train.warm_start=0.6", "train.epochs=10"), Path("w/best.pt"))
+    assert (single.train.epochs, motion.train.epochs) == (6, 4)
+    with pytest.raises(ConfigError, match="warm_start"):
+        tiny_config("train.warm_start=1.0")
+
+
+def test_warm_start_trains_single_frame_then_motion_aware(tiny_data, tiny_dataset, tmp_path):
+    from spacepose.cli import main
+    from spacepose.config import load_config as load
+
+    run = tmp_path / "run"
+    cfg = tiny_config("train.warm_start=0.5", "train.epochs=2", "train.lr=1e-3")
+    result = train(cfg, tiny_dataset, run, progress=False)
+    warm = load(str(run / "warm-start" / "config.yaml"))
+    assert not warm.model.motion_aware and warm.train.epochs == 1
+    assert (run / "warm-start" / "model.safetensors").exists()
+    final = load(str(run / "config.yaml"))
+    assert final.model.motion_aware and final.train.epochs == 1 and final.train.lr == pytest.approx(5e-4)
+    assert final.train.init_from == str(run / "warm-start" / "best.pt")
+    assert result.steps > 0 and (run / "init_from.json").exists()
+    assert any("fusion" in key for key in load_checkpoint(run / "last.pt")["model"])
+    # Stopped before the motion-aware stage began: --resume finishes from the finished warm start.
+    for name in ("last.pt", "best.pt", "model.safetensors", "init_from.json"):
+        (run / name).unlink()
+    cfg_file_before = (run / "config.yaml").read_text()
+    assert main(["train", "--resume", str(run), "--data", str(tiny_data), "--no-progress"]) == 0
+    assert (run / "last.pt").exists() and (run / "init_from.json").exists()
+    assert (run / "config.yaml").read_text() == cfg_file_before
+

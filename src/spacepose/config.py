@@ -34,7 +34,7 @@ class AugmentConfig:
     scale: float = 0.15  # crop side jitter, fraction (uniform in [1 - s, 1 + s])
     shift: float = 0.08  # centre jitter, fraction of the crop side
     rotation_deg: float = 20.0  # in-plane rotation jitter, uniform in [-r, r] degrees
-    brightness: float = 0.2  # additive, fraction of full range
+    brightness: float = 0.2  # exposure gain jitter, uniform in [1 - b, 1 + b] (black stays black)
     contrast: float = 0.2  # multiplicative around the mean
     gamma: float = 0.2  # exponent jitter, uniform in [1 - g, 1 + g]
     noise_std: float = 0.02  # Gaussian sensor noise, fraction of full range (sigma drawn in [0, std])
@@ -168,6 +168,13 @@ class TrainConfig:
     # parameters of the same name and shape are copied, and a single-frame (N-MA) checkpoint's
     # decoder seeds both pair decoders of a motion-aware model (checkpoint.init_from_checkpoint).
     init_from: str | None = None
+    # A single-frame warm start for a motion-aware model trained from scratch (the paper starts
+    # from ImageNet weights instead): ``warm_start`` of the budget (of train.max_minutes when set,
+    # else of train.epochs) trains the cheap single-frame model into RUN/warm-start/; the
+    # motion-aware model then starts from its best checkpoint (as with init_from) and trains
+    # for the rest at ``warm_start_lr_ratio`` x train.lr. 0 = off.
+    warm_start: float = 0.0
+    warm_start_lr_ratio: float = 0.5
     seed: int = 0
     threads: int = 0  # torch intra-op threads per process; 0 leaves torch's default
     log_every: int = 10  # steps
@@ -406,5 +413,7 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("model.encoder.embed_dim must be divisible by model.fusion.num_heads")
     if cfg.train.batch_size < 1:
         raise ConfigError("train.batch_size must be >= 1")
+    if not 0.0 <= cfg.train.warm_start < 1.0:
+        raise ConfigError(f"train.warm_start = {cfg.train.warm_start}; expected a share of the budget in [0, 1)")
     if cfg.data.cache and cfg.data.cache_context < 1.0:
         raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")

@@ -134,7 +134,7 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
             overrides.append("model.motion_aware=false")
         if step_no > 0:
             # Fine-tuning: a gentler peak rate than from scratch, a short warm-up for the new parts.
-            overrides += [f"train.init_from={out / 'single-frame' / 'best.pt'}", "train.lr=5e-4", "train.warmup_steps=20"]
+            overrides += [f"train.init_from={out / 'single-frame' / 'best.pt'}", "train.lr=1e-3", "train.warmup_steps=20"]
         print(f"[demo] {2 + min(step_no, 1)}/4 training {label} for up to {minutes:.1f} min")
         cfg = load_config("cpu", overrides)
         t0 = time.monotonic()

@@ -34,6 +34,7 @@ Decoding is vectorised over all leading dimensions and runs on the maps' device.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -378,3 +379,33 @@ def build_codecs(cfg: Config) -> tuple[HeatmapCodec, MotionAwareHeatmapCodec]:
         size, hm.stride, hm.sigma, hm.decode, hm.elongation, hm.sigma_max, hm.motion_threshold
     )
     return standard, motion
+
+
+def triplet_targets(
+    codecs: tuple[HeatmapCodec, MotionAwareHeatmapCodec],
+    neighbour_target: str,
+    keypoints: Sequence,
+    visibility: Sequence,
+    batched: bool = False,
+) -> tuple[list, list]:
+    """The targets H_{t-g}, H_t, H_{t+g} of a triplet (or a batch of them), as lists of 3.
+
+    ``keypoints[s]``, ``visibility[s]``: crop px and visibility of slot s (frames t-g, t, t+g),
+    (N, 2) / (N,) numpy arrays, or (B, N, 2) / (B, N) tensors with ``batched``. H_t is the standard
+    map of frame t; H_{t+-g} follows ``cfg.data.heatmap.neighbour_target``: "motion_aware" draws
+    t's keypoints as ellipses along their displacement to the neighbour, "neighbour" the
+    neighbour's own plain map. Returns ([maps_prev, maps_t, maps_next], [weights ...]); the one
+    policy of both the per-sample and the cached training paths.
+    """
+    standard, motion = codecs
+    encode_standard = standard.encode_batch if batched else standard.encode
+    encode_motion = motion.encode_batch if batched else motion.encode
+    maps, weights = [None] * 3, [None] * 3
+    maps[1], weights[1] = encode_standard(keypoints[1], visibility[1])
+    for slot in (0, 2):
+        if neighbour_target == "motion_aware":
+            maps[slot], weights[slot] = encode_motion(keypoints[1], visibility[1], keypoints[slot] - keypoints[1])
+        else:
+            maps[slot], weights[slot] = encode_standard(keypoints[slot], visibility[slot])
+    return maps, weights
+

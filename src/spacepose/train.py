@@ -16,6 +16,12 @@ Run folder (rank 0 writes):
   log.jsonl          one JSON record per log step, validation and epoch
   tb/                TensorBoard scalars
   flow_cache/        the frozen flow model's outputs per target crop (with ``train.flow_cache``)
+  warm-start/        with ``train.warm_start`` (the cpu preset): the single-frame stage's own run
+                     folder; the motion-aware model starts from its best.pt (init_from.json)
+
+Warm start: a motion-aware model trained from scratch (no ImageNet weights) first spends
+``train.warm_start`` of the budget as the single-frame model, whose steps cost less than half as
+much on a CPU, then continues as the motion-aware model from it (``warm_start_stages``).
 
 Resuming (``--resume RUN_DIR``) restores model, optimiser, scheduler, scaler, RNG states and the
 position inside the epoch, so the next step is the one an uninterrupted run would have taken.
@@ -25,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import json
 import math
 import os
@@ -342,10 +349,14 @@ def train(
     from spacepose.data.samples import TripletDataset
     from spacepose.models import build_model, heatmap_loss
 
+    run_dir = Path(run_dir)
+    if cfg.train.warm_start > 0 and cfg.model.motion_aware and not cfg.train.init_from:
+        cfg = _single_frame_warm_start(cfg, dataset, run_dir, resume, device, progress, train_split, val_split)
+    if resume and not (run_dir / "last.pt").exists() and (run_dir / WARM_START_DIR).exists():
+        resume = False  # the motion-aware stage after a warm start had not begun: it starts now
     ctx = init_distributed(device)
     if cfg.train.threads > 0:
         torch.set_num_threads(cfg.train.threads)
-    run_dir = Path(run_dir)
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run_dir / "config.yaml")
@@ -576,6 +587,65 @@ def train(
     return TrainResult(run_dir, epoch, step, best, last_metrics, stopped_early)
 
 
+WARM_START_DIR = "warm-start"
+
+
+def warm_start_stages(cfg: Config, checkpoint: Path, spent_minutes: float | None = None) -> tuple[Config, Config]:
+    """(single-frame stage, motion-aware stage) configs of ``train.warm_start``.
+
+    The single-frame stage gets ``warm_start`` of the budget: of ``train.max_minutes`` when set,
+    else of ``train.epochs``. The motion-aware stage starts from ``checkpoint`` (the first stage's
+    best) at ``warm_start_lr_ratio`` x ``train.lr`` and gets the rest: the minutes the first stage
+    did not use (``spent_minutes``; its share of the budget when unknown, e.g. after a resume), or
+    the remaining epochs.
+    """
+    share = cfg.train.warm_start
+    single = copy.deepcopy(cfg)
+    single.model.motion_aware = False
+    single.train.warm_start = 0.0
+    motion = copy.deepcopy(cfg)
+    motion.train.init_from = str(checkpoint)
+    motion.train.lr = cfg.train.lr * cfg.train.warm_start_lr_ratio
+    if cfg.train.max_minutes > 0:
+        single.train.max_minutes = cfg.train.max_minutes * share
+        spent = single.train.max_minutes if spent_minutes is None else spent_minutes
+        motion.train.max_minutes = cfg.train.max_minutes - spent
+        if motion.train.max_minutes <= 0.05 * cfg.train.max_minutes:
+            raise TrainingError(
+                f"train.warm_start: the single-frame stage took {spent:.1f} of the {cfg.train.max_minutes:.1f} "
+                "minutes of train.max_minutes; lower train.warm_start or give more minutes"
+            )
+    else:
+        single.train.epochs = min(cfg.train.epochs - 1, max(1, round(cfg.train.epochs * share)))
+        motion.train.epochs = cfg.train.epochs - single.train.epochs
+        if single.train.epochs < 1:
+            raise ConfigError(f"train.warm_start needs train.epochs >= 2, got {cfg.train.epochs}")
+    return single, motion
+
+
+def _single_frame_warm_start(cfg: Config, dataset: Dataset, run_dir: Path, resume: bool, device: str | None,
+                             progress: bool, train_split: str, val_split: str | None) -> Config:
+    """Train (or finish, or reuse) the single-frame stage in ``run_dir/warm-start``; returns the
+    motion-aware stage's config."""
+    warm_dir = run_dir / WARM_START_DIR
+    if int(os.environ.get("RANK", "0")) == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        # What --resume RUN_DIR restarts from until the motion-aware stage writes its own.
+        save_config(cfg, run_dir / "config.yaml")
+    single, _ = warm_start_stages(cfg, warm_dir / "best.pt")
+    spent = None
+    if not (warm_dir / "model.safetensors").exists():  # written when a run ends
+        start = time.monotonic()
+        continuing = resume and (warm_dir / "last.pt").exists()
+        if progress:
+            print(f"train.warm_start: single-frame stage into {warm_dir}")
+        train(single, dataset, warm_dir, resume=continuing, device=device, progress=progress,
+              train_split=train_split, val_split=val_split)
+        spent = None if continuing else (time.monotonic() - start) / 60
+    _, motion = warm_start_stages(cfg, warm_dir / "best.pt", spent)
+    return motion
+
+
 def parameter_fingerprint(model: torch.nn.Module) -> str:
     """SHA-256 of every parameter's bytes: equal exactly when the weights are equal.
 
@@ -661,10 +731,13 @@ def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
 
     if args.resume is not None:
-        if not (args.resume / "last.pt").exists():
+        if (args.resume / "last.pt").exists():
+            state = load_checkpoint(args.resume / "last.pt")
+            cfg = config_of(state, args.resume / "last.pt")
+        elif (args.resume / WARM_START_DIR / "last.pt").exists() and (args.resume / "config.yaml").exists():
+            cfg = load_config(str(args.resume / "config.yaml"))  # stopped during the warm start
+        else:
             raise DataError(f"--resume {args.resume}: no last.pt there to resume from")
-        state = load_checkpoint(args.resume / "last.pt")
-        cfg = config_of(state, args.resume / "last.pt")
         run_dir = args.resume
         if args.overrides:
             raise ConfigError("--resume continues the saved config; overrides are not allowed")
@@ -673,7 +746,7 @@ def run(args: argparse.Namespace) -> int:
         if args.out is None:
             raise ConfigError("--out RUN_DIR is required (or --resume RUN_DIR)")
         run_dir = args.out
-        if (run_dir / "last.pt").exists():
+        if (run_dir / "last.pt").exists() or (run_dir / WARM_START_DIR / "last.pt").exists():
             raise ConfigError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
     if args.data is None:
         raise DataError("--data PATH is required")

@@ -6,8 +6,11 @@ keypoints, flow and predictions move with the same transform. No flips: a mirror
 not a valid view of a chiral body.
 
 Photometry (``Photometric``), in the order a camera applies it: blur (optics), then one tone curve
-of gamma, contrast around the triplet's mean brightness and brightness offset (exposure), then
-Gaussian sensor noise. The blur and tone curve are shared by the three frames (one camera, a
+of gamma, contrast around the triplet's mean brightness and a brightness gain (exposure), then
+Gaussian sensor noise. Brightness is a gain, not an offset: black space stays (near) black, and a
+darker exposure dims the spacecraft's shadowed side instead of clipping it away (an offset of -0.2 on
+the mostly dark crops of a space scene erased every pixel below ~20 % of full range, and the
+cpu preset then learned at half the speed: benchmarks/results/training.md). The blur and tone curve are shared by the three frames (one camera, a
 second apart: the same exposure, which also keeps the brightness constancy the flow estimator
 relies on); the noise is drawn independently per frame, as sensor noise is. Frames that are the
 same image (clamped edges, single-frame mode) are augmented once, so they stay identical.
@@ -46,7 +49,7 @@ class CropJitter:
 @dataclass(frozen=True)
 class Photometric:
     """Photometric parameters of one triplet. gamma, contrast: factors (1 = none); brightness:
-    offset, fraction of full range; noise_std: sensor noise sigma, fraction of full range;
+    exposure gain minus 1 (0 = none, 0.2 = 20 % brighter); noise_std: sensor noise sigma, fraction of full range;
     blur_sigma: Gaussian blur in crop px (0 = none)."""
 
     gamma: float = 1.0
@@ -75,11 +78,11 @@ def sample_photometric(rng: np.random.Generator, cfg: AugmentConfig) -> Photomet
 
 
 def tone_curve(params: Photometric, mean: float) -> np.ndarray:
-    """uint8 (256,) lookup table: x -> clip((x^gamma - m) * contrast + m + brightness), x in [0, 1],
+    """uint8 (256,) lookup table: x -> clip(((x^gamma - m) * contrast + m) * (1 + brightness)), x in [0, 1],
     where m = mean^gamma is the pivot (``mean`` the frames' mean intensity in [0, 1])."""
     x = np.arange(256, dtype=np.float64) / 255.0
     pivot = mean**params.gamma
-    y = (x**params.gamma - pivot) * params.contrast + pivot + params.brightness
+    y = ((x**params.gamma - pivot) * params.contrast + pivot) * (1.0 + params.brightness)
     return np.clip(np.rint(y * 255.0), 0, 255).astype(np.uint8)
 
 
@@ -158,7 +161,7 @@ def apply_photometric_batch(
     pivot = mean ** gamma
     g = gamma.to(out.dtype).view(view)
     out = (out.clamp_min(0.0) ** g - pivot.to(out.dtype).view(view)) * contrast.to(out.dtype).view(view)
-    out = out + (pivot + brightness).to(out.dtype).view(view)
+    out = (out + pivot.to(out.dtype).view(view)) * (1.0 + brightness).to(out.dtype).view(view)
     noise = torch.randn(out.shape, generator=generator, dtype=out.dtype).to(device)
     target_noise = noise[:, frames // 2 : frames // 2 + 1].expand_as(noise)
     noise = torch.where(same_as_target.to(device).view(batch, frames, 1, 1, 1), target_noise, noise)

@@ -4,7 +4,8 @@ On small inputs (the cpu preset's 64x64 crops) decoding the three full frames of
 far more than the network's step, so the per-sample loader starves training on a 2-core machine
 (benchmarks/results/loader.md). With ``data.cache = true`` training instead:
 
-1. decodes every frame of the split once (one worker call per sequence) and stores, for every
+1. decodes every frame of the split once (one worker call per sequence; only the window its
+   triplets' context crops read, ``TripletDataset.read_frame_window``) and stores, for every
    triplet, its frames warped into a *context crop*: the crop window of ``TripletDataset``
    enlarged ``cache_context`` times around the same centre at the same pixels per image pixel
    (so a 64x64 crop keeps a 128x128 context at the default 2.0: room for the in-plane rotation,
@@ -39,9 +40,9 @@ import torch.utils.data
 
 from spacepose.config import Config, ConfigError
 from spacepose.data.augment import apply_photometric_batch, sample_crop_jitter_batch
-from spacepose.data.crop import crop_affine, crop_affine_batch, warp_batch, warp_to_crop
+from spacepose.data.crop import crop_affine, crop_affine_batch, offset_affine, warp_batch, warp_to_crop
 from spacepose.data.samples import TripletDataset, frame_keypoints, frame_pose
-from spacepose.heatmaps import build_codecs
+from spacepose.heatmaps import build_codecs, triplet_targets
 
 
 def context_size(cfg: Config) -> tuple[int, int]:
@@ -77,28 +78,34 @@ class _SequenceContextCrops(torch.utils.data.Dataset):
         sequence_index, indices = self.groups[k]
         sequence = self.samples.sequences[sequence_index]
         dataset = self.samples.dataset
-        decoded: dict[int, np.ndarray] = {}
-        images, affines, boxes, keypoints, visibility, same, poses, targets = [], [], [], [], [], [], [], []
+        rows = []
         for index in indices:
             triplet = self.samples.triplets[index]
-            frames = triplet.frames
-            labels = [frame_keypoints(sequence.frames[i], dataset) for i in frames]
-            target_frame = sequence.frames[triplet.target]
-            box = self.samples.crop_box(triplet, target_frame, labels[1][0])
-            affine = crop_affine(box, self.size, self.margin)
+            labels = [frame_keypoints(sequence.frames[i], dataset) for i in triplet.frames]
+            box = self.samples.crop_box(triplet, sequence.frames[triplet.target], labels[1][0])
+            rows.append((triplet, labels, box, crop_affine(box, self.size, self.margin)))
+        # Each frame decoded once, only the window its triplets' context crops read.
+        users: dict[int, list[np.ndarray]] = {}
+        for triplet, _, _, affine in rows:
+            for slot in self.slots:
+                users.setdefault(triplet.frames[slot], []).append(affine)
+        decoded = {
+            position: self.samples.read_frame_window(sequence.frames[position], affines, self.size)
+            for position, affines in users.items()
+        }
+        images, affines, boxes, keypoints, visibility, same, poses, targets = [], [], [], [], [], [], [], []
+        for triplet, labels, box, affine in rows:
             crops = []
             for slot in self.slots:
-                position = frames[slot]
-                if position not in decoded:
-                    decoded[position] = self.samples.read_frame(sequence.frames[position])
-                crops.append(warp_to_crop(decoded[position], affine, self.size)[..., ::-1].transpose(2, 0, 1))
+                window, offset = decoded[triplet.frames[slot]]
+                crops.append(warp_to_crop(window, offset_affine(affine, offset), self.size)[..., ::-1].transpose(2, 0, 1))
             images.append(np.stack(crops))
             affines.append(affine)
             boxes.append(box)
             keypoints.append(np.stack([k for k, _ in labels]))
             visibility.append(np.stack([v for _, v in labels]))
-            same.append([position == triplet.target for position in frames])
-            poses.append(np.concatenate(frame_pose(target_frame)))
+            same.append([position == triplet.target for position in triplet.frames])
+            poses.append(np.concatenate(frame_pose(sequence.frames[triplet.target])))
             targets.append(triplet.target)
         return {
             "indices": np.asarray(indices, dtype=np.int64),
@@ -231,7 +238,10 @@ class CachedTriplets:
         keypoints_full = self.keypoints[indices]  # (B, 3, N, 2)
         crop_keypoints = keypoints_full @ affine[:, None, :, :2].transpose(-1, -2) + affine[:, None, None, :, 2]
         visibility = self.visibility[indices]
-        heatmaps, weights = _targets(cfg, self.codecs, crop_keypoints.to(device), visibility.to(device))
+        crop_keypoints, visibility = crop_keypoints.to(device), visibility.to(device)
+        maps, weights = triplet_targets(self.codecs, cfg.data.heatmap.neighbour_target,
+                                        crop_keypoints.unbind(1), visibility.unbind(1), batched=True)
+        heatmaps, weights = torch.stack(maps, dim=1), torch.stack(weights, dim=1)
         return {
             "images": crops,
             "heatmaps": heatmaps,
@@ -268,25 +278,6 @@ def _compose(outer: torch.Tensor, inner: torch.Tensor) -> torch.Tensor:
     linear = outer[:, :, :2] @ inner[:, :, :2]
     offset = outer[:, :, :2] @ inner[:, :, 2:] + outer[:, :, 2:]
     return torch.cat([linear, offset], dim=2)
-
-
-def _targets(cfg: Config, codecs: tuple, keypoints: torch.Tensor, visibility: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Heatmaps (B, 3, N, h, w) and weights (B, 3, N) of ``TripletDataset._targets`` for a batch:
-    keypoints (B, 3, N, 2) crop px and visibility (B, 3, N) of frames t-g, t, t+g; codecs:
-    ``build_codecs(cfg)``."""
-    standard, motion = codecs
-    target_maps, target_weights = standard.encode_batch(keypoints[:, 1], visibility[:, 1])
-    maps, weights = [], []
-    for slot in (0, 1, 2):
-        if slot == 1:
-            m, w = target_maps, target_weights
-        elif cfg.data.heatmap.neighbour_target == "motion_aware":
-            m, w = motion.encode_batch(keypoints[:, 1], visibility[:, 1], keypoints[:, slot] - keypoints[:, 1])
-        else:
-            m, w = standard.encode_batch(keypoints[:, slot], visibility[:, slot])
-        maps.append(m)
-        weights.append(w)
-    return torch.stack(maps, dim=1), torch.stack(weights, dim=1)
 
 
 class MaterializedSamples(torch.utils.data.Dataset):

@@ -74,6 +74,29 @@ def crop_to_image(points: np.ndarray, affine: np.ndarray) -> np.ndarray:
     return image_to_crop(points, invert_affine(affine))
 
 
+def crop_footprint(affines: list[np.ndarray], input_size: tuple[int, int], margin: int = 2) -> tuple[tuple[int, int], tuple[int, int]]:
+    """The image window a bilinear warp of each crop reads: rows (y0, y1), columns (x0, x1).
+
+    The union over ``affines`` (each full-image px -> crop px, crops of ``input_size`` (H, W)) of
+    the image area under the crops' pixels, widened by ``margin`` px for the interpolation's
+    neighbours; half-open integer ranges, not clipped to the image.
+    """
+    out_h, out_w = input_size
+    corners = np.array([[-0.5, -0.5], [out_w - 0.5, -0.5], [-0.5, out_h - 0.5], [out_w - 0.5, out_h - 0.5]])
+    points = np.concatenate([crop_to_image(corners, affine) for affine in affines])
+    low = np.floor(points.min(axis=0)).astype(int) - margin
+    high = np.ceil(points.max(axis=0)).astype(int) + margin + 1
+    return (int(low[1]), int(high[1])), (int(low[0]), int(high[0]))
+
+
+def offset_affine(affine: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
+    """The affine for a window of the image whose top-left pixel is full-image px ``offset`` (x0, y0)."""
+    affine = np.asarray(affine, dtype=np.float64)
+    shifted = affine.copy()
+    shifted[:, 2] += affine[:, :2] @ np.asarray(offset, dtype=np.float64)
+    return shifted
+
+
 def crop_zoom(affine: np.ndarray) -> float:
     """Crop px per full-image px of a similarity affine (sqrt of |det| of its linear part)."""
     return float(math.sqrt(abs(np.linalg.det(np.asarray(affine, dtype=np.float64)[:, :2]))))

@@ -14,10 +14,12 @@ The crop box: the caller's ``boxes``, else ``Frame.bbox``, else the box of frame
 
 Decoding: each distinct image of a triplet is decoded once. For JPEG files whose crop shrinks
 the image by 2x or more, OpenCV's reduced decode (cv2.IMREAD_REDUCED_COLOR_2/4/8) is used and the
-affine adjusted to it: libjpeg scales in the DCT, so it is 2-3x faster and anti-aliased. PNGs are
-decoded in full and warped bilinearly (as mmpose does): OpenCV's reduced PNG decode costs the
-same (it decodes in full, then shrinks) and at 1/4 samples only 2 of every 4 pixels, so it buys
-neither speed nor much anti-aliasing (benchmarks/results/loader.md).
+affine adjusted to it: libjpeg scales in the DCT, so it is 2-3x faster and anti-aliased. Other
+files are warped bilinearly from full resolution (as mmpose does), and only the window under the
+crop is decoded where the file allows it: the generator's PNGs (SUB-filtered rows,
+``spacepose.data.png``) are inflated down to the window's last row and un-filtered across the
+window only; other PNGs are decoded in full (OpenCV's reduced PNG decode decodes in full, then
+shrinks, so it buys no speed; benchmarks/results/loader.md).
 
 Threads: each worker should use one core. A worker forked from a process that has used
 OpenCV's thread pool runs OpenCV serially by itself, and calling cv2.setNumThreads in such a
@@ -43,11 +45,21 @@ import torch.utils.data
 
 from spacepose.config import Config, ConfigError
 from spacepose.data.augment import CropJitter, apply_photometric, sample_crop_jitter, sample_photometric
-from spacepose.data.crop import crop_affine, decode_reduction, image_to_crop, reduced_affine, warp_flow, warp_to_crop
+from spacepose.data.crop import (
+    crop_affine,
+    crop_footprint,
+    decode_reduction,
+    image_to_crop,
+    offset_affine,
+    reduced_affine,
+    warp_flow,
+    warp_to_crop,
+)
+from spacepose.data.png import read_image_window
 from spacepose.data.records import Dataset, DataError, Frame, extras_path
 from spacepose.data.triplets import Triplet, sample_triplets
 from spacepose.geometry import bounding_box, project_camera_points, transform_points
-from spacepose.heatmaps import build_codecs
+from spacepose.heatmaps import build_codecs, triplet_targets
 
 JPEG_SUFFIXES = (".jpg", ".jpeg", ".jpe")
 
@@ -152,6 +164,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self.single_frame = (not cfg.model.motion_aware) if single_frame is None else bool(single_frame)
         self.boxes = boxes
         self.reduced_decode = reduced_decode
+        self._try_png_windows = True  # until a PNG turns out not window-decodable (read_frame_window)
         self.epoch_seed: int | None = None
         self.input_size = (int(cfg.data.input_size[0]), int(cfg.data.input_size[1]))
         self.standard_codec, self.motion_codec = build_codecs(cfg)
@@ -264,42 +277,53 @@ class TripletDataset(torch.utils.data.Dataset):
         return box
 
     def _read_crop(self, frame: Frame, affine: np.ndarray) -> np.ndarray:
-        """Decode one frame (reduced when it loses nothing) and warp it: uint8 (H, W, 3) BGR."""
-        factor, flag = 1, cv2.IMREAD_COLOR
+        """Decode what one frame's crop needs (reduced, or a window) and warp it: uint8 (H, W, 3) BGR."""
         if self.reduced_decode and frame.image_path.suffix.lower() in JPEG_SUFFIXES:
             factor, flag = decode_reduction(affine)
-        image = self.read_frame(frame, flag, factor)
-        return warp_to_crop(image, reduced_affine(affine, factor) if factor > 1 else affine, self.input_size)
+            image = self.read_frame(frame, flag, factor)
+            return warp_to_crop(image, reduced_affine(affine, factor) if factor > 1 else affine, self.input_size)
+        window, offset = self.read_frame_window(frame, [affine], self.input_size)
+        return warp_to_crop(window, offset_affine(affine, offset), self.input_size)
 
     def read_frame(self, frame: Frame, flag: int = cv2.IMREAD_COLOR, factor: int = 1) -> np.ndarray:
         """Decode one frame (at 1 / ``factor`` with the matching reduced ``flag``): uint8 (H, W, 3)
         BGR; DataError naming the file unless its size is the camera's."""
         image = read_image(frame.image_path, flag)
+        self._check_size(frame, image.shape[1], image.shape[0], factor)
+        return image
+
+    def read_frame_window(
+        self, frame: Frame, affines: list[np.ndarray], size: tuple[int, int]
+    ) -> tuple[np.ndarray, tuple[int, int]]:
+        """The part of one frame that crops of ``size`` (H, W) through ``affines`` read.
+
+        Returns (uint8 (h, w, 3) BGR, (x0, y0) the full-image px of its top-left pixel); warp it
+        with ``offset_affine(affine, (x0, y0))``. The generator's PNGs are decoded only down to
+        the window's last row (``spacepose.data.png``); other files in full. DataError naming
+        the file unless its size is the camera's.
+        """
+        rows, columns = crop_footprint(affines, size)
+        is_png = frame.image_path.suffix.lower() == ".png"
+        window, offset, (width, height), windowed = read_image_window(
+            frame.image_path, rows, columns, try_window=is_png and self._try_png_windows
+        )
+        if is_png and not windowed:
+            self._try_png_windows = False  # PNGs of another writer: decode them in full from now on
+        self._check_size(frame, width, height, 1)
+        return window, offset
+
+    def _check_size(self, frame: Frame, width: int, height: int, factor: int) -> None:
         camera = self.dataset.camera
-        height, width = image.shape[:2]
         if abs(height * factor - camera.height) >= factor or abs(width * factor - camera.width) >= factor:
             raise DataError(
                 f"{frame.image_path}: image is {width * factor}x{height * factor} px but the camera "
                 f"is {camera.width}x{camera.height}"
             )
-        return image
 
     def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Heatmaps (3, N, h, w) and weights (3, N) for H_{t-g}, H_t, H_{t+g}."""
-        target_maps, target_weights = self.standard_codec.encode(keypoints[1], visibility[1])
-        maps, weights = [], []
-        for slot in (0, 1, 2):
-            if slot == 1:
-                maps.append(target_maps)
-                weights.append(target_weights)
-            elif self.cfg.data.heatmap.neighbour_target == "motion_aware":
-                m, w = self.motion_codec.encode(keypoints[1], visibility[1], keypoints[slot] - keypoints[1])
-                maps.append(m)
-                weights.append(w)
-            else:
-                m, w = self.standard_codec.encode(keypoints[slot], visibility[slot])
-                maps.append(m)
-                weights.append(w)
+        codecs = (self.standard_codec, self.motion_codec)
+        maps, weights = triplet_targets(codecs, self.cfg.data.heatmap.neighbour_target, keypoints, visibility)
         return np.stack(maps), np.stack(weights)
 
     def _flow(self, frames: list[Frame], triplet: Triplet, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -83,7 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rotation-rate", type=parse_rate_range, default=d.rotation_rate_deg_s, metavar="MIN,MAX",
                         help="tumbling rate range, degrees per second (default %s,%s)" % d.rotation_rate_deg_s)
     parser.add_argument("--png-compression", type=int, default=d.png_compression, metavar="0..9",
-                        help="zlib level of the PNGs (default 1); 0 stores them: fastest to write and read, largest")
+                        help="deflate level of the PNGs (default 1); 0 stores them: fastest to write and read, largest")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -41,6 +41,7 @@ from spacepose import __version__
 from spacepose.atomic import atomic_write_bytes
 from spacepose.config import ConfigError
 from spacepose.data import neutral
+from spacepose.data.png import encode_png
 from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
 from spacepose.synthetic import gtflow, labels, scene, trajectories
 from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
@@ -92,8 +93,8 @@ class GeneratorOptions:
     shadow_map_size: int = 0  # 0: next power of two of the longer image side
     exposure_s: float = 0.05  # motion blur: exposure centred on each frame time
     blur_subframes: int = 5
-    # zlib level 0..9; 1 is much faster than OpenCV's default 3. 0 stores the pixels (no row
-    # filter either): ~10x faster to encode and to decode than 1, for files of the raw size.
+    # Deflate level 0..9 of the PNGs (spacepose.data.png: SUB-filtered rows, ISA-L at 1-3). 0
+    # stores the pixels (no row filter either): fastest to write and read, files of the raw size.
     png_compression: int = 1
 
     def validate(self) -> None:
@@ -205,20 +206,6 @@ class SequenceResult:
     info: dict = field(default_factory=dict)
 
 
-def _encode_png(image: np.ndarray, level: int) -> bytes:
-    params = [cv2.IMWRITE_PNG_COMPRESSION, level]
-    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
-        # One fixed row filter instead of libpng's per-row adaptive choice: ~2-3x faster to encode
-        # (11 ms instead of 32 ms for a 1024 x 1024 black-space frame) for about the same size.
-        # Stored (level 0) files gain nothing from a filter, and decoding skips undoing it.
-        row_filter = cv2.IMWRITE_PNG_FILTER_NONE if level == 0 else cv2.IMWRITE_PNG_FILTER_SUB
-        params += [cv2.IMWRITE_PNG_FILTER, row_filter]
-    ok, buffer = cv2.imencode(".png", image, params)
-    if not ok:
-        raise RuntimeError("OpenCV could not encode a PNG")
-    return buffer.tobytes()
-
-
 def _encode_npz(**arrays: np.ndarray) -> bytes:
     """A .npz archive (what np.load reads), deflated at level 1: np.savez_compressed's level 6 is
     ~2.5x slower on a 1024 x 1024 flow field. Members carry a fixed timestamp (``writestr`` with a
@@ -313,8 +300,8 @@ class SequenceWriter:
                 visibility=visibility,
                 bbox=box,
             )
-            bgr = cv2.cvtColor(out.rgba, cv2.COLOR_RGBA2BGR)
-            atomic_write_bytes(frame.image_path, _encode_png(bgr, opts.png_compression), durable=False)
+            rgb = cv2.cvtColor(out.rgba, cv2.COLOR_RGBA2RGB)
+            atomic_write_bytes(frame.image_path, encode_png(rgb, opts.png_compression, rgb=True), durable=False)
             self._write_extras(frame, out.depth, out.part_id)
             frames.append(frame)
             if flow_extras:
@@ -346,7 +333,7 @@ class SequenceWriter:
         if "depth" in self.options.extras:
             atomic_write_bytes(extras_path(extras_root, frame, "depth"), _encode_npz(depth=depth), durable=False)
         if "mask" in self.options.extras:
-            atomic_write_bytes(extras_path(extras_root, frame, "mask"), _encode_png(part_id, self.options.png_compression), durable=False)
+            atomic_write_bytes(extras_path(extras_root, frame, "mask"), encode_png(part_id, self.options.png_compression), durable=False)
 
     def _write_flow(self, frames: list[Frame], j: int, buffered: dict, qs: np.ndarray, ts: np.ndarray) -> None:
         n, g = self.options.frames, self.options.gap
