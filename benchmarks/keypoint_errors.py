@@ -1,0 +1,91 @@
+"""Where the pose error tail comes from: keypoint errors, swaps, and PnP on noisy true keypoints.
+
+    python benchmarks/keypoint_errors.py runs/demo/eval-ma
+
+Reads an evaluation folder of ``spacepose evaluate`` (keypoints.csv, metrics.json) and the labels
+of its dataset split, then prints
+
+- the keypoint errors as fractions of the ground-truth keypoint box diagonal (percentiles, the
+  share under 5 / 10 / 20 %), per keypoint PCK@10;
+- the gross errors (> 20 %) that land near *another* keypoint's true position (swaps between
+  look-alike keypoints), counted per (keypoint, the one it landed on);
+- E_q of the project's PnP (``spacepose.pose.solve_pose``, the evaluation's settings) on the true
+  keypoints with isotropic Gaussian noise of 3 % and 5 % of the diagonal: the error PnP itself adds
+  at keypoint precisions like the network's.
+
+The analysis of benchmarks/results/training.md ("where the E_q tail comes from") is its output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from spacepose.config import EvalConfig
+from spacepose.data import load_dataset
+from spacepose.metrics import rotation_error
+from spacepose.pose import solve_pose
+
+
+def keypoint_array(rows: list[dict], n: int, suffix: str = "") -> np.ndarray:
+    return np.array([[[float(r[f"kp{k}_u{suffix}"]), float(r[f"kp{k}_v{suffix}"])] for k in range(n)] for r in rows])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("evaluation", type=Path, help="an output folder of spacepose evaluate")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    info = json.loads((args.evaluation / "metrics.json").read_text())
+    dataset = load_dataset(Path(info["dataset"]["root"]))
+    split = info["dataset"]["split"]
+    labels = {frame.image_path.name: frame for sequence in dataset.split(split) for frame in sequence.frames}
+    with open(args.evaluation / "keypoints.csv", newline="") as handle:
+        predicted = [row for row in csv.DictReader(handle) if row["filename"] in labels]
+    n = dataset.num_keypoints
+    frames = [labels[row["filename"]] for row in predicted]
+    estimate = keypoint_array(predicted, n)
+    truth = np.stack([frame.keypoints_2d for frame in frames])
+    visible = np.stack([frame.visibility for frame in frames])
+    diagonal = np.linalg.norm(truth.max(axis=1) - truth.min(axis=1), axis=-1)
+    error = np.linalg.norm(estimate - truth, axis=-1) / diagonal[:, None]
+
+    print(f"{len(frames)} frames of {dataset.root} / {split}; keypoint-box diagonal median {np.median(diagonal):.1f} px")
+    print("error / diagonal, percentiles 25 50 75 90 95:", np.round(np.percentile(error, [25, 50, 75, 90, 95]), 4).tolist())
+    for threshold in (0.05, 0.1, 0.2):
+        print(f"share under {threshold:.2f}: all {np.mean(error < threshold):.3f}, visible {np.mean(error[visible] < threshold):.3f}, "
+              f"self-occluded {np.mean(error[~visible] < threshold):.3f}")
+    print("PCK@10 per keypoint:", np.round(np.mean(error < 0.1, axis=0), 3).tolist(), "(names:", ", ".join(dataset.keypoint_names), ")")
+
+    gross = np.argwhere(error > 0.2)
+    to_truth = np.linalg.norm(estimate[:, :, None] - truth[:, None], axis=-1) / diagonal[:, None, None]
+    swaps = Counter()
+    for f, k in gross:
+        other = int(np.argmin(np.where(np.arange(n) == k, np.inf, to_truth[f, k])))
+        if to_truth[f, k, other] < 0.1:
+            swaps[(int(k), other)] += 1
+    print(f"gross errors (> 20 %): {len(gross)} of {error.size} keypoints; {sum(swaps.values())} within 10 % of another keypoint:")
+    print("  (keypoint -> landed on): count", ", ".join(f"{a}->{b}: {c}" for (a, b), c in swaps.most_common(10)))
+
+    cfg = EvalConfig(**{k: v for k, v in info["config"]["eval"].items() if k in EvalConfig.__dataclass_fields__})
+    rng = np.random.default_rng(args.seed)
+    for share in (0.0, 0.03, 0.05):
+        errors = []
+        for f, frame in enumerate(frames):
+            noisy = truth[f] + rng.normal(0.0, share * diagonal[f] / np.sqrt(2), truth[f].shape)
+            pose = solve_pose(noisy, np.ones(n), dataset.keypoints_3d, dataset.camera, cfg)
+            if pose.success:
+                errors.append(np.degrees(rotation_error(pose.q[None], frame.q[None])[0]))
+        errors = np.asarray(errors)
+        print(f"PnP on true keypoints + {100 * share:.0f} % noise: E_q mean {errors.mean():.2f} median {np.median(errors):.2f} "
+              f"deg, posed {len(errors) / len(frames):.3f}")
+
+
+if __name__ == "__main__":
+    main()
