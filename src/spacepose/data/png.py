@@ -97,7 +97,7 @@ def png_header(data: bytes) -> tuple[int, int, int, int, int] | None:
 
 
 def _idat_payload(data: bytes) -> bytes:
-    """The concatenated IDAT chunks of a PNG (CRCs are not checked: zlib's Adler-32 guards the pixels)."""
+    """The concatenated IDAT chunks of a PNG (chunk CRCs are not checked)."""
     parts, offset = [], 8
     while offset + 8 <= len(data):
         (length,) = struct.unpack(">I", data[offset:offset + 4])
@@ -115,7 +115,9 @@ def decode_png_window(data: bytes, rows: tuple[int, int], columns: tuple[int, in
 
     Returns None when the file is not one this fast path reads (not 8-bit grey/RGB, interlaced,
     or a window row filtered with UP, AVERAGE or PAETH); the caller then decodes in full. The
-    window is clipped to the image.
+    window is clipped to the image. Rows below the window are never inflated, so damage there
+    (a truncated file) goes unnoticed by this reader, and zlib's Adler-32, which covers the whole
+    stream, is not verified; ``spacepose validate-data`` or a full decode checks files.
     """
     header = png_header(data)
     if header is None:
