@@ -20,13 +20,13 @@ model:
 train:
   epochs: 60
   batch_size: 32
-  lr: 2.0e-3  # a small ViT from scratch: 1e-3 reached ~60 % PCK@10 in 6 min, 2e-3 ~80 % (training.md)
+  lr: 2.0e-3  # a small ViT from scratch learns faster at 2e-3 than 1e-3 (ablations in training.md)
   warmup_steps: 50
   amp: none
   threads: 2
   val_every: 2  # validation costs ~0.1 min an epoch here; the final epoch always validates
   # From scratch, the first 60 % of the budget trains the single-frame model (an MA step costs
-  # ~2.4 N-MA steps here), the motion-aware model then starts from it: ~80 % PCK@10 in 10 min
-  # where MA from scratch reached ~63 % (benchmarks/results/training.md).
+  # ~2.4 N-MA steps here), the motion-aware model then starts from it: 76-78 % held-out PCK@10
+  # in 10 min on 4,800 1280x720 frames, where MA from scratch reached 63 % (training.md).
   warm_start: 0.6
   warm_start_lr_ratio: 0.5
