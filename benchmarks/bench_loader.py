@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from spacepose.atomic import atomic_write_text
 from spacepose.config import Config
 from spacepose.data.augment import apply_photometric, sample_crop_jitter, sample_photometric
 from spacepose.data.crop import crop_affine, crop_footprint, image_to_crop, warp_to_crop
@@ -249,13 +250,6 @@ def table(rows: list[tuple[str, float]], unit: str) -> str:
     return "\n".join(lines)
 
 
-def write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as handle:
-        handle.write(text)
-    os.replace(handle.name, path)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--source", default="blobs", help="blobs (default), synthetic, or a dataset folder")
@@ -290,7 +284,7 @@ def main() -> None:
         decoding = heatmap_decode_times(cfg, args.repeats)
         rate, first = loader_throughput(data, args.workers, args.batch_size, args.triplets)
         single_rate, _ = loader_throughput(data, 0, args.batch_size, max(args.triplets // 4, args.batch_size))
-        build_rate, cached_rate = cached_throughput(data, args.workers, args.batch_size, args.triplets, args.workers)
+        build_rate, cached_rate = cached_throughput(data, args.workers, args.batch_size, args.triplets, max(1, args.workers))
     load_after = os.getloadavg()
     source = f"{args.source} ({args.format})" if args.source == "blobs" else args.source
     format_option = f" --format {args.format}" if args.source == "blobs" else ""
@@ -304,7 +298,7 @@ def main() -> None:
         f"- **{rate:.1f} triplets/s** with {args.workers} workers, batch {args.batch_size}, augmentation on "
         f"({single_rate:.1f} triplets/s in the main process alone; first batch after {first:.2f} s)",
         f"- cached path (`data.cache=true`): **{cached_rate:.1f} triplets/s** of augmented batches in the main "
-        f"process ({args.workers} torch threads), after building the cache once at {build_rate:.1f} triplets/s "
+        f"process ({max(1, args.workers)} torch threads), after building the cache once at {build_rate:.1f} triplets/s "
         f"({args.workers} workers)",
     ])
     report = "\n\n".join([
@@ -317,7 +311,8 @@ def main() -> None:
     print(report)
     if args.out is not None:
         previous = args.out.read_text() if args.out.exists() else "# Loader benchmark\n\n## Raw runs\n"
-        write_atomically(args.out, previous.rstrip() + "\n\n" + report + "\n")
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.out, previous.rstrip() + "\n\n" + report + "\n")
 
 
 if __name__ == "__main__":

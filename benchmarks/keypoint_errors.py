@@ -28,6 +28,7 @@ import numpy as np
 
 from spacepose.config import EvalConfig
 from spacepose.data import load_dataset
+from spacepose.data.samples import frame_keypoints
 from spacepose.metrics import rotation_error
 from spacepose.pose import solve_pose
 
@@ -51,8 +52,9 @@ def main() -> None:
     n = dataset.num_keypoints
     frames = [labels[row["filename"]] for row in predicted]
     estimate = keypoint_array(predicted, n)
-    truth = np.stack([frame.keypoints_2d for frame in frames])
-    visible = np.stack([frame.visibility for frame in frames])
+    labelled = [frame_keypoints(frame, dataset) for frame in frames]  # stored 2D, else projected
+    truth = np.stack([keypoints for keypoints, _ in labelled])
+    visible = np.stack([visibility for _, visibility in labelled])
     diagonal = np.linalg.norm(truth.max(axis=1) - truth.min(axis=1), axis=-1)
     error = np.linalg.norm(estimate - truth, axis=-1) / diagonal[:, None]
 

@@ -133,8 +133,12 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> d
         if label != "MA":
             overrides.append("model.motion_aware=false")
         if step_no > 0:
-            # Fine-tuning: a gentler peak rate than from scratch, a short warm-up for the new parts.
-            overrides += [f"train.init_from={out / 'single-frame' / 'best.pt'}", "train.lr=1e-3", "train.warmup_steps=20"]
+            # Fine-tuning: the preset's warm-start rate (train.warm_start_lr_ratio x train.lr), a
+            # short warm-up for the new parts.
+            preset = load_config("cpu").train
+            fine_tune_lr = preset.lr * preset.warm_start_lr_ratio
+            overrides += [f"train.init_from={out / 'single-frame' / 'best.pt'}", f"train.lr={fine_tune_lr}",
+                          "train.warmup_steps=20"]
         print(f"[demo] {2 + min(step_no, 1)}/4 training {label} for up to {minutes:.1f} min")
         cfg = load_config("cpu", overrides)
         t0 = time.monotonic()

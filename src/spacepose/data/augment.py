@@ -8,11 +8,11 @@ not a valid view of a chiral body.
 Photometry (``Photometric``), in the order a camera applies it: blur (optics), then one tone curve
 of gamma, contrast around the triplet's mean brightness and a brightness gain (exposure), then
 Gaussian sensor noise. Brightness is a gain, not an offset: black space stays (near) black, and a
-darker exposure dims the spacecraft's shadowed side instead of clipping it away (an offset of -0.2 on
-the mostly dark crops of a space scene erased every pixel below ~20 % of full range, and the
-cpu preset then learned at half the speed: benchmarks/results/training.md). The blur and tone curve are shared by the three frames (one camera, a
-second apart: the same exposure, which also keeps the brightness constancy the flow estimator
-relies on); the noise is drawn independently per frame, as sensor noise is. Frames that are the
+darker exposure dims the spacecraft's shadowed side instead of clipping it away (an offset of
+-0.2 on the mostly dark crops of a space scene erased every pixel below ~20 % of full range, and
+the cpu preset then learned at half the speed: benchmarks/results/training.md). The blur and tone
+curve are shared by the three frames (one camera, a second apart: the same exposure, which also
+keeps the brightness constancy the flow estimator relies on); the noise is drawn independently per frame, as sensor noise is. Frames that are the
 same image (clamped edges, single-frame mode) are augmented once, so they stay identical.
 """
 
@@ -49,8 +49,8 @@ class CropJitter:
 @dataclass(frozen=True)
 class Photometric:
     """Photometric parameters of one triplet. gamma, contrast: factors (1 = none); brightness:
-    exposure gain minus 1 (0 = none, 0.2 = 20 % brighter); noise_std: sensor noise sigma, fraction of full range;
-    blur_sigma: Gaussian blur in crop px (0 = none)."""
+    exposure gain minus 1 (0 = none, 0.2 = 20 % brighter); noise_std: sensor noise sigma, fraction
+    of full range; blur_sigma: Gaussian blur in crop px (0 = none)."""
 
     gamma: float = 1.0
     contrast: float = 1.0
