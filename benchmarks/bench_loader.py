@@ -60,8 +60,8 @@ def panel_texture(rng: np.random.Generator) -> np.ndarray:
 
 
 # How blob frames are written: "png" as the project's generator writes them (spacepose.data.png:
-# SUB-filtered rows, ISA-L deflate at level 1, which the loader decodes only down to the crop's
-# window), "png-opencv" as OpenCV writes them at level 1 (libpng's adaptive row filters: what PNGs
+# ISA-L deflate at level 1 in bands of rows with indexed restart points, which the loader
+# inflates only over the crop's rows), "png-opencv" as OpenCV writes them at level 1 (libpng's adaptive row filters: what PNGs
 # from other tools look like, decoded in full), PNG restricted to the fast-to-undo filters, stored
 # PNG, or JPEG quality 95.
 WRITE_FORMATS = {

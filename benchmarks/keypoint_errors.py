@@ -31,6 +31,7 @@ from spacepose.data import load_dataset
 from spacepose.data.samples import frame_keypoints
 from spacepose.metrics import rotation_error
 from spacepose.pose import solve_pose
+from spacepose.predict import box_diagonals
 
 
 def keypoint_array(rows: list[dict], n: int, suffix: str = "") -> np.ndarray:
@@ -76,12 +77,14 @@ def main() -> None:
     print("  (keypoint -> landed on): count", ", ".join(f"{a}->{b}: {c}" for (a, b), c in swaps.most_common(10)))
 
     cfg = EvalConfig(**{k: v for k, v in info["config"]["eval"].items() if k in EvalConfig.__dataclass_fields__})
+    crop_diagonal = box_diagonals(np.array([[float(r[c]) for c in ("box_xmin", "box_ymin", "box_xmax", "box_ymax")]
+                                            for r in predicted]))
     rng = np.random.default_rng(args.seed)
     for share in (0.0, 0.03, 0.05):
         errors = []
         for f, frame in enumerate(frames):
             noisy = truth[f] + rng.normal(0.0, share * diagonal[f] / np.sqrt(2), truth[f].shape)
-            pose = solve_pose(noisy, np.ones(n), dataset.keypoints_3d, dataset.camera, cfg)
+            pose = solve_pose(noisy, np.ones(n), dataset.keypoints_3d, dataset.camera, cfg, crop_diagonal=crop_diagonal[f])
             if pose.success:
                 errors.append(np.degrees(rotation_error(pose.q[None], frame.q[None])[0]))
         errors = np.asarray(errors)

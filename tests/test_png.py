@@ -58,8 +58,11 @@ def test_encode_refuses_other_arrays():
         encode_png(np.zeros((4, 4, 3), np.uint8), 10)
 
 
-@pytest.mark.parametrize("level", [0, 1])
-@pytest.mark.parametrize("rows, columns", [((5, 20), (7, 40)), ((0, 45), (0, 70)), ((-3, 9), (60, 95)), ((40, 60), (-5, 3))])
+@pytest.mark.parametrize("level", [0, 1, 6])
+@pytest.mark.parametrize(
+    "rows, columns",
+    [((5, 20), (7, 40)), ((0, 45), (0, 70)), ((-3, 9), (60, 95)), ((40, 60), (-5, 3)), ((16, 17), (3, 4)), ((15, 33), (0, 70))],
+)
 def test_window_equals_the_slice(level, rows, columns):
     image = textured()
     window = decode_png_window(encode_png(image, level), rows, columns)
@@ -72,26 +75,87 @@ def test_grey_window():
     assert np.array_equal(decode_png_window(encode_png(grey, 1), (3, 30), (2, 50)), grey[3:30, 2:50])
 
 
-def paeth_png(image: np.ndarray) -> bytes:
-    """A PNG whose rows use filter type UP (the window decoder does not undo it)."""
-    rgb = image[..., ::-1].astype(np.int16)
-    filtered = np.concatenate([rgb[:1], rgb[1:] - rgb[:-1]]).astype(np.uint8)
-    rows = np.concatenate([np.full((image.shape[0], 1), 2, np.uint8), filtered.reshape(image.shape[0], -1)], axis=1)
-    rows[0, 0] = 0
+def _chunk(kind: bytes, payload: bytes) -> bytes:
+    return struct.pack(">I", len(payload)) + kind + payload + struct.pack(">I", zlib.crc32(kind + payload))
 
-    def chunk(kind, payload):
-        return struct.pack(">I", len(payload)) + kind + payload + struct.pack(">I", zlib.crc32(kind + payload))
 
+def foreign_png(image: np.ndarray, filter_type: int) -> bytes:
+    """A PNG as another writer might make it: one zlib stream, no index, rows filtered UP (2) or
+    PAETH (4) (the first row NONE)."""
+    rgb = image[..., ::-1].reshape(image.shape[0], -1).astype(np.int16)
+    above = np.concatenate([np.zeros_like(rgb[:1]), rgb[:-1]])
+    if filter_type == 2:
+        filtered = rgb - above
+    else:
+        left = np.concatenate([np.zeros_like(rgb[:, :3]), rgb[:, :-3]], axis=1)
+        upper_left = np.concatenate([np.zeros_like(above[:, :3]), above[:, :-3]], axis=1)
+        estimate = left + above - upper_left
+        pa, pb, pc = np.abs(estimate - left), np.abs(estimate - above), np.abs(estimate - upper_left)
+        predictor = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, above, upper_left))
+        filtered = rgb - predictor
+    rows = np.concatenate([np.full((image.shape[0], 1), filter_type), filtered], axis=1).astype(np.uint8)
+    rows[0, 0], rows[0, 1:] = 0, rgb[0]
     header = struct.pack(">IIBBBBB", image.shape[1], image.shape[0], 8, 2, 0, 0, 0)
-    return png.PNG_SIGNATURE + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows.tobytes())) + chunk(b"IEND", b"")
+    return png.PNG_SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(rows.tobytes())) + _chunk(b"IEND", b"")
+
+
+def chunks(data: bytes) -> dict[bytes, bytes]:
+    found, offset = {}, 8
+    while offset < len(data):
+        (length,) = struct.unpack(">I", data[offset:offset + 4])
+        found[data[offset + 4:offset + 8]] = data[offset + 8:offset + 8 + length]
+        offset += 12 + length
+    return found
+
+
+def rebuilt(data: bytes, index: bytes | None) -> bytes:
+    """``data`` with its spIX chunk replaced by ``index`` (dropped when None)."""
+    parts = chunks(data)
+    spix = _chunk(png.INDEX_CHUNK, index) if index is not None else b""
+    return png.PNG_SIGNATURE + _chunk(b"IHDR", parts[b"IHDR"]) + spix + _chunk(b"IDAT", parts[b"IDAT"]) + _chunk(b"IEND", b"")
+
+
+def test_up_rows_without_an_index_decode_from_the_first_row():
+    image = textured()
+    data = foreign_png(image, 2)
+    assert np.array_equal(decode(data), image)  # a valid PNG
+    assert np.array_equal(decode_png_window(data, (20, 40), (7, 40)), image[20:40, 7:40])
+    assert np.array_equal(decode_png_window(rebuilt(encode_png(image, 1), None), (33, 45), (0, 9)), image[33:45, 0:9])
+
+
+def test_band_index_restarts_inflation_at_the_window():
+    image = textured(100, 70, seed=2)
+    data = encode_png(image, 1)
+    index = struct.unpack(">8I", chunks(data)[png.INDEX_CHUNK])
+    assert index[0] == png.BAND_ROWS == 16 and len(index) == 1 + 7  # ceil(100 / 16) bands
+    payload = chunks(data)[b"IDAT"]
+    # Scramble the first two bands' deflate bytes: a window below them never inflates them.
+    broken = bytearray(payload)
+    broken[index[1] + 1:index[3] - 1] = bytes(index[3] - index[1] - 2)
+    start = data.index(payload)
+    damaged = data[:start] + bytes(broken) + data[start + len(payload):]
+    assert np.array_equal(decode_png_window(damaged, (40, 75), (5, 66)), image[40:75, 5:66])
+    window = decode_png_window(damaged, (3, 20), (5, 66))
+    assert window is None or not np.array_equal(window, image[3:20, 5:66])
+
+
+def test_invalid_index_is_ignored():
+    image = textured(100, 70, seed=2)
+    data = encode_png(image, 1)
+    index = chunks(data)[png.INDEX_CHUNK]
+    bad = struct.pack(">8I", 16, 9, 5, 7, 8, 9, 10, 11)  # offsets must increase
+    assert len(bad) == len(index)
+    tampered = rebuilt(data, bad)
+    assert np.array_equal(decode(tampered), image)
+    assert np.array_equal(decode_png_window(tampered, (50, 90), (0, 70)), image[50:90])
 
 
 def test_other_filters_fall_back_to_opencv(tmp_path):
     image = textured()
-    data = paeth_png(image)
+    data = foreign_png(image, 4)
     assert np.array_equal(decode(data), image)  # a valid PNG
     assert decode_png_window(data, (5, 20), (7, 40)) is None
-    path = tmp_path / "up.png"
+    path = tmp_path / "paeth.png"
     path.write_bytes(data)
     window, offset, size, windowed = read_image_window(path, (5, 20), (7, 40))
     assert np.array_equal(window, image[5:20, 7:40]) and offset == (7, 5) and size == (70, 45) and not windowed

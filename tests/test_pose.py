@@ -68,6 +68,31 @@ def test_ransac_rejects_two_gross_outliers() -> None:
     assert np.linalg.norm(loose.t - t) > np.linalg.norm(estimate.t - t)
 
 
+def test_inlier_threshold_scales_with_the_crop() -> None:
+    # A close-up: the body spans ~600 px, keypoint errors of ~1.5 % of its crop (12 px) are normal
+    # precision there; a fixed 5 px threshold calls them outliers, the crop-scaled one does not.
+    big_k = np.array([[4000.0, 0.0, 640.0], [0.0, 4000.0, 360.0], [0.0, 0.0, 1.0]])
+    camera = Camera(K=big_k, dist=np.zeros(0), width=1280, height=720)
+    points = _keypoints_3d()
+    rng = np.random.default_rng(7)
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, big_k)
+    crop_diagonal = float(np.linalg.norm(uv.max(axis=0) - uv.min(axis=0))) * 1.25
+    noisy = uv + rng.normal(0.0, 0.01 * crop_diagonal / np.sqrt(2), uv.shape)
+    cfg = EvalConfig()
+    assert pose_module.inlier_threshold(cfg, crop_diagonal) == pytest.approx(cfg.ransac_reprojection_crop * crop_diagonal)
+    assert pose_module.inlier_threshold(cfg, 10.0) == cfg.ransac_reprojection_px  # the px floor
+    assert pose_module.inlier_threshold(cfg, None) == cfg.ransac_reprojection_px
+    fixed = solve_pose(noisy, np.ones(10), points, camera, cfg)
+    scaled = solve_pose(noisy, np.ones(10), points, camera, cfg, crop_diagonal=crop_diagonal)
+    assert scaled.success and scaled.inliers.sum() >= 9
+    assert not fixed.success or fixed.inliers.sum() < scaled.inliers.sum()
+    batch = solve_poses(noisy[None], np.ones((1, 10)), points, camera, cfg, crop_diagonals=np.array([crop_diagonal]))
+    np.testing.assert_array_equal(batch.inliers[0], scaled.inliers)
+    with pytest.raises(ValueError, match="crop diagonals"):
+        solve_poses(noisy[None], np.ones((1, 10)), points, camera, cfg, crop_diagonals=np.ones(2))
+
+
 def test_low_confidence_keypoints_are_dropped_but_four_are_kept() -> None:
     conf = np.array([0.9, 0.05, 0.8, 0.01, 0.02, 0.03, 0.04, 0.06])
     keep = pose_module.select_keypoints(np.zeros((8, 2)), conf, min_confidence=0.1)

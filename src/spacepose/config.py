@@ -183,7 +183,12 @@ class TrainConfig:
 @dataclass
 class EvalConfig:
     batch_size: int = 32
+    # RANSAC inlier threshold (image px): max(ransac_reprojection_px, ransac_reprojection_crop x the
+    # diagonal of the crop the keypoints came from). Keypoint errors scale with the crop's pixel size
+    # (a heatmap px is crop side / heatmap side), so a fixed px threshold rejects most keypoints of
+    # a close-up in a large image: 5 px alone failed 64 % of 1280x720 validation frames (training.md).
     ransac_reprojection_px: float = 5.0
+    ransac_reprojection_crop: float = 0.05
     ransac_iterations: int = 200
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
     refine: bool = True  # cv2.solvePnPRefineLM on the inliers

@@ -12,8 +12,10 @@ Steps, for one frame with N keypoints:
    needs 4 points; RANSAC then decides what fits).
 3. ``cv2.solvePnPRansac`` with the camera's K and distortion. OpenCV solves its minimal sets with
    EPnP (P3P when exactly 4 points are given) and the final inlier set with the method in ``flags``:
-   SQPnP here, a globally optimal solver. Inlier threshold ``cfg.ransac_reprojection_px`` (image
-   px), ``cfg.ransac_iterations`` iterations, confidence 0.999. OpenCV's RANSAC draws its samples
+   SQPnP here, a globally optimal solver. Inlier threshold (image px): ``inlier_threshold``, the
+   larger of ``cfg.ransac_reprojection_px`` and ``cfg.ransac_reprojection_crop`` x the diagonal of
+   the crop the keypoints were read from (when given), since keypoint errors scale with the crop's
+   pixel size; ``cfg.ransac_iterations`` iterations, confidence 0.999. OpenCV's RANSAC draws its samples
    from a generator it seeds itself on every call (so results are deterministic); the global OpenCV
    RNG is also re-seeded before every frame (``cv2.setRNGSeed``), so that a frame's result cannot
    depend on the frames solved before it whichever generator a given OpenCV build uses.
@@ -88,6 +90,13 @@ def _dist_coeffs(camera: Camera) -> np.ndarray | None:
     return dist if dist.size and np.any(dist) else None
 
 
+def inlier_threshold(cfg: EvalConfig, crop_diagonal: float | None = None) -> float:
+    """RANSAC's inlier threshold in image px for keypoints read from a crop of ``crop_diagonal`` image px."""
+    if crop_diagonal is None or not np.isfinite(crop_diagonal):
+        return float(cfg.ransac_reprojection_px)
+    return float(max(cfg.ransac_reprojection_px, cfg.ransac_reprojection_crop * crop_diagonal))
+
+
 def solve_pose(
     keypoints_2d: np.ndarray,
     confidence: np.ndarray,
@@ -95,12 +104,15 @@ def solve_pose(
     camera: Camera,
     cfg: EvalConfig,
     seed: int = 0,
+    crop_diagonal: float | None = None,
 ) -> PoseEstimate:
     """Pose of the body from N 2D keypoints (image px, with distortion) of its N 3D keypoints.
 
     keypoints_2d: (N, 2) image px; confidence: (N,) heatmap peaks; keypoints_3d: (N, 3) body frame,
     metres; camera: K and distortion of the images; cfg: thresholds (EvalConfig); seed: OpenCV RNG
-    seed for RANSAC. Returns a PoseEstimate; failures are flagged, never raised.
+    seed for RANSAC; crop_diagonal: image px diagonal of the crop the keypoints came from (scales
+    the inlier threshold, ``inlier_threshold``). Returns a PoseEstimate; failures are flagged, never
+    raised.
     """
     keypoints_2d = np.asarray(keypoints_2d, dtype=np.float64)
     confidence = np.asarray(confidence, dtype=np.float64)
@@ -111,6 +123,7 @@ def solve_pose(
             f"solve_pose expects keypoints_2d (N, 2), confidence (N,), keypoints_3d (N, 3); "
             f"got {keypoints_2d.shape}, {confidence.shape}, {keypoints_3d.shape}"
         )
+    threshold = inlier_threshold(cfg, crop_diagonal)
     keep = select_keypoints(keypoints_2d, confidence, cfg.min_confidence)
     if keep.sum() < MIN_POINTS:
         return _failure(n, FEW_KEYPOINTS)
@@ -128,7 +141,7 @@ def solve_pose(
             K,
             dist,
             iterationsCount=int(cfg.ransac_iterations),
-            reprojectionError=float(cfg.ransac_reprojection_px),
+            reprojectionError=threshold,
             confidence=RANSAC_CONFIDENCE,
             flags=cv2.SOLVEPNP_SQPNP,
         )
@@ -152,7 +165,7 @@ def solve_pose(
     q = matrix_to_quat(R)
 
     residual = np.linalg.norm(project_points(q, tvec, object_points, K, dist) - image_points, axis=1)
-    inlier_local = residual < cfg.ransac_reprojection_px
+    inlier_local = residual < threshold
     if inlier_local.sum() < MIN_POINTS:
         return _failure(n, FEW_INLIERS)
     depths = transform_points(q, tvec, object_points[inlier_local])[:, 2]
@@ -189,13 +202,21 @@ def solve_poses(
     camera: Camera,
     cfg: EvalConfig,
     seed: int = 0,
+    crop_diagonals: np.ndarray | None = None,
 ) -> PoseBatch:
-    """``solve_pose`` over frames: (F, N, 2) image px and (F, N) confidences -> PoseBatch."""
+    """``solve_pose`` over frames: (F, N, 2) image px, (F, N) confidences and optionally (F,) crop
+    diagonals in image px -> PoseBatch."""
     keypoints_2d = np.asarray(keypoints_2d, dtype=np.float64)
     confidence = np.asarray(confidence, dtype=np.float64)
     if keypoints_2d.ndim != 3 or confidence.shape != keypoints_2d.shape[:2]:
         raise ValueError(f"solve_poses expects (F, N, 2) and (F, N); got {keypoints_2d.shape}, {confidence.shape}")
-    estimates = [solve_pose(k, c, keypoints_3d, camera, cfg, seed) for k, c in zip(keypoints_2d, confidence)]
+    frames = len(keypoints_2d)
+    diagonals = [None] * frames if crop_diagonals is None else np.asarray(crop_diagonals, dtype=np.float64).ravel()
+    if len(diagonals) != frames:
+        raise ValueError(f"solve_poses got {len(diagonals)} crop diagonals for {frames} frames")
+    estimates = [
+        solve_pose(k, c, keypoints_3d, camera, cfg, seed, d) for k, c, d in zip(keypoints_2d, confidence, diagonals)
+    ]
     return stack_estimates(estimates, keypoints_2d.shape[1])
 
 

@@ -196,9 +196,10 @@ def predict_loader(
     stacked = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in parts.items()}
     keypoints = stacked["kp"].reshape(-1, n, 2)
     confidence = stacked["conf"].reshape(-1, n)
+    boxes = stacked["box"].reshape(-1, 4)
     poses = None
     if solve_poses:
-        poses = _solve_all(keypoints, confidence, dataset, cfg)
+        poses = _solve_all(keypoints, confidence, box_diagonals(boxes), dataset, cfg)
     sequence_index = stacked["seq"].astype(np.int64)
     frame_index = stacked["frame"].astype(np.int64)
     return Predictions(
@@ -212,14 +213,24 @@ def predict_loader(
         q_gt=stacked["q"].reshape(-1, 4),
         t_gt=stacked["t"].reshape(-1, 3),
         poses=poses,
-        boxes=stacked["box"].reshape(-1, 4),
+        boxes=boxes,
     )
 
 
-def _solve_all(keypoints: np.ndarray, confidence: np.ndarray, dataset: Dataset, cfg: Config) -> PoseBatch:
+def box_diagonals(boxes: np.ndarray) -> np.ndarray:
+    """(F, 4) boxes (xmin, ymin, xmax, ymax) -> (F,) diagonals, same unit."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    return np.hypot(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+
+
+def _solve_all(
+    keypoints: np.ndarray, confidence: np.ndarray, crop_diagonals: np.ndarray, dataset: Dataset, cfg: Config
+) -> PoseBatch:
     if len(keypoints) == 0:
         return stack_estimates([], dataset.num_keypoints)
-    return solve_poses(keypoints, confidence, dataset.keypoints_3d, dataset.camera, cfg.eval)
+    return solve_poses(
+        keypoints, confidence, dataset.keypoints_3d, dataset.camera, cfg.eval, crop_diagonals=crop_diagonals
+    )
 
 
 def _crop_box(affine: np.ndarray, cfg: Config) -> np.ndarray:
@@ -364,7 +375,10 @@ def predict_tracked(
                     crop_boxes[(triplet.sequence_index, triplet.target)] = box
         for i, (keypoints, confidence, item) in zip(indices, _infer_samples(samples, indices, model, cfg, codec, device)):
             triplet = samples.triplets[i]
-            estimate = solve_pose(keypoints, confidence, dataset.keypoints_3d, dataset.camera, cfg.eval)
+            crop_diagonal = box_diagonals(_crop_box(item["affine"].numpy(), cfg))[0]
+            estimate = solve_pose(
+                keypoints, confidence, dataset.keypoints_3d, dataset.camera, cfg.eval, crop_diagonal=crop_diagonal
+            )
             tracker.update(triplet.sequence_index, estimate.q, estimate.t, estimate.success)
             results[i] = {"keypoints": keypoints, "confidence": confidence, "pose": estimate, "sample": item,
                           "box": crop_boxes[(triplet.sequence_index, triplet.target)].copy()}

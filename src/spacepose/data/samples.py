@@ -16,9 +16,10 @@ Decoding: each distinct image of a triplet is decoded once. For JPEG files whose
 the image by 2x or more, OpenCV's reduced decode (cv2.IMREAD_REDUCED_COLOR_2/4/8) is used and the
 affine adjusted to it: libjpeg scales in the DCT, so it is 2-3x faster and anti-aliased. Other
 files are warped bilinearly from full resolution (as mmpose does), and only the window under the
-crop is decoded where the file allows it: the generator's PNGs (SUB-filtered rows,
-``spacepose.data.png``) are inflated down to the window's last row and un-filtered across the
-window only; other PNGs are decoded in full (OpenCV's reduced PNG decode decodes in full, then
+crop is decoded where the file allows it: the generator's PNGs (``spacepose.data.png``: bands
+of 16 rows with indexed deflate restart points) are inflated from the band of the window's first
+row to its last row and un-filtered across the window only; PNGs of other writers with NONE/SUB/UP
+rows are inflated from the first row; other PNGs are decoded in full (OpenCV's reduced PNG decode decodes in full, then
 shrinks, so it buys no speed; benchmarks/results/loader.md).
 
 Threads: each worker should use one core. A worker forked from a process that has used

@@ -93,8 +93,9 @@ class GeneratorOptions:
     shadow_map_size: int = 0  # 0: next power of two of the longer image side
     exposure_s: float = 0.05  # motion blur: exposure centred on each frame time
     blur_subframes: int = 5
-    # Deflate level 0..9 of the PNGs (spacepose.data.png: SUB-filtered rows, ISA-L at 1-3). 0
-    # stores the pixels (no row filter either): fastest to write and read, files of the raw size.
+    # Deflate level 0..9 of the PNGs (spacepose.data.png: bands of SUB/UP-filtered rows with indexed
+    # restart points, ISA-L at 1-3). 0 stores the pixels (no row filter either): fastest to write
+    # and read, files of the raw size.
     png_compression: int = 1
 
     def validate(self) -> None:
