@@ -43,6 +43,8 @@ def test_invalid_values_and_files(tmp_path: Path):
         load_config("cpu", ["model.flow.model=farneback"])
     with pytest.raises(ConfigError, match="divisible"):
         load_config("cpu", ["data.input_size=[100,128]"])
+    with pytest.raises(ConfigError, match="eval.ransac_reprojection_crop"):
+        load_config("cpu", ["eval.ransac_reprojection_crop=-0.1"])
     with pytest.raises(ConfigError, match="unknown preset"):
         load_config("nonexistent")
     broken = tmp_path / "broken.yaml"

@@ -123,6 +123,23 @@ def test_up_rows_without_an_index_decode_from_the_first_row():
     assert np.array_equal(decode_png_window(rebuilt(encode_png(image, 1), None), (33, 45), (0, 9)), image[33:45, 0:9])
 
 
+def test_mixed_row_filters_without_an_index():
+    # Rows of NONE, SUB and UP in no regular pattern (another writer's choices): undone row by row.
+    image = textured(60, 50, seed=4)
+    rgb = image[..., ::-1].reshape(60, -1).astype(np.int16)
+    kinds = np.random.default_rng(1).choice([0, 1, 2], 60)
+    kinds[0] = 1
+    left = np.concatenate([np.zeros_like(rgb[:, :3]), rgb[:, :-3]], axis=1)
+    above = np.concatenate([np.zeros_like(rgb[:1]), rgb[:-1]])
+    filtered = np.where(kinds[:, None] == 0, rgb, np.where(kinds[:, None] == 1, rgb - left, rgb - above))
+    rows = np.concatenate([kinds[:, None], filtered], axis=1).astype(np.uint8)
+    header = struct.pack(">IIBBBBB", 50, 60, 8, 2, 0, 0, 0)
+    data = png.PNG_SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(rows.tobytes())) + _chunk(b"IEND", b"")
+    assert np.array_equal(decode(data), image)
+    for window in [((0, 60), (0, 50)), ((13, 41), (9, 30)), ((59, 60), (49, 50))]:
+        assert np.array_equal(decode_png_window(data, *window), image[window[0][0]:window[0][1], window[1][0]:window[1][1]])
+
+
 def test_band_index_restarts_inflation_at_the_window():
     image = textured(100, 70, seed=2)
     data = encode_png(image, 1)

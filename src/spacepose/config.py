@@ -420,5 +420,10 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("train.batch_size must be >= 1")
     if not 0.0 <= cfg.train.warm_start < 1.0:
         raise ConfigError(f"train.warm_start = {cfg.train.warm_start}; expected a share of the budget in [0, 1)")
+    if cfg.eval.ransac_reprojection_px <= 0 or cfg.eval.ransac_reprojection_crop < 0:
+        raise ConfigError(
+            f"eval.ransac_reprojection_px = {cfg.eval.ransac_reprojection_px} (expected > 0 image px) and "
+            f"eval.ransac_reprojection_crop = {cfg.eval.ransac_reprojection_crop} (expected >= 0, a share of the crop diagonal)"
+        )
     if cfg.data.cache and cfg.data.cache_context < 1.0:
         raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")
