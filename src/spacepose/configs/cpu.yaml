@@ -26,7 +26,7 @@ train:
   threads: 2
   val_every: 2  # validation costs ~0.1 min an epoch here; the final epoch always validates
   # From scratch, the first 60 % of the budget trains the single-frame model (an MA step costs
-  # ~2.4 N-MA steps here), the motion-aware model then starts from it: 76-78 % held-out PCK@10
+  # ~2.4 N-MA steps here), the motion-aware model then starts from it: 76-80 % held-out PCK@10
   # in 10 min on 4,800 1280x720 frames, where MA from scratch reached 63 % (training.md).
   warm_start: 0.6
   warm_start_lr_ratio: 0.5
