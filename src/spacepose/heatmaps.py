@@ -408,4 +408,3 @@ def triplet_targets(
         else:
             maps[slot], weights[slot] = encode_standard(keypoints[slot], visibility[slot])
     return maps, weights
-

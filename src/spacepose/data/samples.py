@@ -16,11 +16,11 @@ Decoding: each distinct image of a triplet is decoded once. For JPEG files whose
 the image by 2x or more, OpenCV's reduced decode (cv2.IMREAD_REDUCED_COLOR_2/4/8) is used and the
 affine adjusted to it: libjpeg scales in the DCT, so it is 2-3x faster and anti-aliased. Other
 files are warped bilinearly from full resolution (as mmpose does), and only the window under the
-crop is decoded where the file allows it: the generator's PNGs (``spacepose.data.png``: bands
-of 16 rows with indexed deflate restart points) are inflated from the band of the window's first
-row to its last row and un-filtered across the window only; PNGs of other writers with NONE/SUB/UP
-rows are inflated from the first row; other PNGs are decoded in full (OpenCV's reduced PNG decode decodes in full, then
-shrinks, so it buys no speed; benchmarks/results/loader.md).
+crop is decoded where the file allows it: the generator's PNGs (``spacepose.data.png``: bands of
+16 rows with indexed deflate restart points) are inflated from the band of the window's first row
+to its last row and un-filtered across the window only; PNGs of other writers with NONE/SUB/UP
+rows are inflated from the first row; other PNGs are decoded in full (OpenCV's reduced PNG decode
+decodes in full, then shrinks, so it buys no speed; benchmarks/results/loader.md).
 
 Threads: each worker should use one core. A worker forked from a process that has used
 OpenCV's thread pool runs OpenCV serially by itself, and calling cv2.setNumThreads in such a
@@ -299,9 +299,10 @@ class TripletDataset(torch.utils.data.Dataset):
         """The part of one frame that crops of ``size`` (H, W) through ``affines`` read.
 
         Returns (uint8 (h, w, 3) BGR, (x0, y0) the full-image px of its top-left pixel); warp it
-        with ``offset_affine(affine, (x0, y0))``. The generator's PNGs are decoded only down to
-        the window's last row (``spacepose.data.png``); other files in full. DataError naming
-        the file unless its size is the camera's.
+        with ``offset_affine(affine, (x0, y0))``. PNGs with NONE/SUB/UP rows (the generator's) are
+        inflated only over the window's rows, from its band's restart point when indexed
+        (``spacepose.data.png``); other files are decoded in full. DataError naming the file
+        unless its size is the camera's.
         """
         rows, columns = crop_footprint(affines, size)
         is_png = frame.image_path.suffix.lower() == ".png"
