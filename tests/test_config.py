@@ -21,7 +21,7 @@ def test_presets_resolve():
 
 
 def test_overrides_are_typed():
-    cfg = load_config("cpu", ["train.epochs=3", "data.input_size=[64,96]", "model.encoder.frozen=true"])
+    cfg = load_config("cpu", ["train.epochs=3", "data.input_size=[64,96]", "model.encoder.frozen=true", "eval.test_rotations=1"])
     assert cfg.train.epochs == 3 and cfg.data.input_size == (64, 96) and cfg.model.encoder.frozen
     assert cfg.heatmap_size == (16, 24)
     assert load_config("cpu", ["train.lr=3e-4"]).train.lr == 3e-4  # YAML 1.1 reads this as a string
@@ -47,6 +47,14 @@ def test_invalid_values_and_files(tmp_path: Path):
         load_config("cpu", ["eval.ransac_reprojection_crop=-0.1"])
     with pytest.raises(ConfigError, match="unknown preset"):
         load_config("nonexistent")
+    with pytest.raises(ConfigError, match=r"eval.test_rotations = 3; expected 1 \(off\), 2"):
+        load_config("cpu", ["eval.test_rotations=3"])
+    with pytest.raises(ConfigError, match="eval.test_rotations = 4 needs a square data.input_size"):
+        load_config("cpu", ["data.input_size=[64,96]"])
+    assert load_config("cpu", ["data.input_size=[64,96]", "eval.test_rotations=2"]).eval.test_rotations == 2
+    with pytest.raises(ConfigError, match=r"eval.test_rotations = 2: the model was trained with in-plane rotations up to 0.0"):
+        load_config("cpu", ["data.augment.enabled=false", "eval.test_rotations=2"])
+    assert load_config("paper").eval.test_rotations == 1  # +-20 deg augmentation: one view
     broken = tmp_path / "broken.yaml"
     broken.write_text("train: [1, 2\n")
     with pytest.raises(ConfigError, match="not valid YAML"):

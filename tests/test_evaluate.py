@@ -14,7 +14,7 @@ import torch
 
 from spacepose import compare, evaluate, predict
 from spacepose.checkpoint import save_checkpoint
-from spacepose.config import Config, config_to_dict, validate_config
+from spacepose.config import Config, ConfigError, config_to_dict, validate_config
 from spacepose.data import load_dataset
 from spacepose.data.neutral import (
     write_camera_json,
@@ -154,21 +154,40 @@ def test_evaluate_command_writes_every_file(generated_data: Path, tmp_path: Path
 
 
 class ReplayGroundTruth(torch.nn.Module):
-    """A perfect 'model': returns the ground-truth H_t of the samples, in loader order."""
+    """A perfect 'model': returns the ground-truth H_t of the samples, in loader order.
+
+    A batch may come again turned by quarter turns (``eval.test_rotations``): the maps are then
+    turned the same way, as a perfectly turn-equivariant network's would be.
+    """
 
     uses_flow = False
 
     def __init__(self, samples: TripletDataset):
         super().__init__()
         self.samples = samples
-        self.position = 0
+        self.batch_start = 0
+        self.batch_size = 0
+        self.turns_seen: list[int] = []
+
+    def _turn_of(self, images: torch.Tensor, start: int, turns: range) -> int | None:
+        if start + images.shape[0] > len(self.samples):
+            return None
+        items = [self.samples[start + b]["images"] for b in range(images.shape[0])]
+        for k in turns:
+            if all(torch.equal(torch.rot90(item, k, dims=(-2, -1)), image.cpu()) for item, image in zip(items, images)):
+                return k
+        return None
 
     def forward(self, images: torch.Tensor, flow: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        items = [self.samples[self.position + b] for b in range(images.shape[0])]
-        for b, item in enumerate(items):  # the loader must deliver the samples in this order
-            assert torch.equal(item["images"], images[b].cpu())
-        self.position += len(items)
-        return {"final": torch.stack([item["heatmaps"][1] for item in items])}
+        k = self._turn_of(images, self.batch_start, range(1, 4)) if self.batch_size == images.shape[0] else None
+        if k is None:  # not a turned view of the last batch: the loader's next batch, unturned
+            self.batch_start += self.batch_size
+            self.batch_size = images.shape[0]
+            k = self._turn_of(images, self.batch_start, range(1))
+            assert k == 0, "the loader must deliver the samples in order"
+        self.turns_seen.append(k)
+        maps = torch.stack([self.samples[self.batch_start + b]["heatmaps"][1] for b in range(images.shape[0])])
+        return {"final": torch.rot90(maps, k, dims=(-2, -1))}
 
 
 @pytest.mark.parametrize("data", ["labelled_data", "generated_data"])
@@ -185,6 +204,53 @@ def test_perfect_heatmaps_give_exact_keypoints_and_poses(data: str, tmp_path: Pa
     assert m["e_t"] < 1e-3 and m["e_q_deg"] < 0.05
     rows = list(csv.DictReader(open(tmp_path / "oracle" / "pck_filtering.csv")))
     assert rows[0]["setup"] == "No filtering" and float(rows[-1]["data_pct"]) == pytest.approx(100.0)
+
+
+@pytest.mark.parametrize("turns", [1, 2, 3, 4])
+def test_turned_flow_follows_the_turned_pixels(turns: int) -> None:
+    """A point p of I_t moving by d: after turning the crops, the flow at p's new place must be the
+    displacement between the turned p and the turned p + d (the turn of rot90, applied k times)."""
+    size = 8
+    rng = np.random.default_rng(turns)
+    flow = torch.from_numpy(rng.normal(size=(1, 2, 2, size, size))).float()
+    turned = predict.rotate_flow(flow, turns)
+
+    def turn(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        for _ in range(turns):  # rot90 on (H, W) sends pixel (x, y) to (y, W - 1 - x)
+            x, y = y, size - 1 - x
+        return x, y
+
+    for x, y in [(0, 0), (5, 2), (7, 3), (1, 6)]:
+        u, v = flow[0, 1, :, y, x].numpy()
+        x0, y0 = turn(np.float64(x), np.float64(y))
+        x1, y1 = turn(x + u, y + v)
+        np.testing.assert_allclose(turned[0, 1, :, int(y0), int(x0)].numpy(), [x1 - x0, y1 - y0], rtol=1e-6, atol=1e-6)
+    assert torch.equal(predict.rotate_flow(flow, 0), flow)
+
+
+def test_averaging_turned_views_keeps_perfect_heatmaps_exact(labelled_data: Path, tmp_path: Path) -> None:
+    """Each turned view's maps must be turned back before averaging: a wrong direction would move
+    every keypoint off its place and break the exact poses."""
+    cfg = tiny_config(motion_aware=False)
+    cfg.data.augment.rotation_deg = 180.0
+    cfg.eval.test_rotations = 4
+    validate_config(cfg)
+    dataset = load_dataset(labelled_data)
+    model = ReplayGroundTruth(TripletDataset(dataset, "test", predict.inference_config(cfg), train=False))
+    result = evaluate.evaluate_model(model, cfg, dataset, "test", tmp_path / "turns", device="cpu", overlays=0, progress=False)
+    assert sorted(set(model.turns_seen)) == [0, 1, 2, 3] and len(model.turns_seen) == 4 * -(-12 // cfg.eval.batch_size)
+    m = result["metrics"]
+    assert m["pck1_gt"] == pytest.approx(100.0) and m["pose_failures"] == 0
+    assert m["e_t"] < 1e-3 and m["e_q_deg"] < 0.05
+    assert "4 turns of each crop (0, 90, 180, 270 deg)" in (tmp_path / "turns" / "report.md").read_text()
+
+
+def test_test_rotations_need_a_model_trained_on_every_turn(labelled_data: Path, tmp_path: Path) -> None:
+    checkpoint = save_tiny_checkpoint(tmp_path / "ckpt.pt", tiny_config())  # trained with +-20 deg
+    with pytest.raises(ConfigError, match=r"--test-rotations = 4: the model was trained with in-plane rotations up to 20"):
+        _run(evaluate, ["--checkpoint", str(checkpoint), "--data", str(labelled_data), "--out", str(tmp_path / "e"),
+                        "--test-rotations", "4"])
+    assert not (tmp_path / "e").exists()
 
 
 def test_keypoint_count_mismatch_is_a_clear_error(labelled_data: Path, tmp_path: Path) -> None:

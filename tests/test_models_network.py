@@ -35,6 +35,7 @@ TINY = [
     "model.encoder.patch_size=16",
     "model.encoder.conv_stem=false",
     "model.head.num_deconv=2",
+    "eval.test_rotations=1",  # the shape tests use non-square inputs
 ]
 
 

@@ -24,6 +24,7 @@ from spacepose.train import (
     batch_plan,
     lr_factor,
     train,
+    validate,
     warm_start_stages,
     warp_cached_flow,
 )
@@ -34,7 +35,7 @@ TINY = [
     "model.encoder.depth=1", "model.encoder.num_heads=2", "model.fusion.num_heads=2",
     "model.head.deconv_channels=16", "model.head.fusion_channels=8", "model.head.dilations=[1,2]",
     "train.batch_size=4", "train.epochs=3", "train.warmup_steps=2", "train.threads=1",
-    "train.log_every=1", "eval.batch_size=8", "train.warm_start=0",
+    "train.log_every=1", "eval.batch_size=8", "train.warm_start=0", "eval.test_rotations=1",
 ]
 
 
@@ -93,6 +94,17 @@ def test_presets_build():
         assert trainable > 0
         if name == "fe":
             assert all(not p.requires_grad for p in model.encoder.parameters())
+
+
+def test_validation_runs_one_view_whatever_test_rotations_says(tiny_dataset):
+    cfg = tiny_config("data.augment.rotation_deg=180", "eval.test_rotations=4", "model.motion_aware=false")
+    model = build_model(cfg)
+    calls = []
+    model.register_forward_hook(lambda module, args, output: calls.append(args[0].shape[0]))
+    loader = torch.utils.data.DataLoader(TripletDataset(tiny_dataset, "val", cfg, train=False), batch_size=8)
+    metrics = validate(model, loader, cfg, tiny_dataset, "val", torch.device("cpu"), poses=False)
+    assert sum(calls) == len(loader.dataset) and "pck10_gt" in metrics
+    assert cfg.eval.test_rotations == 4  # the caller's config is left as it was
 
 
 def test_overfits_a_fixed_batch(tiny_dataset):

@@ -192,6 +192,13 @@ class EvalConfig:
     ransac_iterations: int = 200
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
     refine: bool = True  # cv2.solvePnPRefineLM on the inliers
+    # Test-time rotation: the final heatmaps are averaged over this many quarter turns of the crops
+    # about their centre (1: off; 2: 0 and 180 deg; 4: every quarter turn, square inputs only). A
+    # turn about the optical axis is a valid view of a crop-centred body (a flip is not: it mirrors
+    # an asymmetric spacecraft), but only for a model trained on every turn, so > 1 needs
+    # data.augment.rotation_deg >= 180. Training validation always runs one view (it only ranks
+    # checkpoints); evaluate and predict use this.
+    test_rotations: int = 1
 
 
 @dataclass
@@ -390,6 +397,24 @@ def _check_choice(value: str, choices: tuple[str, ...], key: str) -> None:
         raise ConfigError(f"{key} = {value!r}; expected one of {', '.join(choices)}")
 
 
+def check_test_rotations(cfg: Config, rotations: int, key: str) -> None:
+    """ConfigError unless ``rotations`` quarter turns (the value of ``key``) suit this model's config."""
+    if rotations not in (1, 2, 4):
+        raise ConfigError(f"{key} = {rotations}; expected 1 (off), 2 (0 and 180 deg) or 4 (every quarter turn)")
+    if rotations == 1:
+        return
+    h, w = cfg.data.input_size
+    if rotations == 4 and h != w:
+        raise ConfigError(f"{key} = 4 needs a square data.input_size (a quarter turn swaps its sides); got {cfg.data.input_size}: set it to 2 or 1")
+    augment = cfg.data.augment
+    if not augment.enabled or augment.rotation_deg < 180.0:
+        raise ConfigError(
+            f"{key} = {rotations}: the model was trained with in-plane rotations up to "
+            f"{augment.rotation_deg if augment.enabled else 0.0} deg (data.augment); averaging over turns "
+            "needs a model trained on every turn (rotation_deg >= 180); set it to 1 otherwise"
+        )
+
+
 def validate_config(cfg: Config) -> None:
     """Cross-field checks that the types alone cannot express."""
     _check_choice(cfg.data.edge_policy, ("skip", "clamp"), "data.edge_policy")
@@ -425,5 +450,6 @@ def validate_config(cfg: Config) -> None:
             f"eval.ransac_reprojection_px = {cfg.eval.ransac_reprojection_px} (expected > 0 image px) and "
             f"eval.ransac_reprojection_crop = {cfg.eval.ransac_reprojection_crop} (expected >= 0, a share of the crop diagonal)"
         )
+    check_test_rotations(cfg, cfg.eval.test_rotations, "eval.test_rotations")
     if cfg.data.cache and cfg.data.cache_context < 1.0:
         raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")

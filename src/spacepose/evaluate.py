@@ -41,6 +41,7 @@ from spacepose.predict import (
     resolve_device,
     write_keypoints_csv,
     write_predictions,
+    with_test_rotations,
 )
 from spacepose.report import (
     draw_overlay,
@@ -162,6 +163,13 @@ def write_overlays(out_dir: Path, predictions: Predictions, dataset: Dataset, er
     return written
 
 
+def _views_line(test_rotations: int) -> str:
+    if test_rotations == 1:
+        return "one per crop"
+    turns = ", ".join(str(90 * k) for k in range(0, 4, 4 // test_rotations))
+    return f"{test_rotations} turns of each crop ({turns} deg), heatmaps averaged (eval.test_rotations)"
+
+
 def _camera_info(dataset: Dataset) -> dict[str, Any]:
     cam = dataset.camera
     return {"K": np.asarray(cam.K).tolist(), "dist": np.asarray(cam.dist).ravel().tolist(), "width": cam.width, "height": cam.height}
@@ -268,6 +276,7 @@ def write_evaluation(
         "split": split,
         "sequences": len(sequences),
         "frames": f"{frames} of {result['dataset']['frames_in_split']} ({result['evaluation']['crop']} crops)",
+        "views": _views_line(cfg.eval.test_rotations),
         "camera": (
             f"{dataset.camera.width}x{dataset.camera.height}, fx {dataset.camera.K[0, 0]:.2f}, fy {dataset.camera.K[1, 1]:.2f}, "
             f"cx {dataset.camera.K[0, 2]:.2f}, cy {dataset.camera.K[1, 2]:.2f}, "
@@ -329,8 +338,12 @@ def evaluate_checkpoint(
     distance_edges: tuple[float, ...] = metrics.DISTANCE_EDGES,
     workers: int | None = None,
     progress: bool = True,
+    test_rotations: int | None = None,
 ) -> dict[str, Any]:
-    """Load a checkpoint and a dataset, then ``evaluate_model``; returns the metrics.json content."""
+    """Load a checkpoint and a dataset, then ``evaluate_model``; returns the metrics.json content.
+
+    ``test_rotations`` overrides the checkpoint config's ``eval.test_rotations`` (None: keep it).
+    """
     from spacepose.checkpoint import CheckpointError, load_model
     from spacepose.data import detect_format, load_dataset
 
@@ -339,6 +352,7 @@ def evaluate_checkpoint(
         model, cfg = load_model(Path(checkpoint), torch_device)
     except CheckpointError as exc:
         raise DataError(str(exc)) from None
+    cfg = with_test_rotations(cfg, test_rotations)
     resolved_format = detect_format(Path(data)) if format == "auto" else format
     dataset = load_dataset(data, format=resolved_format, camera=camera, points=points)
     if cfg.train.threads > 0 and torch_device.type == "cpu":
@@ -385,6 +399,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--distance-bins", type=float, nargs="+", default=list(metrics.DISTANCE_EDGES),
                         metavar="M", help="range bin edges in metres (default 5 8: close < 5 <= mid < 8 <= far)")
     parser.add_argument("--workers", type=int, default=None, help="DataLoader workers (default: the config's data.workers)")
+    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
+                        help="average the heatmaps over this many quarter turns of each crop (default: the config's eval.test_rotations)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -401,6 +417,7 @@ def run(args: argparse.Namespace) -> int:
         args.checkpoint, args.data, args.out, split=args.split, format=args.format, camera=args.camera,
         points=args.points, device=args.device, batch_size=args.batch_size, limit_frames=args.limit_frames,
         overlays=args.overlays, crop=args.crop, distance_edges=edges, workers=args.workers,
+        test_rotations=args.test_rotations,
     )
     print("\n".join(_summary_lines(result, Path(args.out))))
     return 0

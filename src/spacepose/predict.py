@@ -3,7 +3,8 @@
 The shared core of ``spacepose evaluate`` and ``spacepose predict``:
 
 - ``infer``: one batch of triplet crops -> decoded keypoints (crop px) and confidences, under
-  ``torch.inference_mode`` and, on CUDA, autocast (bf16 unless ``train.amp`` says fp16 / none).
+  ``torch.inference_mode`` and, on CUDA, autocast (bf16 unless ``train.amp`` says fp16 / none);
+  the heatmaps are averaged over ``eval.test_rotations`` quarter turns of the crops.
 - ``predict_loader``: a DataLoader over ``TripletDataset`` (crops from the annotated boxes, as the
   paper assumes) -> ``Predictions`` with image-px keypoints and PnP poses.
 - ``predict_tracked``: no boxes in the labels. Frames are taken in order, all sequences in
@@ -30,6 +31,7 @@ import argparse
 import contextlib
 import copy
 import csv
+import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +40,7 @@ from typing import Any, Iterator
 import numpy as np
 import torch
 
-from spacepose.config import Config, ConfigError
+from spacepose.config import Config, ConfigError, check_test_rotations
 from spacepose.data.crop import crop_to_image
 from spacepose.data.records import Camera, Dataset, DataError, Sequence
 from spacepose.geometry import bounding_box, project_points
@@ -111,18 +113,64 @@ def autocast(device: torch.device, cfg: Config) -> contextlib.AbstractContextMan
     return torch.autocast("cuda", dtype=dtype)
 
 
+def rotate_flow(flow: torch.Tensor, quarter_turns: int) -> torch.Tensor:
+    """Flow (..., 2, H, W), (u, v) in px, of crops turned by ``torch.rot90(images, k, (-2, -1))``.
+
+    ``rot90`` by one turn sends pixel (x, y) of a W-wide image to (y, W - 1 - x), so the grid is
+    turned the same way and each displacement (u, v) becomes (v, -u).
+    """
+    k = quarter_turns % 4
+    turned = torch.rot90(flow, k, dims=(-2, -1))
+    u, v = turned.unbind(dim=-3)
+    for _ in range(k):
+        u, v = v, -u
+    return torch.stack([u, v], dim=-3)
+
+
+def turn_averaged_heatmaps(
+    model: torch.nn.Module, images: torch.Tensor, flow: torch.Tensor | None, rotations: int
+) -> torch.Tensor:
+    """The model's final heatmaps (B, N, h, w), float32, averaged over ``rotations`` (1, 2 or 4)
+    evenly spaced quarter turns of the crops about their centre (``eval.test_rotations``).
+
+    Each turned view's maps are turned back before averaging. Heatmap pixel centres sit at
+    (i + 0.5) x stride - 0.5 crop px, so a turn of the crop is exactly a turn of its heatmap grid.
+    Given flow is turned with the crops (``rotate_flow``).
+    """
+    turns = range(0, 4, 4 // rotations)
+    total = None
+    for k in turns:
+        turned_flow = None if flow is None else rotate_flow(flow, k)
+        maps = model(torch.rot90(images, k, dims=(-2, -1)), flow=turned_flow)["final"].float()
+        maps = torch.rot90(maps, -k, dims=(-2, -1))
+        total = maps if total is None else total + maps
+    return total / len(turns)
+
+
 def infer(
     model: torch.nn.Module, images: torch.Tensor, cfg: Config, codec: Any, device: torch.device,
     flow: torch.Tensor | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """uint8 (B, 3, 3, H, W) triplet crops -> keypoints (B, N, 2) crop px and confidence (B, N)."""
+    """uint8 (B, 3, 3, H, W) triplet crops -> keypoints (B, N, 2) crop px and confidence (B, N).
+
+    Heatmaps are averaged over ``cfg.eval.test_rotations`` quarter turns of the crops.
+    """
     images = images.to(device, non_blocking=True)
     if flow is not None:
         flow = flow.to(device, non_blocking=True)
     with torch.inference_mode(), autocast(device, cfg):
-        heatmaps = model(images, flow=flow)["final"]
+        heatmaps = turn_averaged_heatmaps(model, images, flow, cfg.eval.test_rotations)
     # The codec decodes on the maps' device, in float32.
-    return codec.decode(heatmaps.float())
+    return codec.decode(heatmaps)
+
+
+def with_test_rotations(cfg: Config, rotations: int | None, key: str = "--test-rotations") -> Config:
+    """``cfg`` with ``eval.test_rotations`` overridden by ``rotations`` (None: unchanged); ConfigError,
+    naming ``key``, when the model's config cannot take that many turns."""
+    if rotations is None:
+        return cfg
+    check_test_rotations(cfg, rotations, key)
+    return dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, test_rotations=rotations))
 
 
 def _batch_to_image(points_crop: np.ndarray, affines: np.ndarray) -> np.ndarray:
@@ -514,6 +562,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--boxes", type=Path, default=None,
                         help="CSV of filename,bbox_xmin,bbox_ymin,bbox_xmax,bbox_ymax (else boxes are tracked)")
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
+                        help="average the heatmaps over this many quarter turns of each crop (default: the config's eval.test_rotations)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -525,6 +575,7 @@ def run(args: argparse.Namespace) -> int:
         model, cfg = load_model(args.checkpoint, device)
     except CheckpointError as exc:  # one clear line from the CLI, no traceback
         raise DataError(str(exc)) from None
+    cfg = with_test_rotations(cfg, args.test_rotations)
     keypoints_3d, names = read_points_json(args.points)
     images = Path(args.images)
     if not images.is_dir():

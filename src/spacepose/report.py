@@ -428,7 +428,7 @@ def evaluation_report_md(
     """The text of report.md: every table in markdown, the figures linked by relative path.
 
     info: {"title", "checkpoint", "setup", "dataset", "format", "source", "split", "frames",
-    "sequences", "camera", "created"}; summary: ``metrics.summarize`` output (None when there are no
+    "sequences", "views", "camera", "created"}; summary: ``metrics.summarize`` output (None when there are no
     labels); the row lists as written to the CSV files; overlay_files: paths relative to report.md.
     """
     lines = [f"# {info.get('title', 'spacepose evaluation')}", ""]
@@ -440,6 +440,7 @@ def evaluation_report_md(
         ("split", "Split"),
         ("sequences", "Sequences"),
         ("frames", "Frames evaluated"),
+        ("views", "Network views"),
         ("camera", "Camera used for PnP"),
         ("created", "Written"),
     ):

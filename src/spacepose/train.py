@@ -37,6 +37,7 @@ import math
 import os
 import random
 import time
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -268,12 +269,17 @@ def warp_cached_flow(flow: torch.Tensor, base_affine: torch.Tensor, aug_affine: 
 @torch.inference_mode()
 def validate(model: torch.nn.Module, loader: DataLoader, cfg: Config, dataset: Dataset, split: str,
              device: torch.device, poses: bool = True) -> dict[str, float]:
-    """PCK@1/5/10 (ground-truth box normalisation) and, when ``poses``, E_t, E_q and E_P on a split."""
+    """PCK@1/5/10 (ground-truth box normalisation) and, when ``poses``, E_t, E_q and E_P on a split.
+
+    One view per crop whatever ``eval.test_rotations`` says: validation only ranks checkpoints, and
+    averaging turns would multiply its cost (``spacepose evaluate`` reports the averaged figures).
+    """
     from spacepose.evaluate import predict_loader
     from spacepose import metrics
 
     was_training = model.training
     model.eval()
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, test_rotations=1))
     result = predict_loader(model, loader, cfg, dataset, split, device, solve_poses=poses, progress=False)
     model.train(was_training)
     return metrics.summary_metrics(result, dataset)

@@ -30,3 +30,7 @@ train:
   # in 10 min on 4,800 1280x720 frames, where MA from scratch reached 63 % (training.md).
   warm_start: 0.6
   warm_start_lr_ratio: 0.5
+eval:
+  # Average the heatmaps over the four quarter turns of each crop (the model is trained on every
+  # in-plane turn): +2 to +4 points of PCK@10 for 4x the network time (evaluation.md).
+  test_rotations: 4
