@@ -56,7 +56,9 @@ class DemoPlan:
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0
     minutes: float = 15.0
-    eval_reserve_minutes: float = 1.0  # kept for the two evaluations and the report (~0.4 min here)
+    # Kept for the two evaluations and the report: ~0.5 min here with four test-time turns
+    # (eval.test_rotations), and the rest is slack so that the demo ends within its 15 minutes.
+    eval_reserve_minutes: float = 1.2
     init_share: float = 0.46  # of the training time left after generation, for the shared stage
     run_overhead_minutes: float = 0.25  # per arm, outside train.max_minutes
 
