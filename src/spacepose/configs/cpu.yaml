@@ -26,11 +26,13 @@ train:
   threads: 2
   val_every: 2  # validation costs ~0.1 min an epoch here; the final epoch always validates
   # From scratch, the first 60 % of the budget trains the single-frame model (an MA step costs
-  # ~2.4 N-MA steps here), the motion-aware model then starts from it: 76-80 % held-out PCK@10
-  # in 10 min on 4,800 1280x720 frames, where MA from scratch reached 63 % (training.md).
+  # ~2.4 N-MA steps here), the motion-aware model then starts from it: 81-86 % held-out PCK@10
+  # in 10 min on 4,800 1280x720 frames on a quiet machine (68-80 % when the shared VM was ~35 %
+  # slower), where MA from scratch reached 63 % (training.md, "Session 5").
   warm_start: 0.6
   warm_start_lr_ratio: 0.5
 eval:
   # Average the heatmaps over the four quarter turns of each crop (the model is trained on every
-  # in-plane turn): +2 to +4 points of PCK@10 for 4x the network time (evaluation.md).
+  # in-plane turn): +2 to +5 points of PCK@10 and +5 to +8 of PCK@5 for 4x the network time
+  # (benchmarks/results/evaluation.md).
   test_rotations: 4
