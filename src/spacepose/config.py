@@ -405,7 +405,10 @@ def check_test_rotations(cfg: Config, rotations: int, key: str) -> None:
         return
     h, w = cfg.data.input_size
     if rotations == 4 and h != w:
-        raise ConfigError(f"{key} = 4 needs a square data.input_size (a quarter turn swaps its sides); got {cfg.data.input_size}: set it to 2 or 1")
+        raise ConfigError(
+            f"{key} = 4 needs a square data.input_size (a quarter turn swaps its sides); "
+            f"got {cfg.data.input_size}: set it to 2 or 1"
+        )
     augment = cfg.data.augment
     if not augment.enabled or augment.rotation_deg < 180.0:
         raise ConfigError(

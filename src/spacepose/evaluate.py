@@ -400,7 +400,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="M", help="range bin edges in metres (default 5 8: close < 5 <= mid < 8 <= far)")
     parser.add_argument("--workers", type=int, default=None, help="DataLoader workers (default: the config's data.workers)")
     parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
-                        help="average the heatmaps over this many quarter turns of each crop (default: the config's eval.test_rotations)")
+                        help="average the heatmaps over this many quarter turns of each crop "
+                             "(default: the config's eval.test_rotations)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -563,7 +563,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="CSV of filename,bbox_xmin,bbox_ymin,bbox_xmax,bbox_ymax (else boxes are tracked)")
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
-                        help="average the heatmaps over this many quarter turns of each crop (default: the config's eval.test_rotations)")
+                        help="average the heatmaps over this many quarter turns of each crop "
+                             "(default: the config's eval.test_rotations)")
 
 
 def run(args: argparse.Namespace) -> int:
