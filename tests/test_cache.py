@@ -148,3 +148,31 @@ def test_materialized_samples_return_the_same_items(tmp_path):
     for index in (0, 9, len(samples) - 1):
         expected = samples[index]
         assert all(torch.equal(stored[index][k], v) for k, v in expected.items())
+
+
+def test_occluded_keypoints_are_drawn_with_their_weight(tmp_path):
+    """Self-occluded (labelled, not visible) keypoints get a map and ``occluded_weight`` when it is
+    above 0, neither at 0; the per-sample and cached paths agree, and the sample's ``visibility``
+    (what PCK counts) stays the label's."""
+    import dataclasses
+
+    dataset = make_dataset(tmp_path, lengths=(8,))
+    frames = dataset.splits["train"][0].frames
+    hidden = np.zeros(8, bool)
+    hidden[[1, 6]] = True
+    for i, frame in enumerate(frames):
+        keypoints, visible = frame_keypoints(frame, dataset)
+        frames[i] = dataclasses.replace(frame, keypoints_2d=keypoints, visibility=visible & ~hidden)
+    for weight in (0.0, 0.25, 1.0):
+        cfg = small_config()
+        cfg.data.heatmap.occluded_weight = weight
+        samples = TripletDataset(dataset, "train", cfg, train=False)
+        sample = samples.sample(4)
+        assert torch.allclose(sample["weights"][:, hidden], torch.tensor(weight))
+        assert torch.all(sample["weights"][:, ~hidden] == 1.0)
+        peaks = sample["heatmaps"][1].flatten(1).amax(dim=1)
+        assert bool((peaks[hidden] > 0.9).all()) == (weight > 0) and bool((peaks[~hidden] > 0.9).all())
+        assert not sample["visibility"][hidden].any()
+        batch = CachedTriplets.build(samples).batch(torch.tensor([4]), generator=None)
+        for key in ("heatmaps", "weights", "visibility"):
+            assert torch.allclose(batch[key][0].double(), sample[key].double(), atol=1e-6), (key, weight)

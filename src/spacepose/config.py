@@ -59,6 +59,13 @@ class HeatmapConfig:
     # "motion_aware": H_{t+-g} is t's keypoints drawn as ellipses along the displacement to t+-g.
     # "neighbour": H_{t+-g} is the neighbour frame's plain Gaussian map.
     neighbour_target: str = "motion_aware"
+    # Weight of self-occluded keypoints (labelled, not visible) in the targets: 0 leaves them out,
+    # 1 draws them as visible ones, as COCO-style labels do for "labelled, not visible" points, so
+    # that the network learns where a hidden corner lies and PnP gets all N points. SPARK and SPADES
+    # labels carry no self-occlusion, so their keypoints are drawn either way. 0 by default: on the
+    # demo's data, at 2,520 single-frame steps, 1 and 0.25 were within the seed-to-seed spread of 0
+    # (training.md, "Session 6").
+    occluded_weight: float = 0.0
     decode: str = "dark"  # "argmax" (the paper) or "dark" (sub-pixel refinement)
 
 
@@ -429,6 +436,8 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError(f"num_keypoints = {cfg.num_keypoints}; PnP needs at least 4")
     if cfg.data.gap < 1:
         raise ConfigError(f"data.gap = {cfg.data.gap}; expected >= 1")
+    if not 0.0 <= cfg.data.heatmap.occluded_weight <= 1.0:
+        raise ConfigError(f"data.heatmap.occluded_weight = {cfg.data.heatmap.occluded_weight}; expected 0 to 1")
     h, w = cfg.data.input_size
     p = cfg.model.encoder.patch_size
     s = cfg.data.heatmap.stride

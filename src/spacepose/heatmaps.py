@@ -381,12 +381,20 @@ def build_codecs(cfg: Config) -> tuple[HeatmapCodec, MotionAwareHeatmapCodec]:
     return standard, motion
 
 
+def _labelled(keypoints):
+    """(..., N, 2) numpy array or tensor -> (..., N) bool: the keypoints with a finite position."""
+    if isinstance(keypoints, torch.Tensor):
+        return torch.isfinite(keypoints).all(dim=-1)
+    return np.isfinite(keypoints).all(axis=-1)
+
+
 def triplet_targets(
     codecs: tuple[HeatmapCodec, MotionAwareHeatmapCodec],
     neighbour_target: str,
     keypoints: Sequence,
     visibility: Sequence,
     batched: bool = False,
+    occluded_weight: float = 0.0,
 ) -> tuple[list, list]:
     """The targets H_{t-g}, H_t, H_{t+g} of a triplet (or a batch of them), as lists of 3.
 
@@ -394,17 +402,32 @@ def triplet_targets(
     (N, 2) / (N,) numpy arrays, or (B, N, 2) / (B, N) tensors with ``batched``. H_t is the standard
     map of frame t; H_{t+-g} follows ``cfg.data.heatmap.neighbour_target``: "motion_aware" draws
     t's keypoints as ellipses along their displacement to the neighbour, "neighbour" the
-    neighbour's own plain map. Returns ([maps_prev, maps_t, maps_next], [weights ...]); the one
-    policy of both the per-sample and the cached training paths.
+    neighbour's own plain map. Self-occluded keypoints (labelled, i.e. finite, but not visible)
+    are drawn with weight ``occluded_weight`` (``cfg.data.heatmap.occluded_weight``; 0: not drawn);
+    keypoints outside the heatmap get weight 0 either way. Returns ([maps_prev, maps_t, maps_next],
+    [weights ...]); the one policy of both the per-sample and the cached training paths.
     """
+    drawn = [_labelled(k) for k in keypoints] if occluded_weight > 0 else list(visibility)
     standard, motion = codecs
     encode_standard = standard.encode_batch if batched else standard.encode
     encode_motion = motion.encode_batch if batched else motion.encode
     maps, weights = [None] * 3, [None] * 3
-    maps[1], weights[1] = encode_standard(keypoints[1], visibility[1])
+    maps[1], weights[1] = encode_standard(keypoints[1], drawn[1])
+    weights[1] = _down_weight(weights[1], visibility[1], occluded_weight)
     for slot in (0, 2):
         if neighbour_target == "motion_aware":
-            maps[slot], weights[slot] = encode_motion(keypoints[1], visibility[1], keypoints[slot] - keypoints[1])
+            maps[slot], weights[slot] = encode_motion(keypoints[1], drawn[1], keypoints[slot] - keypoints[1])
+            weights[slot] = _down_weight(weights[slot], visibility[1], occluded_weight)
         else:
-            maps[slot], weights[slot] = encode_standard(keypoints[slot], visibility[slot])
+            maps[slot], weights[slot] = encode_standard(keypoints[slot], drawn[slot])
+            weights[slot] = _down_weight(weights[slot], visibility[slot], occluded_weight)
     return maps, weights
+
+
+def _down_weight(weights, visibility, occluded_weight: float):
+    """Weights (..., N) with the entries of keypoints that are not visible scaled by ``occluded_weight``."""
+    if occluded_weight <= 0 or occluded_weight == 1:
+        return weights
+    if isinstance(weights, torch.Tensor):
+        return weights * torch.where(visibility.to(weights.device), 1.0, occluded_weight).to(weights.dtype)
+    return (weights * np.where(visibility, 1.0, occluded_weight)).astype(weights.dtype)

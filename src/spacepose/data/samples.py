@@ -325,7 +325,9 @@ class TripletDataset(torch.utils.data.Dataset):
     def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Heatmaps (3, N, h, w) and weights (3, N) for H_{t-g}, H_t, H_{t+g}."""
         codecs = (self.standard_codec, self.motion_codec)
-        maps, weights = triplet_targets(codecs, self.cfg.data.heatmap.neighbour_target, keypoints, visibility)
+        heatmap = self.cfg.data.heatmap
+        maps, weights = triplet_targets(codecs, heatmap.neighbour_target, keypoints, visibility,
+                                        occluded_weight=heatmap.occluded_weight)
         return np.stack(maps), np.stack(weights)
 
     def _flow(self, frames: list[Frame], triplet: Triplet, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
