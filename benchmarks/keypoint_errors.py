@@ -11,7 +11,11 @@ of its dataset split, then prints
   look-alike keypoints), counted per (keypoint, the one it landed on);
 - E_q of the project's PnP (``spacepose.pose.solve_pose``, the evaluation's settings) on the true
   keypoints with isotropic Gaussian noise of 3 % and 5 % of the diagonal: the error PnP itself adds
-  at keypoint precisions like the network's.
+  at keypoint precisions like the network's;
+- the flips: the share of the E_q sum in frames off by more than 90 deg, the sequences whose mean
+  E_q exceeds 120 deg (with the generator's record of each, for synthetic data) and the mean
+  without them; and E_q of PnP on the network's keypoints restricted to the visible ones, or with
+  the self-occluded ones replaced by the truth (what predicting hidden keypoints could give).
 
 The analysis of benchmarks/results/training.md ("where the E_q tail comes from") is its output.
 """
@@ -90,6 +94,40 @@ def main() -> None:
         errors = np.asarray(errors)
         print(f"PnP on true keypoints + {100 * share:.0f} % noise: E_q mean {errors.mean():.2f} median {np.median(errors):.2f} "
               f"deg, posed {len(errors) / len(frames):.3f}")
+
+    def pnp_errors(points: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+        """E_q (deg) of every frame, NaN where PnP fails."""
+        out = np.full(len(frames), np.nan)
+        for f, frame in enumerate(frames):
+            pose = solve_pose(points[f], confidence[f], dataset.keypoints_3d, dataset.camera, cfg, crop_diagonal=crop_diagonal[f])
+            if pose.success:
+                out[f] = np.degrees(rotation_error(pose.q[None], frame.q[None])[0])
+        return out
+
+    score = np.array([[float(r[f"kp{k}_conf"]) for k in range(n)] for r in predicted])
+    as_evaluated = pnp_errors(estimate, score)
+    posed = np.isfinite(as_evaluated)
+    sequences = np.array([row["sequence"] for row in predicted])
+    print(f"E_q of the evaluation's PnP: mean {np.nanmean(as_evaluated):.2f} median {np.nanmedian(as_evaluated):.2f} deg; "
+          f"frames > 90 deg: {np.mean(as_evaluated[posed] > 90):.3f}, holding {np.nansum(as_evaluated[as_evaluated > 90]) / np.nansum(as_evaluated):.2f} of the E_q sum")
+    flipped = [s for s in dict.fromkeys(sequences) if np.nanmean(as_evaluated[sequences == s]) > 120]
+    record = {}
+    if (dataset.root / "dataset.json").is_file():
+        record = json.loads((dataset.root / "dataset.json").read_text()).get("sequences", {})
+    for s in flipped:
+        meta = record.get(s, {})
+        about = ", ".join(f"{key} {meta[key]}" for key in ("distance_bin", "background", "lighting", "trajectory") if key in meta)
+        print(f"  flipped sequence {s}: mean E_q {np.nanmean(as_evaluated[sequences == s]):.1f} deg ({about})")
+    kept = ~np.isin(sequences, flipped)
+    print(f"{len(flipped)} sequences above 120 deg ({np.sum(~kept)} frames); mean E_q without them {np.nanmean(as_evaluated[kept]):.2f} deg")
+    enough = visible.sum(axis=1) >= 4
+    only_visible = pnp_errors(estimate, np.where(visible | ~enough[:, None], score, 0.0))
+    hidden_true = pnp_errors(np.where(visible[..., None], estimate, truth), np.where(visible, score, 1.0))
+    for label, errors in (("as evaluated", as_evaluated), ("on the visible keypoints only", only_visible),
+                          ("with the self-occluded ones replaced by the truth", hidden_true)):
+        print(f"PnP {label}: E_q mean {np.nanmean(errors):.2f} deg over the posed frames, "
+              f"{np.nanmean(np.where(np.isfinite(errors), errors, 180.0)):.2f} counting failures as 180 deg; "
+              f"posed {np.mean(np.isfinite(errors)):.3f}")
 
 
 if __name__ == "__main__":
