@@ -150,10 +150,11 @@ def test_materialized_samples_return_the_same_items(tmp_path):
         assert all(torch.equal(stored[index][k], v) for k, v in expected.items())
 
 
-def test_occluded_keypoints_are_drawn_with_their_weight(tmp_path):
-    """Self-occluded (labelled, not visible) keypoints get a map and ``occluded_weight`` when it is
-    above 0, neither at 0; the per-sample and cached paths agree, and the sample's ``visibility``
-    (what PCK counts) stays the label's."""
+def test_occluded_keypoints_follow_the_configured_policy(tmp_path):
+    """Self-occluded (labelled, not visible) keypoints: "ignore" gives no map and weight 0, "draw" a
+    map and weight 1, "empty" no map and weight 1; visible ones get a map and weight 1 always. The
+    per-sample and cached paths agree, and the sample's ``visibility`` (what PCK counts) stays the
+    label's."""
     import dataclasses
 
     dataset = make_dataset(tmp_path, lengths=(8,))
@@ -163,16 +164,17 @@ def test_occluded_keypoints_are_drawn_with_their_weight(tmp_path):
     for i, frame in enumerate(frames):
         keypoints, visible = frame_keypoints(frame, dataset)
         frames[i] = dataclasses.replace(frame, keypoints_2d=keypoints, visibility=visible & ~hidden)
-    for weight in (0.0, 0.25, 1.0):
+    expected = {"ignore": (0.0, False), "draw": (1.0, True), "empty": (1.0, False)}
+    for policy, (weight, peaked) in expected.items():
         cfg = small_config()
-        cfg.data.heatmap.occluded_weight = weight
+        cfg.data.heatmap.occluded_targets = policy
         samples = TripletDataset(dataset, "train", cfg, train=False)
         sample = samples.sample(4)
-        assert torch.allclose(sample["weights"][:, hidden], torch.tensor(weight))
-        assert torch.all(sample["weights"][:, ~hidden] == 1.0)
-        peaks = sample["heatmaps"][1].flatten(1).amax(dim=1)
-        assert bool((peaks[hidden] > 0.9).all()) == (weight > 0) and bool((peaks[~hidden] > 0.9).all())
+        assert torch.all(sample["weights"][:, hidden] == weight) and torch.all(sample["weights"][:, ~hidden] == 1.0)
+        peaks = sample["heatmaps"].flatten(2).amax(dim=2)  # (3, N)
+        assert bool((peaks[:, hidden] > 0.9).all()) if peaked else bool((peaks[:, hidden] == 0).all())
+        assert bool((peaks[:, ~hidden] > 0.9).all())
         assert not sample["visibility"][hidden].any()
         batch = CachedTriplets.build(samples).batch(torch.tensor([4]), generator=None)
         for key in ("heatmaps", "weights", "visibility"):
-            assert torch.allclose(batch[key][0].double(), sample[key].double(), atol=1e-6), (key, weight)
+            assert torch.allclose(batch[key][0].double(), sample[key].double(), atol=1e-6), (key, policy)

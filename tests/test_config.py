@@ -45,8 +45,8 @@ def test_invalid_values_and_files(tmp_path: Path):
         load_config("cpu", ["data.input_size=[100,128]"])
     with pytest.raises(ConfigError, match="eval.ransac_reprojection_crop"):
         load_config("cpu", ["eval.ransac_reprojection_crop=-0.1"])
-    with pytest.raises(ConfigError, match="data.heatmap.occluded_weight = 1.5; expected 0 to 1"):
-        load_config("cpu", ["data.heatmap.occluded_weight=1.5"])
+    with pytest.raises(ConfigError, match="data.heatmap.occluded_targets"):
+        load_config("cpu", ["data.heatmap.occluded_targets=half"])
     with pytest.raises(ConfigError, match="unknown preset"):
         load_config("nonexistent")
     with pytest.raises(ConfigError, match=r"eval.test_rotations = 3; expected 1 \(off\), 2"):

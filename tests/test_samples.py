@@ -311,19 +311,21 @@ def test_augmented_keypoints_stay_on_the_spacecraft(tmp_path):
     assert checked > 40 * 3 * 6
 
 
-def test_weights_are_zero_outside_the_crop_and_for_invisible_keypoints(tmp_path):
+def test_weights_are_zero_outside_the_crop_and_for_ignored_occluded_keypoints(tmp_path):
     dataset = make_dataset(tmp_path, lengths=(5,), bbox="corner")  # box = the upper-left corner only
     frames = dataset.splits["train"][0].frames
-    hidden = np.ones(8, bool)
-    hidden[[1, 6]] = False
-    frames[2] = Frame(frames[2].image_path, frames[2].sequence, 2, 0.2, frames[2].q, frames[2].t, visibility=hidden, bbox=frames[2].bbox)
-    data = TripletDataset(dataset, "train", small_config(), train=False)
+    visible = np.ones(8, bool)
+    visible[[1, 6]] = False
+    frames[2] = Frame(frames[2].image_path, frames[2].sequence, 2, 0.2, frames[2].q, frames[2].t, visibility=visible, bbox=frames[2].bbox)
+    cfg = small_config()
+    cfg.data.heatmap.occluded_targets = "ignore"
+    data = TripletDataset(dataset, "train", cfg, train=False)
     item = data[2]
     keypoints = item["keypoints"].numpy()
     inside = np.all((keypoints >= -0.5) & (keypoints < 63.5), axis=1)
     assert 0 < inside.sum() < 8  # the box cuts the spacecraft
-    assert np.array_equal(item["weights"][1].numpy() > 0, inside & hidden)
-    assert np.array_equal(item["visibility"].numpy(), hidden)
+    assert np.array_equal(item["weights"][1].numpy() > 0, inside & visible)
+    assert np.array_equal(item["visibility"].numpy(), visible)
     for n in np.flatnonzero(item["weights"][1].numpy() == 0):
         assert not item["heatmaps"][1, n].any()
 

@@ -59,13 +59,14 @@ class HeatmapConfig:
     # "motion_aware": H_{t+-g} is t's keypoints drawn as ellipses along the displacement to t+-g.
     # "neighbour": H_{t+-g} is the neighbour frame's plain Gaussian map.
     neighbour_target: str = "motion_aware"
-    # Weight of self-occluded keypoints (labelled, not visible) in the targets: 0 leaves them out,
-    # 1 draws them as visible ones, as COCO-style labels do for "labelled, not visible" points, so
-    # that the network learns where a hidden corner lies and PnP gets all N points. SPARK and SPADES
-    # labels carry no self-occlusion, so their keypoints are drawn either way. 0 by default: on the
-    # demo's data, at 2,520 single-frame steps, 1 and 0.25 were within the seed-to-seed spread of 0
-    # (training.md, "Session 6").
-    occluded_weight: float = 0.0
+    # Self-occluded keypoints (labelled, not visible): "draw" (drawn like visible ones, as COCO
+    # labels "labelled, not visible" points: the network learns where a hidden corner lies, so PnP
+    # gets a consistent point instead of an untrained peak), "ignore" (weight 0, ViTPose's rule for
+    # unlabelled points) or "empty" (an empty map at weight 1: the network learns to lower its peak
+    # where a keypoint is hidden). Fine-tuned from one start, "draw" cut the demo N-MA model's mean
+    # E_q by 3.3 and 2.7 deg (two seeds; training.md, "Session 6"). SPARK and SPADES labels carry
+    # no self-occlusion: there every keypoint is drawn whatever this says.
+    occluded_targets: str = "draw"
     decode: str = "dark"  # "argmax" (the paper) or "dark" (sub-pixel refinement)
 
 
@@ -430,14 +431,13 @@ def validate_config(cfg: Config) -> None:
     _check_choice(cfg.data.edge_policy, ("skip", "clamp"), "data.edge_policy")
     _check_choice(cfg.data.heatmap.neighbour_target, ("motion_aware", "neighbour"), "data.heatmap.neighbour_target")
     _check_choice(cfg.data.heatmap.decode, ("argmax", "dark"), "data.heatmap.decode")
+    _check_choice(cfg.data.heatmap.occluded_targets, ("ignore", "draw", "empty"), "data.heatmap.occluded_targets")
     _check_choice(cfg.model.flow.model, ("raft_large", "raft_small", "dis", "oracle"), "model.flow.model")
     _check_choice(cfg.train.amp, ("bf16", "fp16", "none"), "train.amp")
     if cfg.num_keypoints < 4:
         raise ConfigError(f"num_keypoints = {cfg.num_keypoints}; PnP needs at least 4")
     if cfg.data.gap < 1:
         raise ConfigError(f"data.gap = {cfg.data.gap}; expected >= 1")
-    if not 0.0 <= cfg.data.heatmap.occluded_weight <= 1.0:
-        raise ConfigError(f"data.heatmap.occluded_weight = {cfg.data.heatmap.occluded_weight}; expected 0 to 1")
     h, w = cfg.data.input_size
     p = cfg.model.encoder.patch_size
     s = cfg.data.heatmap.stride

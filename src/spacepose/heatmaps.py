@@ -394,7 +394,7 @@ def triplet_targets(
     keypoints: Sequence,
     visibility: Sequence,
     batched: bool = False,
-    occluded_weight: float = 0.0,
+    occluded: str = "ignore",
 ) -> tuple[list, list]:
     """The targets H_{t-g}, H_t, H_{t+g} of a triplet (or a batch of them), as lists of 3.
 
@@ -403,31 +403,31 @@ def triplet_targets(
     map of frame t; H_{t+-g} follows ``cfg.data.heatmap.neighbour_target``: "motion_aware" draws
     t's keypoints as ellipses along their displacement to the neighbour, "neighbour" the
     neighbour's own plain map. Self-occluded keypoints (labelled, i.e. finite, but not visible)
-    are drawn with weight ``occluded_weight`` (``cfg.data.heatmap.occluded_weight``; 0: not drawn);
-    keypoints outside the heatmap get weight 0 either way. Returns ([maps_prev, maps_t, maps_next],
+    follow ``occluded`` (``cfg.data.heatmap.occluded_targets``): "ignore" gives them weight 0,
+    "draw" draws them like visible ones, "empty" supervises an empty map (weight 1, no peak).
+    Keypoints outside the heatmap get weight 0 always. Returns ([maps_prev, maps_t, maps_next],
     [weights ...]); the one policy of both the per-sample and the cached training paths.
     """
-    drawn = [_labelled(k) for k in keypoints] if occluded_weight > 0 else list(visibility)
+    drawn = list(visibility) if occluded == "ignore" else [_labelled(k) for k in keypoints]
     standard, motion = codecs
     encode_standard = standard.encode_batch if batched else standard.encode
     encode_motion = motion.encode_batch if batched else motion.encode
     maps, weights = [None] * 3, [None] * 3
     maps[1], weights[1] = encode_standard(keypoints[1], drawn[1])
-    weights[1] = _down_weight(weights[1], visibility[1], occluded_weight)
+    owner = [1, 1, 1]  # whose keypoints each map draws
     for slot in (0, 2):
         if neighbour_target == "motion_aware":
             maps[slot], weights[slot] = encode_motion(keypoints[1], drawn[1], keypoints[slot] - keypoints[1])
-            weights[slot] = _down_weight(weights[slot], visibility[1], occluded_weight)
         else:
             maps[slot], weights[slot] = encode_standard(keypoints[slot], drawn[slot])
-            weights[slot] = _down_weight(weights[slot], visibility[slot], occluded_weight)
+            owner[slot] = slot
+    if occluded == "empty":
+        maps = [_without_hidden(maps[slot], visibility[owner[slot]]) for slot in range(3)]
     return maps, weights
 
 
-def _down_weight(weights, visibility, occluded_weight: float):
-    """Weights (..., N) with the entries of keypoints that are not visible scaled by ``occluded_weight``."""
-    if occluded_weight <= 0 or occluded_weight == 1:
-        return weights
-    if isinstance(weights, torch.Tensor):
-        return weights * torch.where(visibility.to(weights.device), 1.0, occluded_weight).to(weights.dtype)
-    return (weights * np.where(visibility, 1.0, occluded_weight)).astype(weights.dtype)
+def _without_hidden(maps, visibility):
+    """Heatmaps (..., N, h, w) with the maps of the keypoints that are not visible set to zero."""
+    if isinstance(maps, torch.Tensor):
+        return maps * visibility.to(device=maps.device, dtype=maps.dtype)[..., None, None]
+    return maps * np.asarray(visibility, dtype=maps.dtype)[..., None, None]

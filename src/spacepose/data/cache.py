@@ -241,7 +241,7 @@ class CachedTriplets:
         crop_keypoints, visibility = crop_keypoints.to(device), visibility.to(device)
         maps, weights = triplet_targets(self.codecs, cfg.data.heatmap.neighbour_target,
                                         crop_keypoints.unbind(1), visibility.unbind(1), batched=True,
-                                        occluded_weight=cfg.data.heatmap.occluded_weight)
+                                        occluded=cfg.data.heatmap.occluded_targets)
         heatmaps, weights = torch.stack(maps, dim=1), torch.stack(weights, dim=1)
         return {
             "images": crops,

@@ -327,7 +327,7 @@ class TripletDataset(torch.utils.data.Dataset):
         codecs = (self.standard_codec, self.motion_codec)
         heatmap = self.cfg.data.heatmap
         maps, weights = triplet_targets(codecs, heatmap.neighbour_target, keypoints, visibility,
-                                        occluded_weight=heatmap.occluded_weight)
+                                        occluded=heatmap.occluded_targets)
         return np.stack(maps), np.stack(weights)
 
     def _flow(self, frames: list[Frame], triplet: Triplet, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
