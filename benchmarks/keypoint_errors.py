@@ -83,26 +83,23 @@ def main() -> None:
     cfg = EvalConfig(**{k: v for k, v in info["config"]["eval"].items() if k in EvalConfig.__dataclass_fields__})
     crop_diagonal = box_diagonals(np.array([[float(r[c]) for c in ("box_xmin", "box_ymin", "box_xmax", "box_ymax")]
                                             for r in predicted]))
-    rng = np.random.default_rng(args.seed)
-    for share in (0.0, 0.03, 0.05):
-        errors = []
-        for f, frame in enumerate(frames):
-            noisy = truth[f] + rng.normal(0.0, share * diagonal[f] / np.sqrt(2), truth[f].shape)
-            pose = solve_pose(noisy, np.ones(n), dataset.keypoints_3d, dataset.camera, cfg, crop_diagonal=crop_diagonal[f])
-            if pose.success:
-                errors.append(np.degrees(rotation_error(pose.q[None], frame.q[None])[0]))
-        errors = np.asarray(errors)
-        print(f"PnP on true keypoints + {100 * share:.0f} % noise: E_q mean {errors.mean():.2f} median {np.median(errors):.2f} "
-              f"deg, posed {len(errors) / len(frames):.3f}")
 
     def pnp_errors(points: np.ndarray, confidence: np.ndarray) -> np.ndarray:
-        """E_q (deg) of every frame, NaN where PnP fails."""
+        """E_q (deg) of every frame from (F, N, 2) keypoints and (F, N) confidences, NaN where PnP fails."""
         out = np.full(len(frames), np.nan)
         for f, frame in enumerate(frames):
             pose = solve_pose(points[f], confidence[f], dataset.keypoints_3d, dataset.camera, cfg, crop_diagonal=crop_diagonal[f])
             if pose.success:
                 out[f] = np.degrees(rotation_error(pose.q[None], frame.q[None])[0])
         return out
+
+    rng = np.random.default_rng(args.seed)
+    for share in (0.0, 0.03, 0.05):
+        sigma = share * diagonal / np.sqrt(2)
+        noisy = truth + sigma[:, None, None] * rng.standard_normal(truth.shape)
+        errors = pnp_errors(noisy, np.ones(truth.shape[:2]))
+        print(f"PnP on true keypoints + {100 * share:.0f} % noise: E_q mean {np.nanmean(errors):.2f} median {np.nanmedian(errors):.2f} "
+              f"deg, posed {np.mean(np.isfinite(errors)):.3f}")
 
     score = np.array([[float(r[f"kp{k}_conf"]) for k in range(n)] for r in predicted])
     as_evaluated = pnp_errors(estimate, score)

@@ -38,10 +38,11 @@ from spacepose.predict import (
     inference_config,
     predict_loader,
     predict_tracked,
+    quarter_turns,
     resolve_device,
+    with_test_rotations,
     write_keypoints_csv,
     write_predictions,
-    with_test_rotations,
 )
 from spacepose.report import (
     draw_overlay,
@@ -166,7 +167,7 @@ def write_overlays(out_dir: Path, predictions: Predictions, dataset: Dataset, er
 def _views_line(test_rotations: int) -> str:
     if test_rotations == 1:
         return "one per crop"
-    turns = ", ".join(str(90 * k) for k in range(0, 4, 4 // test_rotations))
+    turns = ", ".join(str(90 * k) for k in quarter_turns(test_rotations))
     return f"{test_rotations} turns of each crop ({turns} deg), heatmaps averaged (eval.test_rotations)"
 
 

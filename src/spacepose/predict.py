@@ -127,6 +127,11 @@ def rotate_flow(flow: torch.Tensor, quarter_turns: int) -> torch.Tensor:
     return torch.stack([u, v], dim=-3)
 
 
+def quarter_turns(rotations: int) -> range:
+    """The quarter turns (0..3) of ``rotations`` evenly spaced views: 1 -> 0; 2 -> 0, 2; 4 -> 0..3."""
+    return range(0, 4, 4 // rotations)
+
+
 def turn_averaged_heatmaps(
     model: torch.nn.Module, images: torch.Tensor, flow: torch.Tensor | None, rotations: int
 ) -> torch.Tensor:
@@ -137,7 +142,7 @@ def turn_averaged_heatmaps(
     (i + 0.5) x stride - 0.5 crop px, so a turn of the crop is exactly a turn of its heatmap grid.
     Given flow is turned with the crops (``rotate_flow``).
     """
-    turns = range(0, 4, 4 // rotations)
+    turns = quarter_turns(rotations)
     total = None
     for k in turns:
         turned_flow = None if flow is None else rotate_flow(flow, k)

@@ -37,7 +37,6 @@ import math
 import os
 import random
 import time
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
@@ -275,11 +274,12 @@ def validate(model: torch.nn.Module, loader: DataLoader, cfg: Config, dataset: D
     averaging turns would multiply its cost (``spacepose evaluate`` reports the averaged figures).
     """
     from spacepose.evaluate import predict_loader
+    from spacepose.predict import with_test_rotations
     from spacepose import metrics
 
     was_training = model.training
     model.eval()
-    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, test_rotations=1))
+    cfg = with_test_rotations(cfg, 1)
     result = predict_loader(model, loader, cfg, dataset, split, device, solve_poses=poses, progress=False)
     model.train(was_training)
     return metrics.summary_metrics(result, dataset)
