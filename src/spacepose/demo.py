@@ -38,7 +38,7 @@ from pathlib import Path
 
 import torch
 
-from spacepose.config import load_config
+from spacepose.config import ConfigError, load_config
 
 
 @dataclass(frozen=True)
@@ -46,21 +46,36 @@ class DemoPlan:
     """What the demo generates and how it spends its time."""
 
     # Many short sequences with brisk tumbling: the held-out sequences then show attitudes near
-    # training ones, which a network trained from scratch for minutes needs (more sequences
-    # helped far more than longer ones in the tuning runs of benchmarks/results/training.md).
-    sequences: int = 1000
+    # training ones, which a network trained from scratch for minutes needs. More sequences helped
+    # far more than longer ones (benchmarks/results/training.md); 2,500 against 1,000 cut the MA
+    # model's mean E_q from 19.9 to 16.9 deg on a common 6,400-frame test set (session 7), for
+    # 0.7 min more of generation and sample caches.
+    sequences: int = 2500
     frames: int = 16
     width: int = 256
     height: int = 192
-    splits: tuple[float, float, float] = (84.0, 8.0, 8.0)
+    held_out_sequences: int = 80  # each for val and test (8 % each of a plan under 1,000 sequences)
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0
     minutes: float = 15.0
-    # Kept for the two evaluations and the report: ~0.5 min here with four test-time turns
-    # (eval.test_rotations), and the rest is slack so that the demo ends within its 15 minutes.
-    eval_reserve_minutes: float = 1.2
+    # Kept for the two evaluations and the report: ~0.4 min here with four test-time turns
+    # (eval.test_rotations); the rest is slack so that the demo ends within its 15 minutes.
+    eval_reserve_minutes: float = 0.8
     init_share: float = 0.46  # of the training time left after generation, for the shared stage
-    run_overhead_minutes: float = 0.25  # per arm, outside train.max_minutes
+    # Per arm, outside train.max_minutes: building the sample cache (~0.8 min for the MA arm's
+    # 37,440 three-frame triplets, ~0.4 for N-MA's single frames), the final validation, files.
+    run_overhead_minutes: float = 0.75
+
+    def __post_init__(self) -> None:
+        if self.sequences < 3 or self.held_out_sequences < 1:
+            raise ConfigError(f"the demo needs >= 3 sequences and >= 1 held out (train, val and test); "
+                              f"got --sequences {self.sequences}, held_out_sequences {self.held_out_sequences}")
+
+    @property
+    def splits(self) -> tuple[float, float, float]:
+        """Generator shares (train, val, test) that hold out ``held_out_sequences`` each."""
+        held_out = min(self.held_out_sequences, max(1, round(0.08 * self.sequences)))
+        return (float(self.sequences - 2 * held_out), float(held_out), float(held_out))
 
 
 def _elapsed_minutes(start: float) -> float:
@@ -187,7 +202,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     defaults = DemoPlan()
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default runs/demo)")
     parser.add_argument("--minutes", type=float, default=defaults.minutes, help="total time budget")
-    parser.add_argument("--sequences", type=int, default=defaults.sequences)
+    parser.add_argument("--sequences", type=int, default=defaults.sequences,
+                        help=f"sequences to generate; {defaults.held_out_sequences} each are held out for val and test "
+                             f"(default {defaults.sequences})")
     parser.add_argument("--frames", type=int, default=defaults.frames, help="frames per sequence")
     parser.add_argument("--size", default=f"{defaults.width}x{defaults.height}", help="image size WxH")
     parser.add_argument("--seed", type=int, default=defaults.seed)
@@ -195,8 +212,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from spacepose.config import ConfigError
-
     try:
         width, height = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
