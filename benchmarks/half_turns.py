@@ -2,6 +2,7 @@
 sequence's other frames can resolve them.
 
     python benchmarks/half_turns.py --checkpoint runs/demo/ma/best.pt --data runs/demo/data
+    python benchmarks/half_turns.py --checkpoint runs/demo/ma/best.pt --data runs/demo/data --split train --sequences 160
 
 The demo's mean E_q is dominated by frames whose pose is off by about half a turn
 (benchmarks/results/evaluation.md, "Session 6"). For every frame of the split this script runs the
@@ -83,6 +84,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--data", type=Path, required=True)
     parser.add_argument("--split", default="test")
+    parser.add_argument("--sequences", type=int, default=None, help="only the split's first N sequences (e.g. of train)")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -92,7 +94,8 @@ def main() -> None:
     dataset = load_dataset(args.data)
     codec, _ = build_codecs(cfg)
     samples = TripletDataset(dataset, args.split, cfg, train=False)
-    loader = torch.utils.data.DataLoader(samples, batch_size=cfg.eval.batch_size, num_workers=0)
+    chosen = [i for i, triplet in enumerate(samples.triplets) if args.sequences is None or triplet.sequence_index < args.sequences]
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(samples, chosen), batch_size=cfg.eval.batch_size, num_workers=0)
     height, width = cfg.data.input_size
     stride = cfg.data.heatmap.stride
     points_3d = dataset.keypoints_3d
