@@ -94,8 +94,8 @@ def main() -> None:
     dataset = load_dataset(args.data)
     codec, _ = build_codecs(cfg)
     samples = TripletDataset(dataset, args.split, cfg, train=False)
-    chosen = [i for i, triplet in enumerate(samples.triplets) if args.sequences is None or triplet.sequence_index < args.sequences]
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(samples, chosen), batch_size=cfg.eval.batch_size, num_workers=0)
+    kept = [i for i, triplet in enumerate(samples.triplets) if args.sequences is None or triplet.sequence_index < args.sequences]
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(samples, kept), batch_size=cfg.eval.batch_size, num_workers=0)
     height, width = cfg.data.input_size
     stride = cfg.data.heatmap.stride
     points_3d = dataset.keypoints_3d
@@ -143,6 +143,8 @@ def main() -> None:
     line("the hypothesis with the most heatmap support", per_hypothesis[np.arange(len(chosen)), chosen])
     print("  heatmap support picks (as evaluated, x, y, z):", np.bincount(chosen, minlength=4).tolist())
     posed = np.all(np.isfinite(hypotheses[:, 0]), axis=1)
+    matrices = np.full((len(posed), 3, 3), np.nan)
+    matrices[posed] = quat_to_matrix(hypotheses[posed, 0])
     for half_window in (1, 3, 5):
         smoothed = hypotheses[:, 0].copy()
         for s in np.unique(sequence):
@@ -152,7 +154,7 @@ def main() -> None:
                 window = order[max(0, position - half_window): position + half_window + 1]
                 window = window[posed[window]]
                 if len(window):
-                    smoothed[f] = matrix_to_quat(chordal_l1_mean(np.stack([quat_to_matrix(q) for q in hypotheses[window, 0]])))
+                    smoothed[f] = matrix_to_quat(chordal_l1_mean(matrices[window]))
         line(f"per-sequence robust mean over +-{half_window} frames", errors_deg(smoothed, q_true))
 
 
