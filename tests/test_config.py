@@ -67,3 +67,34 @@ def test_dict_round_trip():
     cfg = load_config("paper", ["num_keypoints=11"])
     again = config_from_dict(config_to_dict(cfg))
     assert again == cfg
+
+
+def test_the_paper_preset_is_the_papers_recipe_and_paper_plus_holds_the_improvements():
+    paper = load_config("paper")
+    assert paper.data.heatmap.decode == "argmax"
+    assert (paper.eval.refine, paper.eval.min_confidence, paper.eval.pnp_solver) == (False, 0.0, "iterative")
+    assert (paper.eval.ransac_reprojection_px, paper.eval.ransac_reprojection_crop) == (8.0, 0.0)  # OpenCV's
+    assert (paper.eval.ransac_iterations, paper.eval.ransac_confidence) == (100, 0.99)
+    assert (paper.train.lr, paper.train.batch_size, paper.train.epochs, paper.train.min_lr_ratio) == (1.5e-4, 128, 150, 0.0)
+    assert paper.train.weight_decay == 0.0 and paper.model.flow.model == "raft_large"
+    augment = paper.data.augment
+    assert (augment.scale, augment.rotation_deg, augment.shift) == (0.5, 40.0, 0.16)  # ViTPose's ranges
+    assert augment.brightness == augment.contrast == augment.gamma == augment.noise_std == augment.blur_prob == 0.0
+    for ablation in ("n-ma", "fe"):
+        assert load_config(ablation).eval == paper.eval and load_config(ablation).data == paper.data
+    plus = load_config("paper-plus")
+    assert plus.data.heatmap.decode == "dark" and plus.eval.refine and plus.eval.min_confidence == 0.1
+    assert plus.model == paper.model and plus.train.lr == paper.train.lr
+
+
+def test_spacepose_config_shows_every_value_with_its_source_and_loads_back(tmp_path):
+    from spacepose.show_config import describe_config
+
+    text = describe_config("paper", ["train.epochs=3"])
+    assert 'decode: "argmax"  # paper.yaml: the paper: keypoints by argmax' in text
+    assert "warmup_steps: 500  # paper.yaml: ViTPose" in text
+    assert "epochs: 3  # override" in text
+    assert 'edge_policy: "clamp"  # default' in text
+    path = tmp_path / "resolved.yaml"
+    path.write_text(text)
+    assert load_config(str(path)) == load_config("paper", ["train.epochs=3"])

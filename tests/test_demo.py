@@ -1,10 +1,16 @@
-"""The demo's plan: it reuses a dataset only when it was generated with the same options."""
+"""The demo's plan: defined by work, reused data only for the same plan, the same metrics whatever
+the thread count, and --minutes as an explicit cut."""
 
 import dataclasses
 import json
+import shutil
 
-from spacepose.demo import DemoPlan, _same_generator_options
-from spacepose.synthetic.writer import GeneratorOptions
+import pytest
+
+from spacepose.config import ConfigError
+from spacepose.demo import REPRODUCIBILITY_TOLERANCE, DemoPlan, Stage, StageCost, _same_generator_options, \
+    demo_stages, fit_to_minutes, run_demo, stage_config
+from spacepose.synthetic.writer import GeneratorOptions, split_counts
 
 
 def test_a_dataset_is_reused_only_for_the_same_plan(tmp_path):
@@ -22,20 +28,48 @@ def test_a_dataset_is_reused_only_for_the_same_plan(tmp_path):
     assert not _same_generator_options(path, options)
 
 
+def test_the_plan_holds_out_exact_sequence_counts():
+    plan = DemoPlan()
+    assert split_counts(plan.sequences, plan.splits) == [plan.sequences - 120, 40, 80]
+    small = DemoPlan(sequences=5, val_sequences=1, test_sequences=2)
+    assert split_counts(5, small.splits) == [2, 1, 2]
+    with pytest.raises(ConfigError, match="--sequences 3"):
+        DemoPlan(sequences=3, val_sequences=1, test_sequences=2)
 
-def test_the_plan_holds_out_the_same_sequence_counts_whatever_its_size():
-    from spacepose.synthetic.writer import split_counts
 
-    assert split_counts(2500, DemoPlan().splits) == [2340, 80, 80]
-    assert split_counts(1000, DemoPlan(sequences=1000).splits) == [840, 80, 80]
-    assert split_counts(100, DemoPlan(sequences=100).splits) == [84, 8, 8]
-    assert split_counts(3, DemoPlan(sequences=3).splits) == [1, 1, 1]
+def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
+    plan = DemoPlan(steps=123, seed=4)
+    stages = demo_stages(plan, tmp_path)
+    assert [s.folder for s in stages] == ["ma", "n-ma"]
+    assert all(s.steps == 123 and s.init_from == plan.start for s in stages)
+    for stage in stages:
+        cfg = stage_config(plan, stage)
+        assert cfg.train.steps == 123 and cfg.train.seed == 4 and cfg.train.max_minutes == 0
+        assert cfg.model.motion_aware == (stage.folder == "ma")
+    scratch = demo_stages(dataclasses.replace(plan, scratch_steps=50), tmp_path)
+    assert scratch[0].folder == "single-frame" and scratch[0].init_from is None and scratch[0].steps == 50
+    assert scratch[1].init_from == str(tmp_path / "single-frame" / "best.pt")
 
 
-def test_a_plan_without_room_for_three_splits_is_refused():
-    import pytest
+def test_minutes_cut_steps_down_never_up_and_say_so():
+    plan = DemoPlan(steps=1000)
+    costs = [StageCost(Stage("MA", "ma", 1000, True, "x"), 0.3), StageCost(Stage("N-MA", "n-ma", 1000, False, "x"), 0.1)]
+    same, cut = fit_to_minutes(plan, costs, minutes=60, elapsed=1, reserve=1)
+    assert same == plan and cut == ""
+    scaled, cut = fit_to_minutes(plan, costs, minutes=5.0, elapsed=1.0, reserve=1.0)  # 3 min of the 6.7 needed
+    assert scaled.steps == 450 and "1000 -> 450" in cut
+    with pytest.raises(ConfigError, match="--minutes 1"):
+        fit_to_minutes(plan, costs, minutes=1.0, elapsed=0.5, reserve=0.5)
 
-    from spacepose.config import ConfigError
 
-    with pytest.raises(ConfigError, match="--sequences 2"):
-        DemoPlan(sequences=2)
+def test_a_reduced_plan_gives_the_same_metrics_with_one_and_two_threads(tmp_path):
+    plan = DemoPlan(sequences=6, frames=12, width=128, height=96, val_sequences=1, test_sequences=2, steps=4, seed=3)
+    one = run_demo(tmp_path / "one", dataclasses.replace(plan, threads=1), progress=False)
+    (tmp_path / "two").mkdir()
+    shutil.copytree(tmp_path / "one" / "data", tmp_path / "two" / "data")  # the generator's bytes are seeded
+    two = run_demo(tmp_path / "two", dataclasses.replace(plan, threads=2), progress=False)
+    for arm in ("MA", "N-MA"):
+        assert one["stages"][arm.lower()]["steps"] == two["stages"][arm.lower()]["steps"] == 4
+        for key, tolerance in REPRODUCIBILITY_TOLERANCE.items():
+            assert abs(one["results"][arm][key] - two["results"][arm][key]) <= tolerance, (arm, key)
+    assert (tmp_path / "one" / "comparison.md").read_text().count("optimiser steps") == 2

@@ -154,6 +154,17 @@ def test_failures_are_counted_and_left_out_of_pose_means() -> None:
     assert s["e_pose"] == pytest.approx(np.mean([0.1 / 4.0, 0.1 / 9.0]))
 
 
+def test_strict_means_count_each_failure_at_the_worst_values() -> None:
+    fm = _evaluation([1.0, 1.0, 1.0], [4.0, 6.0, 9.0], [True, False, True])
+    s = metrics.summarize(fm)
+    assert s["e_t_all"] == pytest.approx((0.1 + 6.0 + 0.1) / 3)  # the failure at E_t = ||t||
+    assert s["e_pose_all"] == pytest.approx((0.1 / 4.0 + math.pi + 1.0 + 0.1 / 9.0) / 3)
+    assert s["e_q_deg_all"] == pytest.approx((s["e_q_deg"] * 2 + 180.0) / 3)
+    assert s["e_q_deg_median_all"] == pytest.approx(s["e_q_deg"])  # two equal posed frames, one failure
+    none_failed = metrics.summarize(_evaluation([1.0, 1.0], [4.0, 6.0], [True, True]))
+    assert none_failed["e_pose_all"] == pytest.approx(none_failed["e_pose"])
+
+
 def test_by_distance_bins() -> None:
     fm = _evaluation([1.0] * 4, [4.0, 6.0, 7.9, 9.0], [True, True, False, True])
     rows = metrics.by_distance(fm)

@@ -7,6 +7,12 @@ checkpoints add ``optimizer``, ``scheduler``, ``scaler``, ``rng``, ``epoch``, ``
 
 Writes go to a temporary file in the same folder, are flushed to disk, then renamed over the
 target, so a crash mid-write leaves the previous checkpoint intact.
+
+Checkpoints hold tensors and plain data only (RNG states as tensors, the config as a dict), and
+every read uses ``torch.load(weights_only=True)``: a file from a colleague or a download cannot run
+code when it is opened; one that tries is refused with a CheckpointError naming it. Checkpoints
+written before this rule (numpy RNG states inside) are refused the same way; ``spacepose
+upgrade-checkpoint OLD NEW`` converts one that you trust, once (it unpickles the old file).
 """
 
 from __future__ import annotations
@@ -31,16 +37,43 @@ def atomic_torch_save(obj: Any, path: Path) -> None:
             torch.save(obj, handle)
 
 
+def plain_data(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays as Python numbers and tensors, paths as strings:
+    what ``torch.load(weights_only=True)`` reads back."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {k: plain_data(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        converted = [plain_data(v) for v in value]
+        return converted if isinstance(value, list) else tuple(converted)
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(value.copy())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """Save a checkpoint dict atomically; it must hold ``model`` and ``config``."""
     missing = [k for k in ("model", "config") if k not in state]
     if missing:
         raise ValueError(f"checkpoint state lacks {missing}")
-    atomic_torch_save(state, path)
+    atomic_torch_save(plain_data(state), path)
 
 
-def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint dict; CheckpointError names the file when it is missing or corrupt."""
+def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint dict; CheckpointError names the file when it is missing or corrupt.
+
+    ``path`` may be a run folder (its best.pt, else last.pt) or ``zoo:NAME``, an entry of
+    spacepose's model zoo (``spacepose.zoo``: model and config, checksum verified).
+    """
+    from spacepose import zoo
+
+    if zoo.is_zoo_name(path):
+        return zoo.read_zoo_model(str(path))
     path = Path(path)
     if path.is_dir():
         for name in ("best.pt", "last.pt"):
@@ -51,9 +84,17 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
             raise CheckpointError(f"{path}: a run folder without best.pt or last.pt")
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
+    import pickle
+
     try:
-        # weights_only=False: training checkpoints hold RNG states and the config dict.
-        state = torch.load(path, map_location=map_location, weights_only=False)
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:  # what weights_only=True raises for anything but plain data
+        raise CheckpointError(
+            f"checkpoint {path} holds objects other than tensors and plain data, so it was not opened "
+            f"(it could run code; torch.load with weights_only=True said: {str(exc).splitlines()[0]}). "
+            "If it is an older spacepose checkpoint that you trust, convert it once with "
+            f"`spacepose upgrade-checkpoint {path} NEW.pt`"
+        ) from None
     except Exception as exc:  # torch raises many types for truncated or foreign files
         raise CheckpointError(f"checkpoint {path} cannot be read ({type(exc).__name__}: {exc})") from None
     if not isinstance(state, dict) or "model" not in state or "config" not in state:
@@ -131,3 +172,35 @@ def init_from_checkpoint(model: torch.nn.Module, path: Path) -> dict[str, list[s
         "skipped": sorted(set(source) - used),
         "missing": sorted(set(target) - set(mapped)),
     }
+
+
+def upgrade_checkpoint(old: Path, new: Path) -> None:
+    """Rewrite a checkpoint of an earlier spacepose (numpy RNG states pickled inside) as plain data.
+
+    This unpickles ``old`` (``weights_only=False``): use it only on files you trust. The result
+    loads with ``weights_only=True`` and resumes exactly as the old one did.
+    """
+    old, new = Path(old), Path(new)
+    if not old.is_file():
+        raise CheckpointError(f"checkpoint {old} does not exist")
+    try:
+        state = torch.load(old, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many types for truncated or foreign files
+        raise CheckpointError(f"checkpoint {old} cannot be read ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or "model" not in state or "config" not in state:
+        raise CheckpointError(f"{old}: not a spacepose checkpoint (expected a dict with 'model' and 'config')")
+    rng = state.get("rng")
+    if rng is not None:
+        state["rng"] = [_plain_rng(r) for r in rng] if isinstance(rng, list) else _plain_rng(rng)
+    save_checkpoint(new, state)
+
+
+def _plain_rng(state: dict[str, Any]) -> dict[str, Any]:
+    """An RNG-state dict with numpy's tuple state as plain data (``train.rng_state``'s layout)."""
+    numpy_state = state.get("numpy")
+    if isinstance(numpy_state, tuple):
+        kind, keys, position, has_gauss, cached = numpy_state
+        state = {**state, "numpy": {"kind": str(kind), "keys": torch.as_tensor(keys.astype("int64")),
+                                    "position": int(position), "has_gauss": int(has_gauss),
+                                    "cached_gaussian": float(cached)}}
+    return state

@@ -17,22 +17,26 @@ from spacepose.data.records import DataError
 def build_parser() -> argparse.ArgumentParser:
     # Imports are inside the function so that `spacepose --help` stays fast and a subcommand's heavy
     # dependencies (torch, moderngl) load only when it runs.
-    from spacepose import compare, demo, evaluate, predict, train
+    from spacepose import compare, demo, evaluate, predict, show_config, train, upgrade
     from spacepose.data import validate
     from spacepose.synthetic import cli as generate
+    from spacepose.zoo import cli as zoo
 
     parser = argparse.ArgumentParser(
         prog="spacepose", description="Motion-aware monocular 6-DoF spacecraft pose estimation."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands = [
+        ("config", "print a preset's resolved configuration, each value with its source", show_config),
         ("generate", "write a synthetic Proba-2-like sequence dataset", generate),
         ("validate-data", "check a dataset folder and report its contents", validate),
         ("train", "train a keypoint network", train),
         ("evaluate", "evaluate a checkpoint on a labelled split and write a report", evaluate),
         ("predict", "predict poses for unlabelled image sequences", predict),
         ("compare", "compare evaluations side by side (the paper's Table 2)", compare),
-        ("demo", "generate data, train MA and N-MA on the CPU, evaluate and compare", demo),
+        ("demo", "generate data, fine-tune MA and N-MA from the zoo on the CPU, evaluate and compare", demo),
+        ("zoo", "list spacepose's own pretrained weights, or rebuild one from its recipe", zoo),
+        ("upgrade-checkpoint", "convert a trusted checkpoint of an earlier spacepose to plain data", upgrade),
     ]
     for name, help_text, module in commands:
         command_parser = sub.add_parser(name, help=help_text, description=help_text)

@@ -85,17 +85,17 @@ def collect(paths: list[Path], names: list[str] | None = None) -> list[Evaluatio
 
 def comparison_table(evaluations: list[Evaluation], normalisation: str = "pred") -> str:
     """The paper's Table 2 as markdown, best per column in bold, with a line on each row's data."""
-    headers = ["Setup", "PCK@10 ↑", "PCK@5 ↑", "E_t (m) ↓", "E_R (deg) ↓", "E_P ↓"]
+    headers = ["Setup", "PCK@10 ↑", "PCK@5 ↑", "E_t (m) ↓", "E_R (deg) ↓", "E_P ↓", "E_R all (deg) ↓", "E_P all ↓"]
     rows = []
     for e in evaluations:
         m = e.data["metrics"]
-        rows.append(
-            [e.name, m.get(f"pck10_{normalisation}"), m.get(f"pck5_{normalisation}"), m.get("e_t"), m.get("e_q_deg"), m.get("e_pose")]
-        )
-    bold = best_cells(rows, {1: "max", 2: "max", 3: "min", 4: "min", 5: "min"})
-    table = markdown_table(headers, rows, digits=[0, 2, 2, 3, 2, 3], bold=bold)
+        rows.append([e.name, m.get(f"pck10_{normalisation}"), m.get(f"pck5_{normalisation}"), m.get("e_t"),
+                     m.get("e_q_deg"), m.get("e_pose"), m.get("e_q_deg_all"), m.get("e_pose_all")])
+    bold = best_cells(rows, {1: "max", 2: "max", 3: "min", 4: "min", 5: "min", 6: "min", 7: "min"})
+    table = markdown_table(headers, rows, digits=[0, 2, 2, 3, 2, 3, 2, 3], bold=bold)
     box = "predicted-keypoint box (the paper)" if normalisation == "pred" else "ground-truth keypoint box"
-    lines = [table, f"PCK normalised by the {box}; E_t, E_R, E_P are means over frames with a pose.", ""]
+    lines = [table, f"PCK normalised by the {box}; E_t, E_R, E_P are means over frames with a pose; "
+                    "the 'all' columns count every frame, a PnP failure as 180 deg and E_t = ||t||.", ""]
     for e in evaluations:
         d = e.data.get("dataset", {})
         failures = e.data["metrics"].get("pose_failures")

@@ -160,6 +160,9 @@ class LossConfig:
 @dataclass
 class TrainConfig:
     epochs: int = 150
+    # Optimiser steps of the run (0: train.epochs decide): the run, its cosine schedule and its
+    # result are then defined by work, whatever the machine's speed (the demo's plans use it).
+    steps: int = 0
     batch_size: int = 128  # global batch, kept whatever the number of processes
     micro_batch: int = 0  # per-process batch per step; 0 = batch_size / world_size
     lr: float = 1.5e-4
@@ -198,6 +201,10 @@ class EvalConfig:
     ransac_reprojection_px: float = 5.0
     ransac_reprojection_crop: float = 0.05
     ransac_iterations: int = 200
+    ransac_confidence: float = 0.999  # RANSAC's stop: probability that one sample was outlier-free
+    # The minimal solver inside cv2.solvePnPRansac: "sqpnp" (a globally optimal solver, robust
+    # with few points) or "iterative" (OpenCV's default: DLT/EPnP start + Levenberg-Marquardt).
+    pnp_solver: str = "sqpnp"
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
     refine: bool = True  # cv2.solvePnPRefineLM on the inliers
     # Test-time rotation: the final heatmaps are averaged over this many quarter turns of the crops
@@ -434,6 +441,7 @@ def validate_config(cfg: Config) -> None:
     _check_choice(cfg.data.heatmap.occluded_targets, ("ignore", "draw", "empty"), "data.heatmap.occluded_targets")
     _check_choice(cfg.model.flow.model, ("raft_large", "raft_small", "dis", "oracle"), "model.flow.model")
     _check_choice(cfg.train.amp, ("bf16", "fp16", "none"), "train.amp")
+    _check_choice(cfg.eval.pnp_solver, ("sqpnp", "iterative"), "eval.pnp_solver")
     if cfg.num_keypoints < 4:
         raise ConfigError(f"num_keypoints = {cfg.num_keypoints}; PnP needs at least 4")
     if cfg.data.gap < 1:
@@ -453,6 +461,9 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError("model.encoder.embed_dim must be divisible by model.encoder.num_heads")
     if cfg.model.encoder.embed_dim % cfg.model.fusion.num_heads:
         raise ConfigError("model.encoder.embed_dim must be divisible by model.fusion.num_heads")
+    if cfg.train.steps < 0 or cfg.train.epochs < 1:
+        raise ConfigError(f"train.steps = {cfg.train.steps} (expected >= 0; 0 = by epochs) and "
+                          f"train.epochs = {cfg.train.epochs} (expected >= 1)")
     if cfg.train.batch_size < 1:
         raise ConfigError("train.batch_size must be >= 1")
     if not 0.0 <= cfg.train.warm_start < 1.0:

@@ -1,29 +1,34 @@
-"""``spacepose demo``: the whole system on the embedded synthetic default, on a CPU, in minutes.
+"""``spacepose demo``: the whole system on the embedded synthetic default, on a CPU, defined by work.
 
-1. generate a small Proba-2-like dataset (train / val / test sequences) with ``spacepose generate``'s
-   generator: many short sequences at a small image size, since the cpu preset sees 64x64 crops;
-2. train the ``cpu`` preset's single-frame model from scratch (``single-frame/``). The paper
-   starts from ImageNet weights; with none to download, this run plays that part for both arms;
-3. from it (``train.init_from``), train for the same wall time each: the motion-aware model (MA:
-   encoder and both pair decoders start from the single-frame run, the cross-attention fusion and
-   deformable fusion fresh) and the single-frame baseline N-MA continued without motion. Same
-   start, same data, same minutes: the difference is what motion buys at this budget (MA does
-   fewer, costlier steps: the flow, the second pair and the fusion);
+The plan (``DemoPlan``) fixes the data (sequences, frames, size, seed), the optimiser steps of
+every stage and the seeds, so the same plan gives the same metrics on any machine, up to
+floating-point non-determinism (thread counts change the order of sums; ``tests/test_demo.py``
+runs a reduced plan with one and two threads and holds the metrics within
+``REPRODUCIBILITY_TOLERANCE``). Only the time it takes depends on the machine.
+
+1. generate the demo's dataset with ``spacepose generate``'s generator (train / val / test
+   sequences; its seed differs from the zoo's data);
+2. measure a few optimiser steps of each stage and print the expected duration on this machine;
+3. fine-tune, from the same start, the motion-aware model (MA: encoder and both pair decoders from
+   the start, the cross-attention fusions and deformable fusion fresh) and the single-frame
+   baseline (N-MA) for the same number of optimiser steps each, as the paper trains both for the
+   same epochs. The start is spacepose's own pretrained single-frame model (``zoo:cpu-single-frame``,
+   the stand-in for the paper's ImageNet initialisation, which cannot be downloaded here); with
+   ``--from-scratch`` a first stage trains that single-frame model from random weights instead;
 4. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``),
-   write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary.
+   write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary with the cost
+   of each arm beside its accuracy.
 
-The time budget (``--minutes``, 15 by default) is spent as it goes: generation is measured, the
-single-frame stage gets ``init_share`` of what is left after the evaluation reserve, and the two
-arms get equal training minutes from the rest, so the demo ends on time on a slower machine too
-(each run fits its cosine schedule to its budget).
+``--minutes M`` is an explicit request to fit M minutes on this machine: the measured costs scale
+the steps down (never up) and the demo prints what it cut. Without it the plan runs as it is.
 
 Output folder:
   data/           the generated dataset (reused when it was generated with the same plan)
-  single-frame/, ma/, n-ma/   training runs (config.yaml, best.pt, last.pt, model.safetensors,
-                  log.jsonl, tb/, init_from.json)
+  single-frame/   with --from-scratch: the single-frame stage
+  ma/, n-ma/      training runs (config.yaml, best.pt, last.pt, model.safetensors, log.jsonl, tb/, init_from.json)
   eval-ma/, eval-n-ma/   evaluation reports (report.md, metrics.json, plots, overlays, predictions.csv)
   comparison.md   MA vs N-MA
-  summary.json    the headline numbers and the time each stage took
+  summary.json    the headline numbers, the plan, and each stage's steps, minutes and samples/s
 """
 
 from __future__ import annotations
@@ -38,44 +43,84 @@ from pathlib import Path
 
 import torch
 
-from spacepose.config import ConfigError, load_config
+from spacepose.config import Config, ConfigError, load_config
+
+# Metrics of one plan on two machines or thread counts agree within these (points of PCK, deg).
+REPRODUCIBILITY_TOLERANCE = {"pck10_pred": 1.0, "pck5_pred": 1.0, "e_q_deg": 1.0}
+ZOO_START = "zoo:cpu-single-frame"
 
 
 @dataclass(frozen=True)
 class DemoPlan:
-    """What the demo generates and how it spends its time."""
+    """What the demo generates and how much it trains: work, not minutes."""
 
-    # Many short sequences with brisk tumbling: the held-out sequences then show attitudes near
-    # training ones, which a network trained from scratch for minutes needs. More sequences helped
-    # far more than longer ones (benchmarks/results/training.md); 2,500 against 1,000 cut the MA
-    # model's mean E_q from 19.9 to 16.9 deg on a common 6,400-frame test set (session 7), for
-    # 0.7 min more of generation and sample caches.
-    sequences: int = 2500
+    # Short sequences with brisk tumbling at a small image size (the cpu preset sees 64x64 crops).
+    sequences: int = 600
     frames: int = 16
     width: int = 256
     height: int = 192
-    held_out_sequences: int = 80  # each for val and test (8 % each of a plan under 1,000 sequences)
+    val_sequences: int = 40  # validated once, at the end of each arm
+    test_sequences: int = 80  # 1,280 test frames
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
-    seed: int = 0
-    minutes: float = 15.0
-    # Kept for the two evaluations and the report: ~0.4 min here with four test-time turns
-    # (eval.test_rotations); the rest is slack so that the demo ends within its 15 minutes.
-    eval_reserve_minutes: float = 0.8
-    init_share: float = 0.46  # of the training time left after generation, for the shared stage
-    # Per arm, outside train.max_minutes: building the sample cache (~0.8 min for the MA arm's
-    # 37,440 three-frame triplets, ~0.4 for N-MA's single frames), the final validation, files.
-    run_overhead_minutes: float = 0.75
+    seed: int = 0  # data and training draws
+    steps: int = 800  # optimiser steps of each arm (MA and N-MA), batch 32
+    start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path
+    scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
+    threads: int = 0  # torch threads (0: the preset's, capped by the usable cores)
 
     def __post_init__(self) -> None:
-        if self.sequences < 3 or self.held_out_sequences < 1:
-            raise ConfigError(f"the demo needs >= 3 sequences and >= 1 held out (train, val and test); "
-                              f"got --sequences {self.sequences}, held_out_sequences {self.held_out_sequences}")
+        if self.sequences < self.val_sequences + self.test_sequences + 1 or min(self.val_sequences, self.test_sequences) < 1:
+            raise ConfigError(
+                f"the demo needs >= 1 training, validation and test sequence; got --sequences {self.sequences} "
+                f"with {self.val_sequences} val and {self.test_sequences} test sequences held out")
+        if self.steps < 1 or self.scratch_steps < 0:
+            raise ConfigError(f"--steps {self.steps} must be >= 1 and --scratch-steps {self.scratch_steps} >= 0")
 
     @property
     def splits(self) -> tuple[float, float, float]:
-        """Generator shares (train, val, test) that hold out ``held_out_sequences`` each."""
-        held_out = min(self.held_out_sequences, max(1, round(0.08 * self.sequences)))
-        return (float(self.sequences - 2 * held_out), float(held_out), float(held_out))
+        """Generator shares (train, val, test): sequence counts, which the generator keeps exactly."""
+        held_out = self.val_sequences + self.test_sequences
+        return (float(self.sequences - held_out), float(self.val_sequences), float(self.test_sequences))
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One training run of the demo: its folder, label, steps and start."""
+
+    label: str
+    folder: str
+    steps: int
+    motion_aware: bool
+    init_from: str | None  # None: from scratch
+
+
+def demo_stages(plan: DemoPlan, out: Path) -> list[Stage]:
+    """The plan's training runs, in order."""
+    start = plan.start
+    stages = []
+    if plan.scratch_steps > 0:
+        stages.append(Stage("single-frame (from scratch)", "single-frame", plan.scratch_steps, False, None))
+        start = str(out / "single-frame" / "best.pt")
+    stages += [Stage("MA", "ma", plan.steps, True, start), Stage("N-MA", "n-ma", plan.steps, False, start)]
+    return stages
+
+
+def stage_config(plan: DemoPlan, stage: Stage) -> Config:
+    """The cpu preset for one stage: fixed steps, the plan's seed, validation at the end only.
+
+    Fine-tuning runs at the preset's warm-start rate (train.warm_start_lr_ratio x train.lr) with a
+    short warm-up for the fresh parts; the from-scratch stage uses the preset's own rate.
+    """
+    preset = load_config("cpu").train
+    overrides = [f"name={stage.folder}", f"model.motion_aware={str(stage.motion_aware).lower()}",
+                 f"train.steps={stage.steps}", f"train.seed={plan.seed}", "train.val_every=1000000",
+                 "train.warm_start=0"]
+    if plan.threads > 0:
+        overrides.append(f"train.threads={plan.threads}")
+    if stage.init_from is not None:
+        overrides += [f"train.init_from={stage.init_from}", f"train.lr={preset.lr * preset.warm_start_lr_ratio}",
+                      "train.warmup_steps=20"]
+    return load_config("cpu", overrides)
 
 
 def _elapsed_minutes(start: float) -> float:
@@ -83,7 +128,7 @@ def _elapsed_minutes(start: float) -> float:
 
 
 def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
-    """The demo's dataset at ``out / "data"``; a complete earlier one is reused."""
+    """The demo's dataset at ``out / "data"``; a complete earlier one of the same plan is reused."""
     from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
 
     data = out / "data"
@@ -110,104 +155,227 @@ def _same_generator_options(path: Path, options) -> bool:
     return all(recorded.get(key) == expected[key] for key in keys)
 
 
-def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True) -> dict:
-    """Run the demo into ``out``; returns the summary written to ``out / "summary.json"``."""
-    from spacepose.compare import collect, comparison_table
-    from spacepose.data import load_dataset
-    from spacepose.evaluate import evaluate_model
-    from spacepose.report import atomic_write_text
+# ----------------------------------------------------------------------------------------------
+# Expected duration
+
+
+@dataclass(frozen=True)
+class StageCost:
+    """Measured seconds of one optimiser step of a stage, and what the stage will cost."""
+
+    stage: Stage
+    step_s: float
+
+    @property
+    def minutes(self) -> float:
+        return self.stage.steps * self.step_s / 60
+
+
+def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> float:
+    """Seconds per optimiser step of ``cfg``'s model on real training batches (after one warm-up)."""
+    from spacepose.data.samples import TripletDataset
+    from spacepose.models import build_model, heatmap_loss
+    from spacepose.resources import capped_threads
+
+    torch.set_num_threads(capped_threads(cfg.train.threads))
+    samples = TripletDataset(dataset, "train", cfg, train=True)
+    loader = torch.utils.data.DataLoader(samples, batch_size=cfg.train.batch_size, shuffle=False, num_workers=0)
+    batch = next(iter(loader))
+    model = build_model(cfg, load_weights=False).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-6)
+    seconds = []
+    for _ in range(steps + 1):
+        t0 = time.perf_counter()
+        loss, _ = heatmap_loss(model(batch["images"]), batch["heatmaps"], batch["weights"], cfg.loss)
+        loss.backward()
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        seconds.append(time.perf_counter() - t0)
+    return sorted(seconds[1:])[len(seconds[1:]) // 2]
+
+
+def expected_costs(plan: DemoPlan, stages: list[Stage], dataset) -> list[StageCost]:
+    """Each stage's measured step time (stages of the same model share one measurement)."""
+    measured: dict[bool, float] = {}
+    costs = []
+    for stage in stages:
+        if stage.motion_aware not in measured:
+            measured[stage.motion_aware] = measure_step_seconds(stage_config(plan, stage), dataset)
+        costs.append(StageCost(stage, measured[stage.motion_aware]))
+    return costs
+
+
+def fit_to_minutes(plan: DemoPlan, costs: list[StageCost], minutes: float, elapsed: float,
+                   reserve: float) -> tuple[DemoPlan, str]:
+    """The plan with its steps scaled down (never up) so that training fits ``minutes`` in all,
+    after ``elapsed`` minutes spent and ``reserve`` kept for caches and evaluations; and a line
+    saying what was cut ("" when nothing was)."""
+    training = sum(c.minutes for c in costs)
+    available = minutes - elapsed - reserve
+    if available <= 0.2:
+        raise ConfigError(f"--minutes {minutes}: {elapsed:.1f} min already spent and ~{reserve:.1f} min needed for "
+                          "caches and evaluation leave no time to train; give more minutes or leave --minutes out")
+    if training <= available:
+        return plan, ""
+    share = available / training
+    scaled = dataclasses.replace(plan, steps=max(1, int(plan.steps * share + 1e-9)),
+                                 scratch_steps=int(plan.scratch_steps * share + 1e-9))
+    cut = f"--minutes {minutes:g}: steps per arm {plan.steps} -> {scaled.steps}"
+    if plan.scratch_steps:
+        cut += f", single-frame stage {plan.scratch_steps} -> {scaled.scratch_steps}"
+    return scaled, cut + f" (the full plan needs ~{training:.1f} min of training here)"
+
+
+def reserve_minutes(plan: DemoPlan, costs: list[StageCost]) -> float:
+    """Expected minutes outside the optimiser steps: sample caches, final validations, evaluations.
+
+    Rough ratios of this machine's measured step (a step is 32 samples): building a cache decodes
+    each triplet once (~1/8 of a step's time per 32 triplets), an evaluation frame with four
+    test-time turns costs ~1/6 of a training sample's step, validation ~1/24.
+    """
+    train_frames = (plan.sequences - plan.val_sequences - plan.test_sequences) * plan.frames
+    per_sample = {c.stage.motion_aware: c.step_s / 32 for c in costs}
+    total = 0.0
+    for motion_aware, sample_s in per_sample.items():
+        total += train_frames * sample_s / 8 + plan.val_sequences * plan.frames * sample_s / 24
+        total += plan.test_sequences * plan.frames * sample_s * 4 / 6
+    return total / 60
+
+
+# ----------------------------------------------------------------------------------------------
+# The run
+
+
+def train_stages(plan: DemoPlan, stages: list[Stage], dataset, out: Path, progress: bool) -> dict[str, dict]:
+    """Train each stage in order; returns {folder: {steps, minutes, samples_per_s}}."""
     from spacepose.train import train
 
-    start = time.monotonic()
-    out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
-    steps: dict[str, int] = {}
-
-    print(f"[demo] 1/4 generating {plan.sequences} sequences x {plan.frames} frames at {plan.width}x{plan.height}")
-    data = generate_demo_data(out, plan, progress)
-    dataset = load_dataset(data)
-    timings["generate_min"] = _elapsed_minutes(start)
-
-    stages = [("single-frame", "single-frame"), ("MA", "ma"), ("N-MA", "n-ma")]
-    # The demo's own run and report folders are products of this run: an earlier demo's would mix
-    # its logs (log.jsonl appends) and checkpoints with these.
-    for folder in [f for _, f in stages] + ["eval-ma", "eval-n-ma"]:
-        if (out / folder).exists():
-            shutil.rmtree(out / folder)
-    arm_minutes = 0.0
-    for step_no, (label, folder) in enumerate(stages):
-        left = plan.minutes - _elapsed_minutes(start) - plan.eval_reserve_minutes
-        if step_no == 0:
-            minutes = left * plan.init_share
-        else:
-            # Both arms get the same training minutes, fixed before the first one starts; each
-            # run also spends ~0.2 min outside its budget (sample cache, final validation, files).
-            arm_minutes = arm_minutes or (left - 2 * plan.run_overhead_minutes) / 2
-            minutes = arm_minutes
-        if minutes < 0.5:
-            raise ValueError(f"--minutes {plan.minutes} leaves {minutes:.1f} min to train {label}; give the demo more time")
-        overrides = [f"train.max_minutes={minutes:.3f}", f"train.seed={plan.seed}", f"name={folder}"]
-        if label != "MA":
-            overrides.append("model.motion_aware=false")
-        if step_no > 0:
-            # Fine-tuning: the preset's warm-start rate (train.warm_start_lr_ratio x train.lr), a
-            # short warm-up for the new parts.
-            preset = load_config("cpu").train
-            fine_tune_lr = preset.lr * preset.warm_start_lr_ratio
-            overrides += [f"train.init_from={out / 'single-frame' / 'best.pt'}", f"train.lr={fine_tune_lr}",
-                          "train.warmup_steps=20"]
-        print(f"[demo] {2 + min(step_no, 1)}/4 training {label} for up to {minutes:.1f} min")
-        cfg = load_config("cpu", overrides)
+    record: dict[str, dict] = {}
+    for number, stage in enumerate(stages, start=1):
+        start = f"from {stage.init_from}" if stage.init_from else "from random weights"
+        print(f"[demo] training {stage.label} ({number}/{len(stages)}): {stage.steps} steps {start}", flush=True)
+        cfg = stage_config(plan, stage)
         t0 = time.monotonic()
-        result = train(cfg, dataset, out / folder, progress=progress)
-        timings[f"train_{folder}_min"] = _elapsed_minutes(t0)
-        steps[folder] = result.steps
+        result = train(cfg, dataset, out / stage.folder, progress=progress)
+        minutes = _elapsed_minutes(t0)
+        samples = result.steps * cfg.train.batch_size
+        record[stage.folder] = {"label": stage.label, "steps": result.steps, "minutes": minutes,
+                                "samples_per_s": samples / max(1e-9, minutes * 60)}
+    return record
 
-    runs = {"MA": "ma", "N-MA": "n-ma"}
-    print("[demo] 4/4 evaluating on the held-out test sequences")
+
+def evaluate_arms(out: Path, dataset, progress: bool) -> dict[str, dict]:
+    """Evaluate MA and N-MA on the test split (their best.pt); returns {label: metrics.json content}."""
     from spacepose.checkpoint import load_model
+    from spacepose.evaluate import evaluate_model
 
-    metrics = {}
-    for label, folder in runs.items():
-        t0 = time.monotonic()
+    results = {}
+    for label, folder in (("MA", "ma"), ("N-MA", "n-ma")):
         model, cfg = load_model(out / folder / "best.pt")
-        metrics[label] = evaluate_model(
+        results[label] = evaluate_model(
             model, cfg, dataset, "test", out / f"eval-{folder}", device=torch.device("cpu"),
             info={"checkpoint": str(out / folder / "best.pt"), "setup": label}, progress=progress,
         )
-        timings[f"eval_{folder}_min"] = _elapsed_minutes(t0)
+    return results
+
+
+SUMMARY_KEYS = ("pck10_pred", "pck5_pred", "pck1_pred", "pck10_gt", "e_t", "e_t_median", "e_q_deg",
+                "e_q_deg_median", "e_pose", "failure_rate")
+
+
+def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True, minutes: float | None = None) -> dict:
+    """Run the demo into ``out``; returns the summary written to ``out / "summary.json"``."""
+    from spacepose.data import load_dataset
+
+    started = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    train_frames = (plan.sequences - plan.val_sequences - plan.test_sequences) * plan.frames
+    print(f"[demo] generating {plan.sequences} sequences x {plan.frames} frames at {plan.width}x{plan.height} "
+          f"(seed {plan.seed}; {train_frames} training frames)", flush=True)
+    dataset = load_dataset(generate_demo_data(out, plan, progress))
+    timings = {"generate_min": _elapsed_minutes(started)}
+
+    stages = demo_stages(plan, out)
+    costs = expected_costs(plan, stages, dataset)
+    reserve = reserve_minutes(plan, costs)
+    if minutes is not None:
+        plan, cut = fit_to_minutes(plan, costs, minutes, _elapsed_minutes(started), reserve)
+        if cut:
+            print(f"[demo] {cut}", flush=True)
+            stages = demo_stages(plan, out)
+            costs = [StageCost(stage, cost.step_s) for stage, cost in zip(stages, costs)]
+    _print_expected(costs, reserve)
+    _clear_products(out, stages)
+
+    record = train_stages(plan, stages, dataset, out, progress)
+    print("[demo] evaluating MA and N-MA on the held-out test sequences", flush=True)
+    t0 = time.monotonic()
+    results = evaluate_arms(out, dataset, progress)
+    timings["evaluate_min"] = _elapsed_minutes(t0)
+    timings["total_min"] = _elapsed_minutes(started)
+    return _write_summary(out, plan, results, record, timings, costs)
+
+
+def _print_expected(costs: list[StageCost], reserve: float) -> None:
+    parts = [f"{c.stage.label} {c.stage.steps} x {c.step_s:.2f} s = {c.minutes:.1f} min" for c in costs]
+    total = sum(c.minutes for c in costs) + reserve
+    print(f"[demo] expected on this machine: {'; '.join(parts)}; caches and evaluation ~{reserve:.1f} min; "
+          f"~{total:.0f} min in all. The plan runs whatever this says.", flush=True)
+
+
+def _clear_products(out: Path, stages: list[Stage]) -> None:
+    """Remove an earlier demo's run and report folders: its logs (log.jsonl appends) and checkpoints
+    would mix with this run's."""
+    for folder in [s.folder for s in stages] + ["single-frame", "eval-ma", "eval-n-ma"]:
+        if (out / folder).exists():
+            shutil.rmtree(out / folder)
+
+
+def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timings: dict, costs) -> dict:
+    """comparison.md and summary.json; prints the table and each arm's cost."""
+    from spacepose.atomic import atomic_write_text
+    from spacepose.compare import collect, comparison_table
 
     table = comparison_table(collect([out / "eval-ma", out / "eval-n-ma"], names=["MA", "N-MA"]))
-    atomic_write_text(out / "comparison.md", "# MA vs N-MA on the synthetic test sequences\n\n" + table + "\n")
-    timings["total_min"] = _elapsed_minutes(start)
-    keys = ("pck10_pred", "pck5_pred", "pck1_pred", "pck10_gt", "e_t", "e_t_median", "e_q_deg", "e_q_deg_median",
-            "e_pose", "failure_rate")
+    cost_lines = [f"- {r['label']}: {r['steps']} optimiser steps, {r['minutes']:.1f} min, {r['samples_per_s']:.0f} samples/s"
+                  for r in record.values()]
+    atomic_write_text(out / "comparison.md", "# MA vs N-MA on the synthetic test sequences\n\n" + table
+                      + "\n\nTraining cost (this machine):\n\n" + "\n".join(cost_lines) + "\n")
     summary = {
         "out": str(out),
-        "test_frames": int(metrics["MA"]["metrics"]["frames"]) if "metrics" in metrics["MA"] else None,
-        "results": {label: {k: m.get("metrics", m).get(k) for k in keys} for label, m in metrics.items()},
+        "plan": json.loads(json.dumps(dataclasses.asdict(plan))),
+        "test_frames": int(results["MA"]["metrics"]["frames"]),
+        "results": {label: {k: m["metrics"].get(k) for k in SUMMARY_KEYS} for label, m in results.items()},
+        "stages": record,
+        "expected_step_s": {c.stage.folder: c.step_s for c in costs},
         "timings": timings,
-        "optimizer_steps": steps,
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     print()
     print(table)
     print()
+    print("\n".join(cost_lines))
     print(f"[demo] done in {timings['total_min']:.1f} min; reports: {out / 'eval-ma' / 'report.md'}, "
           f"{out / 'eval-n-ma' / 'report.md'}, {out / 'comparison.md'}")
     return summary
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    defaults = DemoPlan()
+    d = DemoPlan()
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default runs/demo)")
-    parser.add_argument("--minutes", type=float, default=defaults.minutes, help="total time budget")
-    parser.add_argument("--sequences", type=int, default=defaults.sequences,
-                        help=f"sequences to generate; {defaults.held_out_sequences} each are held out for val and test "
-                             f"(default {defaults.sequences})")
-    parser.add_argument("--frames", type=int, default=defaults.frames, help="frames per sequence")
-    parser.add_argument("--size", default=f"{defaults.width}x{defaults.height}", help="image size WxH")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--seed", type=int, default=d.seed, help="data and training draws (the zoo's data use 1000)")
+    parser.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps of each arm (default {d.steps})")
+    parser.add_argument("--sequences", type=int, default=d.sequences,
+                        help=f"sequences to generate; {d.val_sequences} val and {d.test_sequences} test ones are held out "
+                             f"(default {d.sequences})")
+    parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
+    parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
+    parser.add_argument("--start", default=d.start, help=f"the arms' initialisation (default {d.start})")
+    parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
+                        help="train the single-frame start from random weights first (3,800 steps unless given)")
+    parser.add_argument("--minutes", type=float, default=None,
+                        help="fit this many minutes on this machine by cutting steps (printed); default: the full plan")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (default: the preset's, capped by the cores)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -216,7 +384,7 @@ def run(args: argparse.Namespace) -> int:
         width, height = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--size {args.size!r}: expected WxH, e.g. 640x480") from None
-    plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height,
-                    seed=args.seed, minutes=args.minutes)
-    run_demo(args.out, plan, progress=not args.no_progress)
+    plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
+                    steps=args.steps, start=args.start, scratch_steps=args.from_scratch, threads=args.threads)
+    run_demo(args.out, plan, progress=not args.no_progress, minutes=args.minutes)
     return 0

@@ -32,6 +32,7 @@ import torch
 from spacepose import __version__, metrics
 from spacepose.config import Config, ConfigError, config_to_dict
 from spacepose.data.records import Dataset, DataError
+from spacepose.resources import capped_threads, capped_workers
 from spacepose.predict import (
     Predictions,
     check_keypoint_count,
@@ -114,7 +115,7 @@ def run_inference(
     oracle = bool(getattr(model, "uses_flow", False)) and cfg.model.flow.model == "oracle"
     samples = TripletDataset(dataset, split, eval_cfg, train=False, with_flow=oracle)
     subset = torch.utils.data.Subset(samples, _limited_indices(len(samples), limit_frames).tolist())
-    workers = cfg.data.workers if workers is None else workers
+    workers = capped_workers(cfg.data.workers if workers is None else workers)
     loader = torch.utils.data.DataLoader(
         subset,
         batch_size=batch_size or cfg.eval.batch_size,
@@ -357,7 +358,7 @@ def evaluate_checkpoint(
     resolved_format = detect_format(Path(data)) if format == "auto" else format
     dataset = load_dataset(data, format=resolved_format, camera=camera, points=points)
     if cfg.train.threads > 0 and torch_device.type == "cpu":
-        torch.set_num_threads(cfg.train.threads)
+        torch.set_num_threads(capped_threads(cfg.train.threads))
     return evaluate_model(
         model, cfg, dataset, split, Path(out_dir), torch_device, batch_size, limit_frames, overlays, crop,
         distance_edges, info={"checkpoint": str(checkpoint), "format": resolved_format}, workers=workers, progress=progress,

@@ -1,8 +1,12 @@
 """Keypoint and pose metrics of the paper, vectorised over frames; aggregation kept separate.
 
 Per-frame functions take arrays over F frames and return per-frame values. Frames whose pose
-estimate failed carry NaN poses; their pose errors are NaN and every aggregate skips them (pose
-means are over the frames with a pose), while the failure count and rate are reported beside.
+estimate failed carry NaN poses; their pose errors are NaN and the plain aggregates skip them
+(``e_t``, ``e_q_deg``, ... are over the frames with a pose), with the failure count and rate
+beside. The strict aggregates (``*_all``) count every labelled frame, a failure at the worst
+values ``FAILURE_E_Q_DEG`` (180 deg) and ``E_t = ||t||`` (the estimate at the camera centre), so
+``E_P = pi + 1``: a model that fails on its hard frames does not look better than one that
+answers them badly.
 
 Definitions (the paper, section 4.2; SPNv2 ``core/utils/metrics.py`` for the SPEED+ score):
 
@@ -39,6 +43,9 @@ FILTER_THRESHOLDS: tuple[float, ...] = (12.5, 25.0, 50.0, 90.0)
 # Distance bins by the ground-truth range ||t||: close < 5 m <= mid < 8 m <= far. SPADES spans
 # 3.5 to 12 m, so these split it roughly in thirds.
 DISTANCE_EDGES: tuple[float, ...] = (5.0, 8.0)
+# A failed PnP counts in the strict means (``*_all``) as the worst attitude and a translation
+# estimate at the camera centre (E_t = ||t||, E_t / ||t|| = 1).
+FAILURE_E_Q_DEG = 180.0
 
 
 def _as_float(x: np.ndarray) -> np.ndarray:
@@ -291,7 +298,21 @@ def summarize(fm: FrameMetrics) -> dict[str, float | int]:
     out["e_pose"] = _mean(e.e_pose)
     out["speed_score"] = _mean(e.speed)
     out["speed_score_thresholded"] = _mean(e.speed_thresholded)
+    out.update(strict_pose_means(fm))
     return out
+
+
+def strict_pose_means(fm: FrameMetrics) -> dict[str, float]:
+    """Pose errors over every labelled frame, PnP failures at the worst values (module docstring):
+    e_t_all, e_q_deg_all, e_q_deg_median_all, e_pose_all."""
+    e = fm.errors
+    failed = fm.has_pose & ~fm.success
+    labelled = fm.has_pose
+    e_t = np.where(failed, fm.distance, e.e_t)[labelled]
+    e_q = np.where(failed, FAILURE_E_Q_DEG, e.e_q_deg)[labelled]
+    e_pose = np.where(failed, np.pi + 1.0, e.e_pose)[labelled]
+    return {"e_t_all": _mean(e_t), "e_q_deg_all": _mean(e_q), "e_q_deg_median_all": _median(e_q),
+            "e_pose_all": _mean(e_pose)}
 
 
 def per_sequence(fm: FrameMetrics) -> list[tuple[str, dict[str, float | int]]]:

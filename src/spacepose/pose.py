@@ -38,7 +38,6 @@ from spacepose.data.records import Camera
 from spacepose.geometry import matrix_to_quat, project_points, transform_points
 
 MIN_POINTS = 4
-RANSAC_CONFIDENCE = 0.999
 # OpenCV's default LM stop (20 iterations, eps DBL_EPSILON on the step) leaves ~1e-6 deg on exact
 # data; a few more iterations cost microseconds and reach double precision.
 REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-15)
@@ -142,8 +141,8 @@ def solve_pose(
             dist,
             iterationsCount=int(cfg.ransac_iterations),
             reprojectionError=threshold,
-            confidence=RANSAC_CONFIDENCE,
-            flags=cv2.SOLVEPNP_SQPNP,
+            confidence=float(cfg.ransac_confidence),
+            flags=cv2.SOLVEPNP_SQPNP if cfg.pnp_solver == "sqpnp" else cv2.SOLVEPNP_ITERATIVE,
         )
     except cv2.error:
         # Degenerate configurations (e.g. all points collinear) make OpenCV's solvers throw.

@@ -46,6 +46,7 @@ from spacepose.data.records import Camera, Dataset, DataError, Sequence
 from spacepose.geometry import bounding_box, project_points
 from spacepose.pose import PoseBatch, solve_pose, solve_poses, stack_estimates
 from spacepose.report import write_csv, write_predictions_csv
+from spacepose.resources import capped_threads
 
 DETECTION_ENLARGE = 1.25  # the detected keypoints' box is enlarged by this before the second pass
 PREDICT_SPLIT = "predict"
@@ -222,14 +223,14 @@ def predict_loader(
     frames). PnP uses ``dataset.camera`` and ``dataset.keypoints_3d`` with ``cfg.eval``.
     """
     from spacepose.heatmaps import build_codecs
-    from tqdm import tqdm
+    from spacepose.progress import progress_bar
 
     device = torch.device(device)
     codec, _ = build_codecs(cfg)
     model.eval()
     oracle = _needs_oracle_flow(model, cfg)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("kp", "conf", "gt", "vis", "q", "t", "seq", "frame", "box")}
-    batches: Iterator = tqdm(loader, desc=f"evaluate {split}", unit="batch", disable=not progress)
+    batches: Iterator = iter(progress_bar(loader, desc=f"evaluate {split}", unit="batch", enabled=progress))
     for batch in batches:
         flow = batch["flow"] if oracle else None
         if oracle and flow is None:
@@ -393,7 +394,7 @@ def predict_tracked(
     """
     from spacepose.data.samples import TripletDataset
     from spacepose.heatmaps import build_codecs
-    from tqdm import tqdm
+    from spacepose.progress import progress_bar
 
     device = torch.device(device)
     cfg = inference_config(cfg)
@@ -410,7 +411,7 @@ def predict_tracked(
         per_sequence[triplet.sequence_index].append(i)
     results: list[dict[str, Any] | None] = [None] * len(samples)
 
-    bar = tqdm(total=len(samples), desc=f"predict {split}", unit="frame", disable=not progress)
+    bar = progress_bar(total=len(samples), desc=f"predict {split}", unit="frame", enabled=progress)
     for step in range(max((len(o) for o in per_sequence), default=0)):
         indices = [o[step] for o in per_sequence if step < len(o)]
         detect = []
@@ -593,7 +594,7 @@ def run(args: argparse.Namespace) -> int:
     check_keypoint_count(dataset, cfg, args.checkpoint)
     boxes = read_boxes_csv(args.boxes) if args.boxes is not None else None
     if cfg.train.threads > 0 and device.type == "cpu":
-        torch.set_num_threads(cfg.train.threads)
+        torch.set_num_threads(capped_threads(cfg.train.threads))
     predictions = predict_tracked(model, cfg, dataset, PREDICT_SPLIT, device, boxes=boxes)
     write_predictions(args.out, predictions)
     keypoints_path = args.out.with_name(f"{args.out.stem}_keypoints.csv")

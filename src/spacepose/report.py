@@ -404,6 +404,11 @@ def _pose_table(summary: dict[str, Any], failure_reasons: dict[str, int]) -> str
         ],
         ["E_q mean (rad)", format_number(summary.get("e_q_rad"), 5)],
         ["E_P", format_number(summary.get("e_pose"), 5)],
+        [
+            "all frames, a failure at 180 deg and E_t = ‖t‖: E_t / E_q mean / E_q median / E_P",
+            f"{format_number(summary.get('e_t_all'), 4)} / {format_number(summary.get('e_q_deg_all'), 3)} / "
+            f"{format_number(summary.get('e_q_deg_median_all'), 3)} / {format_number(summary.get('e_pose_all'), 5)}",
+        ],
         ["SPEED+ score, no thresholds (= E_P)", format_number(summary.get("speed_score"), 5)],
         ["SPEED+ score, with precision thresholds", format_number(summary.get("speed_score_thresholded"), 5)],
         [

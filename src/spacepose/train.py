@@ -50,6 +50,7 @@ from spacepose.atomic import atomic_write_text
 from spacepose.checkpoint import config_of, export_safetensors, init_from_checkpoint, load_checkpoint, save_checkpoint
 from spacepose.config import Config, ConfigError, config_to_dict, load_config, save_config
 from spacepose.data.records import DataError, Dataset
+from spacepose.resources import capped_threads, capped_workers
 
 
 class TrainingError(RuntimeError):
@@ -177,7 +178,11 @@ def lr_factor(step: int, total_steps: int, warmup_steps: int, min_ratio: float, 
 
 
 def rng_state() -> dict[str, Any]:
-    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    """Every RNG's state as tensors and plain data (checkpoints load with ``weights_only=True``)."""
+    kind, keys, position, has_gauss, cached_gaussian = np.random.get_state()
+    numpy_state = {"kind": str(kind), "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
+                   "position": int(position), "has_gauss": int(has_gauss), "cached_gaussian": float(cached_gaussian)}
+    state = {"python": random.getstate(), "numpy": numpy_state, "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -185,7 +190,9 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    saved = state["numpy"]
+    keys = saved["keys"].numpy().astype(np.uint32)
+    np.random.set_state((saved["kind"], keys, saved["position"], saved["has_gauss"], saved["cached_gaussian"]))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -349,7 +356,7 @@ def train(
     ``max_steps`` stops after that many optimiser steps in total (for tests and benchmarks); the
     schedule still spans the configured epochs.
     """
-    from tqdm import tqdm
+    from spacepose.progress import progress_bar
 
     from spacepose.data.cache import CachedTriplets, MaterializedSamples
     from spacepose.data.samples import TripletDataset
@@ -362,7 +369,11 @@ def train(
         resume = False  # the motion-aware stage after a warm start had not begun: it starts now
     ctx = init_distributed(device)
     if cfg.train.threads > 0:
-        torch.set_num_threads(cfg.train.threads)
+        torch.set_num_threads(capped_threads(cfg.train.threads))
+    workers = capped_workers(cfg.data.workers)
+    if workers != cfg.data.workers:
+        cfg = copy.deepcopy(cfg)
+        cfg.data.workers = workers
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run_dir / "config.yaml")
@@ -410,7 +421,10 @@ def train(
     # With train.max_minutes the cosine follows the wall time spent (time_spent_s before this
     # process plus this process's time), and training stops when the budget is spent.
     budget_s = cfg.train.max_minutes * 60
-    schedule = {"total_steps": steps_per_epoch * cfg.train.epochs, "time_spent_s": 0.0}
+    # train.steps fixes the run's length in optimiser steps (the demo's plans); else train.epochs do.
+    total_steps = cfg.train.steps if cfg.train.steps > 0 else steps_per_epoch * cfg.train.epochs
+    total_epochs = math.ceil(total_steps / steps_per_epoch)
+    schedule = {"total_steps": total_steps, "time_spent_s": 0.0}
     clock = {"start": time.monotonic()}
 
     def spent_s() -> float:
@@ -478,7 +492,7 @@ def train(
             })
 
     try:
-        while epoch < cfg.train.epochs:
+        while step < total_steps:
             sampler.set_epoch(epoch, start=batch_in_epoch * micro * accumulation)
             # Augmentation drawn from (seed, epoch, sample index) alone: a resumed run sees the same.
             epoch_seed = cfg.train.seed * 100003 + epoch
@@ -493,9 +507,9 @@ def train(
                     **loader_kwargs,
                 )
                 batches = iter(loader)
-            steps_left = (len(sampler) // micro) // accumulation
-            bar = tqdm(total=steps_per_epoch, initial=batch_in_epoch, desc=f"epoch {epoch + 1}/{cfg.train.epochs}",
-                       disable=not (progress and ctx.is_main), leave=False, dynamic_ncols=True)
+            steps_left = min((len(sampler) // micro) // accumulation, total_steps - step)
+            bar = progress_bar(total=steps_per_epoch, initial=batch_in_epoch, desc=f"epoch {epoch + 1}/{total_epochs}",
+                               enabled=progress and ctx.is_main, leave=False)
             wait_time = compute_time = 0.0
             for _ in range(steps_left):
                 terms_sum: dict[str, float] = {}
@@ -555,10 +569,13 @@ def train(
                     stopped_early = True
                     break
             bar.close()
-            if not stopped_early:
+            finished = step >= total_steps
+            epoch_done = batch_in_epoch >= steps_per_epoch
+            if not stopped_early and epoch_done:
                 epoch += 1
                 batch_in_epoch = 0
-            if val_loader is not None and (stopped_early or epoch % cfg.train.val_every == 0 or epoch == cfg.train.epochs):
+            at_val_epoch = epoch_done and epoch % cfg.train.val_every == 0
+            if val_loader is not None and (stopped_early or finished or at_val_epoch):
                 last_metrics = validate(model, val_loader, cfg, dataset, val_split, ctx.device)
                 model.train()
                 value = last_metrics.get(cfg.train.best_metric, float("nan"))
@@ -682,7 +699,7 @@ def _check_ranks_agree(model: torch.nn.Module, run_dir: Path, ctx: DistributedCo
 def _fill_flow_cache(model, cfg: Config, dataset: Dataset, split: str, run_dir: Path,
                      ctx: DistributedContext, progress: bool) -> FlowCache:
     """Compute the frozen flow of every training target once (each rank a shard), on base crops."""
-    from tqdm import tqdm
+    from spacepose.progress import progress_bar
 
     from spacepose.data.samples import TripletDataset
 
@@ -694,7 +711,7 @@ def _fill_flow_cache(model, cfg: Config, dataset: Dataset, split: str, run_dir: 
         subset = torch.utils.data.Subset(base_set, todo.tolist())
         loader = DataLoader(subset, batch_size=cfg.eval.batch_size, num_workers=cfg.data.workers, shuffle=False)
         offset = 0
-        for batch in tqdm(loader, desc="flow cache", disable=not (progress and ctx.is_main), leave=False):
+        for batch in progress_bar(loader, desc="flow cache", enabled=progress and ctx.is_main, leave=False):
             flow = model.compute_flow(batch["images"].to(ctx.device))
             n = flow.shape[0]
             cache.store(todo[offset : offset + n], flow)

@@ -160,7 +160,7 @@ class CachedTriplets:
         Raises ConfigError, before decoding anything, when the crops would exceed
         ``data.cache_max_gb``.
         """
-        from tqdm import tqdm
+        from spacepose.progress import progress_bar
 
         cfg = samples.cfg
         slots = (1,) if samples.single_frame else (0, 1, 2)
@@ -186,7 +186,7 @@ class CachedTriplets:
             "sequence_index": np.zeros(total, dtype=np.int64), "frame_index": np.zeros(total, dtype=np.int64),
         }
         loader = torch.utils.data.DataLoader(job, batch_size=None, shuffle=False, num_workers=workers)
-        for item in tqdm(loader, total=len(job), desc=f"caching {samples.split} crops", disable=not progress, leave=False):
+        for item in progress_bar(loader, total=len(job), desc=f"caching {samples.split} crops", enabled=progress, leave=False):
             indices = np.asarray(item["indices"])
             images[indices] = torch.as_tensor(np.asarray(item["images"]))
             for key, array in arrays.items():
@@ -286,11 +286,11 @@ class MaterializedSamples(torch.utils.data.Dataset):
     the exact samples of the per-sample path, without decoding them again each epoch)."""
 
     def __init__(self, samples: torch.utils.data.Dataset, workers: int = 0, batch_size: int = 64, progress: bool = False):
-        from tqdm import tqdm
+        from spacepose.progress import progress_bar
 
         loader = torch.utils.data.DataLoader(samples, batch_size=batch_size, shuffle=False, num_workers=workers)
         parts: dict[str, list[torch.Tensor]] = {}
-        for batch in tqdm(loader, desc="caching validation samples", disable=not progress, leave=False):
+        for batch in progress_bar(loader, desc="caching validation samples", enabled=progress, leave=False):
             for key, value in batch.items():
                 parts.setdefault(key, []).append(value)
         self.tensors = {key: torch.cat(values) for key, values in parts.items()}

@@ -12,6 +12,7 @@ Weights (``model.encoder.weights``):
   checkpoint whose backbone keys carry prefixes such as ``module.``, ``backbone.``, ``encoder.``;
 - ``hub:<timm model name>``: ``timm.create_model(name, pretrained=True)``, which needs a network
   connection (or timm's cache);
+- ``zoo:<name>``: the encoder of an entry of spacepose's own model zoo (``spacepose.zoo``);
 - null: timm's random initialisation.
 
 Loading adapts a checkpoint to this encoder and says what it did in a :class:`WeightsReport`
@@ -204,8 +205,13 @@ def load_encoder_weights(encoder: ViTEncoder, weights: str) -> WeightsReport:
     Raises ValueError naming the file when it cannot be read, holds no state dict or shares no
     parameter with the encoder, and when a hub model cannot be fetched (offline).
     """
+    from spacepose import zoo
+
     if weights.startswith("hub:"):
         state_dict = _hub_state_dict(weights[len("hub:") :])
+        report = WeightsReport(source=weights)
+    elif zoo.is_zoo_name(weights):
+        state_dict = zoo.read_zoo_model(weights)["model"]  # the whole model; the encoder.* keys fit
         report = WeightsReport(source=weights)
     else:
         path = Path(weights).expanduser()

@@ -42,6 +42,7 @@ from spacepose.atomic import atomic_write_bytes
 from spacepose.config import ConfigError
 from spacepose.data import neutral
 from spacepose.data.png import encode_png
+from spacepose.resources import usable_cores
 from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
 from spacepose.synthetic import gtflow, labels, scene, trajectories
 from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
@@ -78,7 +79,9 @@ class GeneratorOptions:
     motion_blur: bool = False
     antialias: bool = False  # 4-sample supersampling of the images (ground truth never is)
     preview: bool = False
-    workers: int = 0  # 0: one per CPU core; never changes the files written
+    # 0: one spawned worker process per usable core (this process never holds a GL context); 1:
+    # render in this process. Never changes the files written.
+    workers: int = 0
     overwrite: bool = False
     fps: float = 10.0
     horizontal_fov_deg: float = 55.0
@@ -383,7 +386,7 @@ def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Pa
         tasks.put(job)
     for _ in range(workers):
         tasks.put(None)
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = max(1, usable_cores() // workers)
     procs = [mp.Process(target=_worker_main, args=(tasks, results, options, str(root), threads), daemon=True) for _ in range(workers)]
     for p in procs:
         p.start()
@@ -417,7 +420,11 @@ def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Pa
 
 
 def _run_in_process(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, bar) -> list[SequenceResult]:
-    configure_llvmpipe_threads(os.cpu_count() or 1)
+    # Mesa's llvmpipe and triton (imported by torch._dynamo, e.g. through torchvision.ops) each bring
+    # an LLVM; triton loaded after llvmpipe in one process segfaults, loaded first it does not.
+    import torch._dynamo  # noqa: F401
+
+    configure_llvmpipe_threads(usable_cores())
     with SequenceWriter(options, root) as writer:
         return [writer.write_sequence(job, progress=bar.update) for job in jobs]
 
@@ -480,7 +487,7 @@ def generate_dataset(out: Path, options: GeneratorOptions | None = None, progres
     when no headless OpenGL is available. With more than one worker the workers are spawned
     processes, so a calling script needs the usual ``if __name__ == "__main__":`` guard.
     """
-    from tqdm import tqdm
+    from spacepose.progress import progress_bar
 
     options = options or GeneratorOptions()
     options.validate()
@@ -491,10 +498,9 @@ def generate_dataset(out: Path, options: GeneratorOptions | None = None, progres
     neutral.write_points_json(out / "points.json", model.keypoints, model.keypoint_names)
     splits = assign_splits(options.sequences, tuple(options.splits))
     jobs = [SequenceJob(i, sequence_name(i)) for i in range(options.sequences)]
-    workers = options.workers or (os.cpu_count() or 1)
-    workers = max(1, min(workers, len(jobs)))
-    with tqdm(total=len(jobs) * options.frames, unit="frame", desc="generate", disable=not progress) as bar:
-        if workers == 1:
+    workers = max(1, min(options.workers or usable_cores(), len(jobs)))
+    with progress_bar(total=len(jobs) * options.frames, unit="frame", desc="generate", enabled=progress) as bar:
+        if options.workers == 1:  # asked for: this process renders (tests, debugging)
             results = _run_in_process(jobs, options, out, bar)
         else:
             results = _run_in_workers(jobs, options, out, workers, bar)

@@ -1,0 +1,135 @@
+"""spacepose's own model zoo: weights trained at length with this project's code, shipped in the package.
+
+The paper starts from ImageNet weights. None can be downloaded where spacepose is meant to run
+first (offline machines, CPUs), so the project makes its own: each entry is a safetensors file in
+this folder with its SHA-256, the preset whose architecture it has, and the recipe that made it
+(generator plan, training overrides, optimiser steps), recorded with its held-out metrics in
+``benchmarks/results/zoo.md``. ``spacepose zoo reproduce NAME`` reruns that recipe.
+
+Where weights are accepted, ``zoo:NAME`` names an entry:
+
+- ``train.init_from=zoo:NAME`` (and ``--checkpoint zoo:NAME`` for evaluate / predict): the whole
+  model, read through ``spacepose.checkpoint.load_checkpoint``;
+- ``model.encoder.weights=zoo:NAME``: its encoder only.
+
+An unknown name is refused with the list of entries; a file whose checksum differs from the
+recorded one (damaged, replaced, or a partial copy) is refused before anything is read from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from spacepose.config import ConfigError
+
+ZOO_DIR = Path(__file__).parent
+PREFIX = "zoo:"
+
+
+class ZooError(ConfigError):
+    """An unknown zoo name, or a zoo file that is missing or fails its checksum; names both."""
+
+
+@dataclass(frozen=True)
+class ZooRecipe:
+    """How an entry's weights were made: the generator plan, then ``spacepose train`` on it.
+
+    ``generate`` holds ``GeneratorOptions`` fields; ``overrides`` are ``key=value`` overrides of
+    ``preset``. ``steps`` is what those overrides amount to (epochs x steps per epoch), stated so
+    that a reader needs no arithmetic.
+    """
+
+    generate: dict[str, Any]
+    preset: str
+    overrides: tuple[str, ...]
+    steps: int
+
+
+@dataclass(frozen=True)
+class ZooEntry:
+    """One shipped set of weights."""
+
+    name: str
+    filename: str
+    sha256: str
+    summary: str
+    recipe: ZooRecipe
+    record: str = "benchmarks/results/zoo.md"
+    held_out: dict[str, float] = field(default_factory=dict)  # test split of the recipe's data
+
+    @property
+    def path(self) -> Path:
+        return ZOO_DIR / self.filename
+
+
+# The cpu preset's single-frame model, the demo's start (the paper's ImageNet initialisation plays
+# this part there). Data: seed 1000 and 6,000 sequences, disjoint from every demo plan (seed 0..).
+CPU_SINGLE_FRAME = ZooEntry(
+    name="cpu-single-frame",
+    filename="cpu-single-frame.safetensors",
+    sha256="",
+    summary="cpu preset, single frame (N-MA): ViT 96-d x 4 blocks, conv stem, 64x64 crops, 8 keypoints",
+    recipe=ZooRecipe(
+        generate=dict(sequences=6000, frames=16, width=256, height=192, seed=1000, splits=(5800.0, 100.0, 100.0),
+                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0)),
+        preset="cpu",
+        overrides=("model.motion_aware=false", "train.epochs=14", "train.seed=1000", "train.val_every=2"),
+        steps=14 * 2900,  # 92,800 training frames / batch 32 = 2,900 steps an epoch
+    ),
+)
+
+ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME,)
+
+
+def is_zoo_name(text: str | Path | None) -> bool:
+    """Whether ``text`` is a ``zoo:NAME`` reference."""
+    return text is not None and str(text).startswith(PREFIX)
+
+
+def zoo_entry(name: str) -> ZooEntry:
+    """The entry called ``name`` (with or without the ``zoo:`` prefix); ZooError lists the others."""
+    bare = name[len(PREFIX):] if name.startswith(PREFIX) else name
+    for entry in ENTRIES:
+        if entry.name == bare:
+            return entry
+    raise ZooError(f"zoo:{bare}: no such entry in spacepose's zoo; entries: "
+                   f"{', '.join(e.name for e in ENTRIES)} (spacepose zoo list)")
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def zoo_weights(name: str) -> Path:
+    """The verified file of entry ``name``: ZooError when it is missing or its SHA-256 differs."""
+    entry = zoo_entry(name)
+    if not entry.path.is_file():
+        raise ZooError(f"zoo:{entry.name}: its weights {entry.path} are missing from this installation; "
+                       f"reinstall spacepose or rebuild them with `spacepose zoo reproduce {entry.name}`")
+    actual = file_sha256(entry.path)
+    if actual != entry.sha256:
+        raise ZooError(f"zoo:{entry.name}: {entry.path} has SHA-256 {actual}, expected {entry.sha256} "
+                       "(a damaged or replaced file); reinstall spacepose")
+    return entry.path
+
+
+def read_zoo_model(name: str) -> dict[str, Any]:
+    """``{"model": state dict, "config": config dict, "zoo": metadata}`` of entry ``name``, verified."""
+    from safetensors import safe_open
+
+    path = zoo_weights(name)
+    with safe_open(str(path), framework="pt", device="cpu") as handle:
+        metadata = handle.metadata() or {}
+        tensors = {key: handle.get_tensor(key) for key in handle.keys()}
+    if "config" not in metadata:
+        raise ZooError(f"zoo:{zoo_entry(name).name}: {path} carries no spacepose config in its metadata")
+    return {"model": tensors, "config": json.loads(metadata["config"]),
+            "zoo": json.loads(metadata.get("zoo", "{}"))}

@@ -1,0 +1,105 @@
+"""``spacepose zoo``: list the shipped weights, or rebuild one entry from its recipe.
+
+    spacepose zoo list
+    spacepose zoo reproduce cpu-single-frame --out runs/zoo   # generate, train, evaluate, package
+
+``reproduce`` writes ``OUT/data`` (the recipe's generator plan), ``OUT/run`` (``spacepose train``
+with the recipe's overrides), ``OUT/eval`` (``spacepose evaluate`` of the run's best checkpoint
+on the data's test split) and ``OUT/NAME.safetensors`` (the weights with their recipe and held-out
+metrics as metadata, the form shipped in the package); it prints the new file's SHA-256 and its
+held-out metrics beside the shipped entry's. Bit-identical files need the same machine and thread
+count; the metrics agree within run-to-run noise elsewhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from spacepose.zoo import ENTRIES, ZooEntry, file_sha256, zoo_entry
+
+HEADLINE_METRICS = ("pck10_pred", "pck5_pred", "e_t", "e_q_deg", "e_q_deg_median", "e_pose")
+
+
+def list_entries() -> str:
+    """The zoo as text: one paragraph per entry."""
+    lines = []
+    for entry in ENTRIES:
+        size = f"{entry.path.stat().st_size / 2**20:.1f} MiB" if entry.path.is_file() else "missing"
+        metrics = ", ".join(f"{k} {v:.3g}" for k, v in entry.held_out.items())
+        lines += [f"zoo:{entry.name}  ({size}, sha256 {entry.sha256[:16]}...)",
+                  f"  {entry.summary}",
+                  f"  recipe: preset {entry.recipe.preset} + {' '.join(entry.recipe.overrides)} "
+                  f"({entry.recipe.steps:,} steps), data {json.dumps(entry.recipe.generate)}",
+                  f"  held-out test: {metrics or 'not recorded'}; record: {entry.record}", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def package_weights(entry: ZooEntry, checkpoint: Path, metrics: dict[str, float], out: Path) -> str:
+    """Write ``checkpoint``'s model as the zoo file ``out`` (config, recipe, metrics as metadata);
+    returns its SHA-256."""
+    import dataclasses
+
+    from safetensors.torch import save_file
+
+    from spacepose import __version__
+    from spacepose.atomic import atomic_output
+    from spacepose.checkpoint import load_checkpoint
+
+    state = load_checkpoint(checkpoint)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in state["model"].items()}
+    zoo_info = {"name": entry.name, "recipe": dataclasses.asdict(entry.recipe), "held_out": metrics,
+                "step": state.get("step"), "spacepose": __version__}
+    metadata = {"config": json.dumps(state["config"]), "zoo": json.dumps(zoo_info)}
+    with atomic_output(out) as tmp:
+        save_file(tensors, str(tmp), metadata=metadata)
+    return file_sha256(out)
+
+
+def reproduce(entry: ZooEntry, out: Path, progress: bool = True) -> dict[str, float]:
+    """Run ``entry``'s recipe into ``out``; returns the held-out metrics of the new weights."""
+    import torch
+
+    from spacepose.checkpoint import load_model
+    from spacepose.config import load_config
+    from spacepose.data import load_dataset
+    from spacepose.evaluate import evaluate_model
+    from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
+    from spacepose.train import train
+
+    options = GeneratorOptions(**entry.recipe.generate, overwrite=True)
+    data = out / "data"
+    if not (data / "dataset.json").exists():
+        generate_dataset(data, options, progress=progress)
+    dataset = load_dataset(data)
+    cfg = load_config(entry.recipe.preset, list(entry.recipe.overrides))
+    run_dir = out / "run"
+    train(cfg, dataset, run_dir, resume=(run_dir / "last.pt").exists(), progress=progress)
+    model, model_cfg = load_model(run_dir / "best.pt")
+    report = evaluate_model(model, model_cfg, dataset, "test", out / "eval", device=torch.device("cpu"),
+                            info={"checkpoint": str(run_dir / "best.pt"), "setup": entry.name}, progress=progress)
+    metrics = {k: float(report["metrics"][k]) for k in HEADLINE_METRICS}
+    sha = package_weights(entry, run_dir / "best.pt", metrics, out / entry.filename)
+    print(f"zoo:{entry.name}: wrote {out / entry.filename} (sha256 {sha})")
+    for key in HEADLINE_METRICS:
+        shipped = entry.held_out.get(key)
+        print(f"  {key:16s} new {metrics[key]:8.3f}   shipped {shipped if shipped is not None else float('nan'):8.3f}")
+    return metrics
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="zoo_command", required=True, metavar="ACTION")
+    sub.add_parser("list", help="the shipped weights, their recipes and held-out metrics")
+    rebuild = sub.add_parser("reproduce", help="rebuild an entry from its recipe (generate, train, evaluate, package)")
+    rebuild.add_argument("name", help="entry name, e.g. cpu-single-frame")
+    rebuild.add_argument("--out", type=Path, required=True, help="folder for the data, run, evaluation and weights")
+    rebuild.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.zoo_command == "list":
+        print(list_entries(), end="")
+        return 0
+    reproduce(zoo_entry(args.name), args.out, progress=not args.no_progress)
+    return 0

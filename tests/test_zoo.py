@@ -1,0 +1,74 @@
+"""The model zoo: entries by name, checksums enforced, weights usable wherever weights are accepted."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from spacepose import zoo
+from spacepose.checkpoint import init_from_checkpoint, load_checkpoint, load_model, save_checkpoint
+from spacepose.config import config_to_dict, load_config
+from spacepose.models import build_model
+from spacepose.zoo.cli import list_entries, package_weights
+
+TINY = ["data.input_size=[32,32]", "model.encoder.patch_size=8", "model.head.num_deconv=1",
+        "model.encoder.embed_dim=32", "model.encoder.depth=1", "model.encoder.num_heads=2",
+        "model.fusion.num_heads=2", "model.head.deconv_channels=16", "model.head.fusion_channels=8",
+        "model.head.dilations=[1,2]", "eval.test_rotations=1"]
+
+
+@pytest.fixture
+def tiny_entry(tmp_path, monkeypatch) -> zoo.ZooEntry:
+    """A zoo entry of a tiny single-frame model, in place of the shipped ones."""
+    cfg = load_config("cpu", TINY + ["model.motion_aware=false"])
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    save_checkpoint(tmp_path / "tiny.pt", {"model": model.state_dict(), "config": config_to_dict(cfg), "step": 5})
+    entry = dataclasses.replace(zoo.CPU_SINGLE_FRAME, name="tiny", filename=str(tmp_path / "tiny.safetensors"))
+    sha = package_weights(entry, tmp_path / "tiny.pt", {"pck10_pred": 50.0}, entry.path)
+    entry = dataclasses.replace(entry, sha256=sha)
+    monkeypatch.setattr(zoo, "ENTRIES", (entry,))
+    return entry
+
+
+def test_an_unknown_name_is_refused_with_the_entries_listed(tiny_entry):
+    with pytest.raises(zoo.ZooError, match="zoo:nope: no such entry.*entries: tiny"):
+        load_checkpoint("zoo:nope")
+
+
+def test_a_file_that_fails_its_checksum_is_refused_before_it_is_read(tiny_entry):
+    data = bytearray(tiny_entry.path.read_bytes())
+    data[-1] ^= 0xFF
+    tiny_entry.path.write_bytes(bytes(data))
+    with pytest.raises(zoo.ZooError, match=f"{tiny_entry.path} has SHA-256 .*expected {tiny_entry.sha256}"):
+        load_checkpoint("zoo:tiny")
+    tiny_entry.path.unlink()
+    with pytest.raises(zoo.ZooError, match="missing from this installation"):
+        load_checkpoint("zoo:tiny")
+
+
+def test_zoo_weights_load_as_checkpoint_init_and_encoder(tiny_entry):
+    state = load_checkpoint("zoo:tiny")
+    assert state["zoo"]["name"] == "tiny" and state["zoo"]["step"] == 5
+    model, cfg = load_model("zoo:tiny")
+    assert not cfg.model.motion_aware
+    # The whole model seeds a motion-aware one (both pair decoders from its decoder) ...
+    motion = build_model(load_config("cpu", TINY))
+    report = init_from_checkpoint(motion, "zoo:tiny")
+    assert {"decoders.0.final.weight", "decoders.1.final.weight"} <= set(report["loaded"])
+    assert torch.equal(motion.encoder.vit.blocks[0].attn.qkv.weight, model.encoder.vit.blocks[0].attn.qkv.weight)
+    # ... and model.encoder.weights=zoo:NAME takes its encoder alone.
+    encoder_only = build_model(load_config("cpu", TINY + ["model.encoder.weights=zoo:tiny"]))
+    assert torch.equal(encoder_only.encoder.vit.pos_embed, model.encoder.vit.pos_embed)
+    assert encoder_only.encoder.load_report.matched
+
+
+def test_the_shipped_entries_exist_match_their_checksums_and_build():
+    for entry in zoo.ENTRIES:
+        assert zoo.zoo_weights(entry.name).stat().st_size < 8 * 2**20
+        model, cfg = load_model(f"zoo:{entry.name}")
+        assert cfg.name == entry.recipe.preset
+        assert entry.held_out, "the record's held-out metrics belong in the entry"
+    assert "zoo:cpu-single-frame" in list_entries()
