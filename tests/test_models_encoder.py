@@ -223,3 +223,20 @@ def test_checkpoint_grid_inference() -> None:
     assert _checkpoint_grid(192, (16, 16)) == (16, 12)  # ViTPose's 256x192 grid for a square model
     assert _checkpoint_grid(192, (12, 16)) == (12, 16)
     assert _checkpoint_grid(48, (8, 6)) == (8, 6)
+
+
+def test_normalisation_comes_from_the_weights_and_is_used():
+    from spacepose.config import EncoderConfig
+    from spacepose.models.encoder import ViTEncoder, resolve_normalization
+
+    augreg = resolve_normalization(EncoderConfig(weights="hub:vit_base_patch16_224.augreg_in21k_ft_in1k"))
+    assert augreg.pixel_mean == (0.5, 0.5, 0.5) and augreg.pixel_std == (0.5, 0.5, 0.5)  # timm's config, offline
+    assert resolve_normalization(EncoderConfig()).pixel_mean == (0.485, 0.456, 0.406)  # ImageNet by default
+    explicit = EncoderConfig(weights="hub:vit_base_patch16_224.augreg_in21k_ft_in1k", pixel_mean=(0.1, 0.2, 0.3),
+                             pixel_std=(1.0, 1.0, 1.0))
+    assert resolve_normalization(explicit) == explicit
+    small = dict(embed_dim=32, depth=1, num_heads=2, patch_size=8)
+    encoder = ViTEncoder(EncoderConfig(**small, pixel_mean=(0.5, 0.5, 0.5), pixel_std=(0.5, 0.5, 0.5)), (16, 16))
+    grey = torch.full((1, 3, 16, 16), 0.5)
+    assert torch.equal(encoder.normalize(grey), torch.zeros_like(grey))
+    assert encoder.normalize(torch.ones(1, 3, 16, 16)).eq(1.0).all()

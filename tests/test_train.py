@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -236,16 +237,30 @@ def test_two_gloo_processes_end_identical(tiny_data, tmp_path):
     command = [
         sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "spacepose",
         "train", "--data", str(tiny_data), "--out", str(run), "--device", "cpu", "--no-progress",
-        *TINY, "train.epochs=1",
+        *TINY, "train.epochs=2", "train.val_every=1", "eval.batch_size=1",
     ]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-3000:]
-    import json
-
     check = json.loads((run / "ddp_ranks.json").read_text())
     assert len(check["fingerprints"]) == 2
     assert check["fingerprints"][0] == check["fingerprints"][1] and check["identical"]
     assert (run / "last.pt").exists() and (run / "model.safetensors").exists()
+    # Validation every epoch, each rank on its shard, gathered: the metrics of one process validating
+    # the final weights on the whole split (batches of one frame on both sides, so that no batching
+    # changes a float: PnP on this barely trained model's keypoints amplifies any difference).
+    records = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    validations = [r for r in records if r["kind"] == "val"]
+    assert len(validations) == 2
+    from spacepose.checkpoint import load_model
+
+    model, cfg = load_model(run / "last.pt")
+    dataset = load_dataset(tiny_data)
+    loader = torch.utils.data.DataLoader(TripletDataset(dataset, "val", cfg, train=False), batch_size=1)
+    alone = validate(model, loader, cfg, dataset, "val", torch.device("cpu"))
+    gathered = validations[-1]
+    assert gathered["frames"] == alone["frames"] == sum(len(s.frames) for s in dataset.split("val"))
+    for key in ("pck10", "pck5", "e_t", "e_q_deg", "pose_failures"):
+        assert gathered[key] == pytest.approx(alone[key], rel=1e-6, nan_ok=True), key
 
 
 def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset, tmp_path):
@@ -316,3 +331,26 @@ def test_warm_start_trains_single_frame_then_motion_aware(tiny_data, tiny_datase
     assert (run / "last.pt").exists() and (run / "init_from.json").exists()
     assert (run / "config.yaml").read_text() == cfg_file_before
 
+
+
+def test_resume_needs_only_the_run_folder_and_refuses_other_data(tiny_data, tmp_path, capsys):
+    from spacepose.cli import main
+
+    run = tmp_path / "run"
+    args = ["train", "--config", "cpu", *TINY, "train.steps=2", "--data", str(tiny_data), "--out", str(run), "--no-progress"]
+    assert main(args) == 0
+    assert json.loads((run / "data.json").read_text())["data"] == str(tiny_data.resolve())
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert load_checkpoint(run / "last.pt")["step"] == 2
+    assert main(["train", "--resume", str(run), "--data", str(tmp_path), "--no-progress"]) == 2
+    assert "another folder" in capsys.readouterr().err
+
+
+def test_steps_define_the_run_and_its_schedule(tiny_dataset, tmp_path):
+    cfg = tiny_config("train.steps=7", "train.epochs=1", "train.warmup_steps=0")
+    result = train(cfg, tiny_dataset, tmp_path / "run", progress=False)
+    assert result.steps == 7  # more than the one epoch asked for (5 steps here): steps decide
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert state["schedule"]["total_steps"] == 7 and state["step"] == 7
+    assert state["scheduler"]["_last_lr"][0] == pytest.approx(cfg.train.lr * cfg.train.min_lr_ratio)
+    assert state["config"]["model"]["encoder"]["pixel_mean"] == pytest.approx([0.485, 0.456, 0.406])  # resolved, recorded

@@ -107,6 +107,13 @@ class EncoderConfig:
     # projection: far more data-efficient when training from scratch (the cpu preset); keep it off
     # to load ImageNet/ViTPose weights, whose patch projection it replaces.
     conv_stem: bool = False
+    # Input normalisation, RGB in [0, 1] -> (x - mean) / std. null: the weights' own, resolved when
+    # training starts and saved in the run's config (models.encoder.resolve_normalization):
+    # timm's pretrained configuration for hub:NAME (0.5 / 0.5 for the AugReg weights), a zoo
+    # entry's recorded values for zoo:NAME, ImageNet's otherwise. Set both for a local file trained
+    # with another normalisation (e.g. [0.5, 0.5, 0.5] for an AugReg .safetensors).
+    pixel_mean: tuple[float, float, float] | None = None
+    pixel_std: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -457,6 +464,10 @@ def validate_config(cfg: Config) -> None:
             f"patch_size {p} / 2**head.num_deconv ({up}) must equal data.heatmap.stride {s}: "
             "the decoder upsamples tokens to the heatmap grid"
         )
+    if (cfg.model.encoder.pixel_mean is None) != (cfg.model.encoder.pixel_std is None):
+        raise ConfigError("model.encoder.pixel_mean and model.encoder.pixel_std: set both or neither")
+    if cfg.model.encoder.pixel_std is not None and min(cfg.model.encoder.pixel_std) <= 0:
+        raise ConfigError(f"model.encoder.pixel_std = {cfg.model.encoder.pixel_std}; expected positive values")
     if cfg.model.encoder.embed_dim % cfg.model.encoder.num_heads:
         raise ConfigError("model.encoder.embed_dim must be divisible by model.encoder.num_heads")
     if cfg.model.encoder.embed_dim % cfg.model.fusion.num_heads:

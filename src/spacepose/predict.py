@@ -89,6 +89,30 @@ class Predictions:
         return np.all(np.isfinite(self.q_gt), axis=1) & np.all(np.isfinite(self.t_gt), axis=1)
 
 
+def concatenate_predictions(parts: list[Predictions]) -> Predictions:
+    """One ``Predictions`` from shards of a split (e.g. one per distributed rank), in sequence then
+    frame order whatever order the shards came in: the frames a single process would have listed."""
+    parts = [p for p in parts if len(p)] or parts[:1]
+    arrays = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
+              for f in dataclasses.fields(Predictions) if f.name not in ("poses", "boxes", "image_paths")}
+    order = np.lexsort((arrays["frame_index"], arrays["sequence_index"]))
+    arrays = {k: v[order] for k, v in arrays.items()}
+    boxes = None
+    if all(p.boxes is not None for p in parts):
+        boxes = np.concatenate([p.boxes for p in parts])[order]
+    poses = None
+    if all(p.poses is not None for p in parts):
+        reasons = [r for p in parts for r in p.poses.reasons]
+        poses = PoseBatch(
+            **{name: np.concatenate([getattr(p.poses, name) for p in parts])[order]
+               for name in ("q", "t", "success", "inliers", "reprojection_px")},
+            reasons=[reasons[i] for i in order],
+        )
+    paths = [path for p in parts for path in p.image_paths]
+    image_paths = [paths[i] for i in order] if len(paths) == len(order) else paths
+    return Predictions(**arrays, poses=poses, boxes=boxes, image_paths=image_paths)
+
+
 # ----------------------------------------------------------------------------------------------
 # Inference on batches
 

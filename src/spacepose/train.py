@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import dataclasses
 import json
 import math
 import os
@@ -274,22 +275,42 @@ def warp_cached_flow(flow: torch.Tensor, base_affine: torch.Tensor, aug_affine: 
 
 @torch.inference_mode()
 def validate(model: torch.nn.Module, loader: DataLoader, cfg: Config, dataset: Dataset, split: str,
-             device: torch.device, poses: bool = True) -> dict[str, float]:
+             device: torch.device, poses: bool = True, distributed: bool = False) -> dict[str, float]:
     """PCK@1/5/10 (ground-truth box normalisation) and, when ``poses``, E_t, E_q and E_P on a split.
 
     One view per crop whatever ``eval.test_rotations`` says: validation only ranks checkpoints, and
     averaging turns would multiply its cost (``spacepose evaluate`` reports the averaged figures).
+    ``distributed``: ``loader`` holds this rank's shard (``validation_shard``); every rank predicts
+    its shard, the predictions are gathered, and every rank computes the same metrics over the
+    whole split, so no rank waits in a collective while another validates.
     """
     from spacepose.evaluate import predict_loader
-    from spacepose.predict import with_test_rotations
+    from spacepose.predict import concatenate_predictions, with_test_rotations
     from spacepose import metrics
 
     was_training = model.training
     model.eval()
+    if distributed:
+        # BatchNorm statistics are updated by each rank's own last forward pass: validate the model
+        # rank 0 saves, on every rank.
+        for buffer in model.buffers():
+            dist.broadcast(buffer, src=0)
     cfg = with_test_rotations(cfg, 1)
     result = predict_loader(model, loader, cfg, dataset, split, device, solve_poses=poses, progress=False)
     model.train(was_training)
+    if distributed:
+        shards: list[Any] = [None] * dist.get_world_size()
+        dist.all_gather_object(shards, result)
+        result = concatenate_predictions(shards)
     return metrics.summary_metrics(result, dataset)
+
+
+def validation_shard(samples: torch.utils.data.Dataset, ctx: DistributedContext) -> torch.utils.data.Dataset:
+    """This rank's part of the validation samples: every world_size-th one from its rank (no padding,
+    so the gathered shards are the split exactly once)."""
+    if not ctx.enabled:
+        return samples
+    return torch.utils.data.Subset(samples, list(range(ctx.rank, len(samples), ctx.world_size)))
 
 
 def _metric_improves(name: str, value: float, best: float | None) -> bool:
@@ -367,6 +388,11 @@ def train(
         cfg = _single_frame_warm_start(cfg, dataset, run_dir, resume, device, progress, train_split, val_split)
     if resume and not (run_dir / "last.pt").exists() and (run_dir / WARM_START_DIR).exists():
         resume = False  # the motion-aware stage after a warm start had not begun: it starts now
+    from spacepose.models.encoder import resolve_normalization
+
+    # The encoder's input normalisation from its weights, recorded in config.yaml and every checkpoint.
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(
+        cfg.model, encoder=resolve_normalization(cfg.model.encoder)))
     ctx = init_distributed(device)
     if cfg.train.threads > 0:
         torch.set_num_threads(capped_threads(cfg.train.threads))
@@ -396,10 +422,10 @@ def train(
     # data.cache: decode once, augment whole batches on the device (spacepose.data.cache).
     cached = CachedTriplets.build(train_set, cfg.data.workers, progress and ctx.is_main) if cfg.data.cache else None
     val_loader = None
-    if val_split is not None and val_split in dataset.splits and ctx.is_main:
-        val_set = TripletDataset(dataset, val_split, cfg, train=False, with_flow=oracle)
+    if val_split is not None and val_split in dataset.splits:
+        val_set = validation_shard(TripletDataset(dataset, val_split, cfg, train=False, with_flow=oracle), ctx)
         if cfg.data.cache:
-            val_set = MaterializedSamples(val_set, cfg.data.workers, cfg.eval.batch_size, progress)
+            val_set = MaterializedSamples(val_set, cfg.data.workers, cfg.eval.batch_size, progress and ctx.is_main)
         # Its own generator: validation must not consume the global RNG, or a resumed run would differ.
         val_loader = DataLoader(val_set, batch_size=cfg.eval.batch_size, shuffle=False,
                                 generator=torch.Generator().manual_seed(0),
@@ -558,7 +584,7 @@ def train(
                     record = {"kind": "step", "epoch": epoch, "step": step, "lr": scheduler.get_last_lr()[0],
                               "grad_norm": grad_norm, "samples_per_s": samples_per_s,
                               "data_wait_share": wait_time / max(1e-9, compute_time),
-                              "minutes": (time.monotonic() - started) / 60, **terms_sum}
+                              "minutes": spent_s() / 60, **terms_sum}
                     log.write(record)
                     for k, v in record.items():
                         if k not in ("kind", "epoch", "step") and isinstance(v, float) and math.isfinite(v):
@@ -576,7 +602,7 @@ def train(
                 batch_in_epoch = 0
             at_val_epoch = epoch_done and epoch % cfg.train.val_every == 0
             if val_loader is not None and (stopped_early or finished or at_val_epoch):
-                last_metrics = validate(model, val_loader, cfg, dataset, val_split, ctx.device)
+                last_metrics = validate(model, val_loader, cfg, dataset, val_split, ctx.device, distributed=ctx.enabled)
                 model.train()
                 value = last_metrics.get(cfg.train.best_metric, float("nan"))
                 if cfg.train.best_metric not in last_metrics:
@@ -587,7 +613,7 @@ def train(
                 if improved:
                     best = value
                 record = {"kind": "val", "epoch": epoch, "step": step,
-                          "minutes": (time.monotonic() - started) / 60, **last_metrics}
+                          "minutes": spent_s() / 60, **last_metrics}
                 log.write(record)
                 for k, v in last_metrics.items():
                     if writer is not None and isinstance(v, float) and math.isfinite(v):
@@ -750,10 +776,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
+DATA_RECORD = "data.json"  # in the run folder: what --data and its options were, for --resume
+
+
+def _data_arguments(args: argparse.Namespace) -> dict[str, str | None]:
+    """The dataset options of a ``spacepose train`` command line, paths made absolute."""
+    def absolute(path: Path | None) -> str | None:
+        return None if path is None else str(Path(path).resolve())
+
+    return {"data": absolute(args.data), "format": args.format, "camera": absolute(args.camera),
+            "points": absolute(args.points), "splits": absolute(args.splits)}
+
+
+def _resume_data(args: argparse.Namespace, run_dir: Path) -> None:
+    """Fill ``args``' dataset options from the run folder's record; a --data given anyway must
+    name the same folder (ConfigError otherwise)."""
+    path = run_dir / DATA_RECORD
+    if not path.exists():
+        if args.data is None:
+            raise DataError(f"--resume {run_dir}: the run folder has no {DATA_RECORD} (a run of an older spacepose); "
+                            "give its --data PATH")
+        return
+    try:
+        recorded = json.loads(path.read_text())
+    except ValueError as exc:
+        raise DataError(f"{path}: not valid JSON ({exc})") from None
+    if args.data is not None and Path(args.data).resolve() != Path(recorded["data"]):
+        raise ConfigError(f"--resume {run_dir} trained on {recorded['data']}; --data {args.data} is another folder "
+                          "(leave --data out to continue on the run's own data)")
+    args.data = Path(recorded["data"])
+    args.format = recorded.get("format", args.format)
+    for key in ("camera", "points", "splits"):
+        if getattr(args, key) is None and recorded.get(key):
+            setattr(args, key, Path(recorded[key]))
+
+
 def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
 
     if args.resume is not None:
+        _resume_data(args, args.resume)
         if (args.resume / "last.pt").exists():
             state = load_checkpoint(args.resume / "last.pt")
             cfg = config_of(state, args.resume / "last.pt")
@@ -782,6 +844,9 @@ def run(args: argparse.Namespace) -> int:
             f"add num_keypoints={dataset.num_keypoints}"
         )
     val_split = args.val_split if args.val_split in dataset.splits else None
+    if args.resume is None and int(os.environ.get("RANK", "0")) == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / DATA_RECORD, json.dumps(_data_arguments(args), indent=1))
     result = train(cfg, dataset, run_dir, resume=args.resume is not None, device=args.device,
                    progress=not args.no_progress, train_split=args.train_split, val_split=val_split)
     if int(os.environ.get("RANK", "0")) == 0:

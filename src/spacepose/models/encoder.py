@@ -117,9 +117,8 @@ class ViTEncoder(nn.Module):
     """A timm ViT as a dense feature extractor.
 
     Input: images (B, 3, H, W), uint8 in [0, 255] or float in [0, 1], RGB; H and W divisible by the
-    patch size p. The encoder normalises with ImageNet's mean and std, as ViTPose / MTPose do,
-    whatever the weights (AugReg checkpoints were trained with 0.5 / 0.5; fine-tuning absorbs it),
-    so a hub model and the same weights from a file behave identically.
+    patch size p. The encoder normalises with ``cfg.pixel_mean`` / ``cfg.pixel_std``, the weights'
+    own normalisation once ``resolve_normalization`` has filled them (ImageNet's when unset).
     Output: (tokens (B, H/p * W/p, D) float, grid (H/p, W/p)).
 
     With ``cfg.frozen`` all parameters have requires_grad False and the ViT stays in eval mode (no
@@ -150,9 +149,11 @@ class ViTEncoder(nn.Module):
         if cfg.conv_stem:
             # timm's PatchEmbed only calls self.proj(x) and expects (B, D, H/p, W/p) back.
             self.vit.patch_embed.proj = ConvStem(cfg.embed_dim, cfg.patch_size)
-        # Constants, not state: the same normalisation whatever the weights' origin.
-        self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        # Constants of the config, not learnt state (checkpoints record them in their config).
+        mean = cfg.pixel_mean if cfg.pixel_mean is not None else IMAGENET_MEAN
+        std = cfg.pixel_std if cfg.pixel_std is not None else IMAGENET_STD
+        self.register_buffer("pixel_mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
         self.load_report: WeightsReport | None = None
         if cfg.weights is not None:
             self.load_report = load_encoder_weights(self, cfg.weights)
@@ -197,6 +198,33 @@ class ViTEncoder(nn.Module):
 
 # ----------------------------------------------------------------------------------------------
 # Weight loading
+
+
+def resolve_normalization(cfg: EncoderConfig) -> EncoderConfig:
+    """``cfg`` with ``pixel_mean`` / ``pixel_std`` filled from its weights when unset.
+
+    hub:NAME: timm's pretrained configuration of NAME (read offline, no download); zoo:NAME: the
+    entry's recorded encoder normalisation; anything else: ImageNet's mean and std.
+    """
+    import dataclasses
+
+    if cfg.pixel_mean is not None and cfg.pixel_std is not None:
+        return cfg
+    mean, std = IMAGENET_MEAN, IMAGENET_STD
+    weights = cfg.weights or ""
+    if weights.startswith("hub:"):
+        import timm
+
+        pretrained = timm.models.get_pretrained_cfg(weights[len("hub:"):])
+        if pretrained is not None and pretrained.mean is not None and pretrained.std is not None:
+            mean, std = tuple(pretrained.mean), tuple(pretrained.std)
+    elif weights.startswith("zoo:"):
+        from spacepose import zoo
+
+        recorded = zoo.read_zoo_model(weights)["config"]["model"]["encoder"]
+        if recorded.get("pixel_mean") is not None and recorded.get("pixel_std") is not None:
+            mean, std = tuple(recorded["pixel_mean"]), tuple(recorded["pixel_std"])
+    return dataclasses.replace(cfg, pixel_mean=tuple(float(v) for v in mean), pixel_std=tuple(float(v) for v in std))
 
 
 def load_encoder_weights(encoder: ViTEncoder, weights: str) -> WeightsReport:
