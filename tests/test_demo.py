@@ -8,7 +8,7 @@ import shutil
 import pytest
 
 from spacepose.config import ConfigError
-from spacepose.demo import REPRODUCIBILITY_TOLERANCE, DemoPlan, Stage, StageCost, _same_generator_options, \
+from spacepose.demo import LOOP_OVERHEAD, REPRODUCIBILITY_TOLERANCE, DemoPlan, Stage, StageCost, _same_generator_options, \
     demo_stages, fit_to_minutes, run_demo, stage_config
 from spacepose.synthetic.writer import GeneratorOptions, split_counts
 
@@ -46,6 +46,9 @@ def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
         cfg = stage_config(plan, stage)
         assert cfg.train.steps == 123 and cfg.train.seed == 4 and cfg.train.max_minutes == 0
         assert cfg.model.motion_aware == (stage.folder == "ma")
+        assert cfg.model.encoder.weights == plan.start and cfg.train.init_from is None  # the paper's protocol
+        whole = stage_config(dataclasses.replace(plan, encoder_only=False), stage)
+        assert whole.train.init_from == plan.start and whole.model.encoder.weights is None
     scratch = demo_stages(dataclasses.replace(plan, scratch_steps=50), tmp_path)
     assert scratch[0].folder == "single-frame" and scratch[0].init_from is None and scratch[0].steps == 50
     assert scratch[1].init_from == str(tmp_path / "single-frame" / "best.pt")
@@ -53,7 +56,8 @@ def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
 
 def test_minutes_cut_steps_down_never_up_and_say_so():
     plan = DemoPlan(steps=1000)
-    costs = [StageCost(Stage("MA", "ma", 1000, True, "x"), 0.3), StageCost(Stage("N-MA", "n-ma", 1000, False, "x"), 0.1)]
+    costs = [StageCost(Stage("MA", "ma", 1000, True, "x"), 0.3 / LOOP_OVERHEAD, 0.01),
+             StageCost(Stage("N-MA", "n-ma", 1000, False, "x"), 0.1 / LOOP_OVERHEAD, 0.01)]
     same, cut = fit_to_minutes(plan, costs, minutes=60, elapsed=1, reserve=1)
     assert same == plan and cut == ""
     scaled, cut = fit_to_minutes(plan, costs, minutes=5.0, elapsed=1.0, reserve=1.0)  # 3 min of the 6.7 needed

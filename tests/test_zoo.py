@@ -72,3 +72,31 @@ def test_the_shipped_entries_exist_match_their_checksums_and_build():
         assert cfg.name == entry.recipe.preset
         assert entry.held_out, "the record's held-out metrics belong in the entry"
     assert "zoo:cpu-single-frame" in list_entries()
+
+
+def test_reproduce_runs_a_recipe_end_to_end_and_packages_loadable_weights(tmp_path, monkeypatch, capsys):
+    from spacepose.zoo.cli import reproduce
+
+    recipe = zoo.ZooRecipe(
+        generate=dict(sequences=4, frames=6, width=128, height=96, seed=5, splits=(2.0, 1.0, 1.0), workers=1),
+        preset="cpu", overrides=tuple(TINY + ["model.motion_aware=false", "train.steps=2", "train.batch_size=4",
+                                             "data.workers=0", "train.warmup_steps=1"]), steps=2)
+    entry = dataclasses.replace(zoo.CPU_SINGLE_FRAME, name="tiny-recipe", filename=str(tmp_path / "out.safetensors"),
+                                recipe=recipe, held_out={})
+    metrics = reproduce(entry, tmp_path / "rebuild", progress=False)
+    packaged = tmp_path / "rebuild" / "out.safetensors"
+    assert packaged.is_file() and set(metrics) >= {"pck10_pred", "e_q_deg"}
+    assert f"sha256 {zoo.file_sha256(packaged)}" in capsys.readouterr().out
+    monkeypatch.setattr(zoo, "ENTRIES", (dataclasses.replace(entry, filename=str(packaged),
+                                                             sha256=zoo.file_sha256(packaged)),))
+    state = load_checkpoint("zoo:tiny-recipe")
+    assert state["zoo"]["recipe"]["steps"] == 2 and state["zoo"]["held_out"] == metrics
+
+
+def test_the_cli_lists_the_zoo(capsys):
+    from spacepose.cli import main
+
+    assert main(["zoo", "list"]) == 0
+    assert "zoo:cpu-single-frame" in capsys.readouterr().out
+    assert main(["zoo", "reproduce", "nope", "--out", "x"]) == 2
+    assert "no such entry" in capsys.readouterr().err

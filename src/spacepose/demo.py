@@ -9,12 +9,13 @@ runs a reduced plan with one and two threads and holds the metrics within
 1. generate the demo's dataset with ``spacepose generate``'s generator (train / val / test
    sequences; its seed differs from the zoo's data);
 2. measure a few optimiser steps of each stage and print the expected duration on this machine;
-3. fine-tune, from the same start, the motion-aware model (MA: encoder and both pair decoders from
-   the start, the cross-attention fusions and deformable fusion fresh) and the single-frame
-   baseline (N-MA) for the same number of optimiser steps each, as the paper trains both for the
-   same epochs. The start is spacepose's own pretrained single-frame model (``zoo:cpu-single-frame``,
-   the stand-in for the paper's ImageNet initialisation, which cannot be downloaded here); with
-   ``--from-scratch`` a first stage trains that single-frame model from random weights instead;
+3. train, from the same start, the motion-aware model (MA) and the single-frame baseline (N-MA)
+   for the same number of optimiser steps each, as the paper trains both for the same epochs. As
+   the paper initialises its encoder from ImageNet, both arms take the encoder of spacepose's own
+   pretrained single-frame model (``zoo:cpu-single-frame``; ImageNet weights cannot be downloaded
+   here), their decoders, fusions and deformable fusion fresh (``--whole-start``: the start's
+   decoder too, in both MA pair decoders). ``--from-scratch`` first trains that single-frame
+   model from random weights;
 4. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``),
    write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary with the cost
    of each arm beside its accuracy.
@@ -66,6 +67,10 @@ class DemoPlan:
     steps: int = 800  # optimiser steps of each arm (MA and N-MA), batch 32
     start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path
     scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
+    # True: the arms take only the start's encoder (as the paper takes ImageNet's encoder), their
+    # decoders and fusions fresh; False: the whole start (both MA pair decoders from its decoder).
+    # From one zoo checkpoint, 800 steps: MA - N-MA PCK@5 +2.3 encoder-only, +1.2 whole (zoo.md).
+    encoder_only: bool = True
     threads: int = 0  # torch threads (0: the preset's, capped by the usable cores)
 
     def __post_init__(self) -> None:
@@ -118,8 +123,8 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
     if plan.threads > 0:
         overrides.append(f"train.threads={plan.threads}")
     if stage.init_from is not None:
-        overrides += [f"train.init_from={stage.init_from}", f"train.lr={preset.lr * preset.warm_start_lr_ratio}",
-                      "train.warmup_steps=20"]
+        start = f"model.encoder.weights={stage.init_from}" if plan.encoder_only else f"train.init_from={stage.init_from}"
+        overrides += [start, f"train.lr={preset.lr * preset.warm_start_lr_ratio}", "train.warmup_steps=20"]
     return load_config("cpu", overrides)
 
 
@@ -159,20 +164,28 @@ def _same_generator_options(path: Path, options) -> bool:
 # Expected duration
 
 
+# Per optimiser step, the training loop spends ~15 % beyond the network's forward and backward
+# (augmenting the batch from the sample cache, the loss terms, logging): measured data_wait_share.
+LOOP_OVERHEAD = 1.15
+
+
 @dataclass(frozen=True)
 class StageCost:
-    """Measured seconds of one optimiser step of a stage, and what the stage will cost."""
+    """Measured seconds of one optimiser step of a stage and of decoding one of its samples."""
 
     stage: Stage
     step_s: float
+    sample_s: float
 
     @property
     def minutes(self) -> float:
-        return self.stage.steps * self.step_s / 60
+        """Expected minutes of the stage's optimiser steps."""
+        return self.stage.steps * self.step_s * LOOP_OVERHEAD / 60
 
 
-def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> float:
-    """Seconds per optimiser step of ``cfg``'s model on real training batches (after one warm-up)."""
+def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> tuple[float, float]:
+    """(seconds per optimiser step, seconds to decode one training sample) of ``cfg``'s model on real
+    training batches: the median of ``steps`` steps after one warm-up."""
     from spacepose.data.samples import TripletDataset
     from spacepose.models import build_model, heatmap_loss
     from spacepose.resources import capped_threads
@@ -180,7 +193,9 @@ def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> float:
     torch.set_num_threads(capped_threads(cfg.train.threads))
     samples = TripletDataset(dataset, "train", cfg, train=True)
     loader = torch.utils.data.DataLoader(samples, batch_size=cfg.train.batch_size, shuffle=False, num_workers=0)
+    t0 = time.perf_counter()
     batch = next(iter(loader))
+    sample_s = (time.perf_counter() - t0) / cfg.train.batch_size
     model = build_model(cfg, load_weights=False).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-6)
     seconds = []
@@ -191,17 +206,17 @@ def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> float:
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
         seconds.append(time.perf_counter() - t0)
-    return sorted(seconds[1:])[len(seconds[1:]) // 2]
+    return sorted(seconds[1:])[len(seconds[1:]) // 2], sample_s
 
 
 def expected_costs(plan: DemoPlan, stages: list[Stage], dataset) -> list[StageCost]:
     """Each stage's measured step time (stages of the same model share one measurement)."""
-    measured: dict[bool, float] = {}
+    measured: dict[bool, tuple[float, float]] = {}
     costs = []
     for stage in stages:
         if stage.motion_aware not in measured:
             measured[stage.motion_aware] = measure_step_seconds(stage_config(plan, stage), dataset)
-        costs.append(StageCost(stage, measured[stage.motion_aware]))
+        costs.append(StageCost(stage, *measured[stage.motion_aware]))
     return costs
 
 
@@ -227,18 +242,18 @@ def fit_to_minutes(plan: DemoPlan, costs: list[StageCost], minutes: float, elaps
 
 
 def reserve_minutes(plan: DemoPlan, costs: list[StageCost]) -> float:
-    """Expected minutes outside the optimiser steps: sample caches, final validations, evaluations.
-
-    Rough ratios of this machine's measured step (a step is 32 samples): building a cache decodes
-    each triplet once (~1/8 of a step's time per 32 triplets), an evaluation frame with four
-    test-time turns costs ~1/6 of a training sample's step, validation ~1/24.
-    """
+    """Expected minutes outside the optimiser steps: each stage's sample cache (every training and
+    validation frame decoded once; a measured sample decodes 3 frames for MA, 1 for N-MA) and the
+    two evaluations (each test sample decoded, then the network's forward pass, ~1/3 of a training
+    step's per-sample cost, on each of four turned views)."""
     train_frames = (plan.sequences - plan.val_sequences - plan.test_sequences) * plan.frames
-    per_sample = {c.stage.motion_aware: c.step_s / 32 for c in costs}
+    held_out = (plan.val_sequences + plan.test_sequences) * plan.frames
+    test_frames = plan.test_sequences * plan.frames
     total = 0.0
-    for motion_aware, sample_s in per_sample.items():
-        total += train_frames * sample_s / 8 + plan.val_sequences * plan.frames * sample_s / 24
-        total += plan.test_sequences * plan.frames * sample_s * 4 / 6
+    for cost in costs:
+        total += (train_frames + held_out) * cost.sample_s / (3 if cost.stage.motion_aware else 1)
+        if cost.stage.folder in ("ma", "n-ma"):
+            total += test_frames * (cost.sample_s + 4 * cost.step_s / 32 / 3)
     return total / 60
 
 
@@ -303,7 +318,7 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True, minu
         if cut:
             print(f"[demo] {cut}", flush=True)
             stages = demo_stages(plan, out)
-            costs = [StageCost(stage, cost.step_s) for stage, cost in zip(stages, costs)]
+            costs = [StageCost(stage, cost.step_s, cost.sample_s) for stage, cost in zip(stages, costs)]
     _print_expected(costs, reserve)
     _clear_products(out, stages)
 
@@ -317,7 +332,8 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True, minu
 
 
 def _print_expected(costs: list[StageCost], reserve: float) -> None:
-    parts = [f"{c.stage.label} {c.stage.steps} x {c.step_s:.2f} s = {c.minutes:.1f} min" for c in costs]
+    parts = [f"{c.stage.label} {c.stage.steps} steps x {c.step_s * LOOP_OVERHEAD:.2f} s = {c.minutes:.1f} min"
+             for c in costs]
     total = sum(c.minutes for c in costs) + reserve
     print(f"[demo] expected on this machine: {'; '.join(parts)}; caches and evaluation ~{reserve:.1f} min; "
           f"~{total:.0f} min in all. The plan runs whatever this says.", flush=True)
@@ -373,6 +389,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", default=d.start, help=f"the arms' initialisation (default {d.start})")
     parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
                         help="train the single-frame start from random weights first (3,800 steps unless given)")
+    parser.add_argument("--whole-start", dest="encoder_only", action="store_false",
+                        help="start the arms from the whole start model (decoders too), not only its encoder")
     parser.add_argument("--minutes", type=float, default=None,
                         help="fit this many minutes on this machine by cutting steps (printed); default: the full plan")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (default: the preset's, capped by the cores)")
@@ -385,6 +403,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError:
         raise ConfigError(f"--size {args.size!r}: expected WxH, e.g. 640x480") from None
     plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
-                    steps=args.steps, start=args.start, scratch_steps=args.from_scratch, threads=args.threads)
+                    steps=args.steps, start=args.start, scratch_steps=args.from_scratch, threads=args.threads,
+                    encoder_only=args.encoder_only)
     run_demo(args.out, plan, progress=not args.no_progress, minutes=args.minutes)
     return 0

@@ -80,8 +80,9 @@ def reproduce(entry: ZooEntry, out: Path, progress: bool = True) -> dict[str, fl
     report = evaluate_model(model, model_cfg, dataset, "test", out / "eval", device=torch.device("cpu"),
                             info={"checkpoint": str(run_dir / "best.pt"), "setup": entry.name}, progress=progress)
     metrics = {k: float(report["metrics"][k]) for k in HEADLINE_METRICS}
-    sha = package_weights(entry, run_dir / "best.pt", metrics, out / entry.filename)
-    print(f"zoo:{entry.name}: wrote {out / entry.filename} (sha256 {sha})")
+    packaged = out / Path(entry.filename).name
+    sha = package_weights(entry, run_dir / "best.pt", metrics, packaged)
+    print(f"zoo:{entry.name}: wrote {packaged} (sha256 {sha})")
     for key in HEADLINE_METRICS:
         shipped = entry.held_out.get(key)
         print(f"  {key:16s} new {metrics[key]:8.3f}   shipped {shipped if shipped is not None else float('nan'):8.3f}")
