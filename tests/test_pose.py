@@ -184,3 +184,22 @@ def test_batched_helper_matches_single_frames_and_counts_failures() -> None:
     np.testing.assert_array_equal(batch.t[3], single.t)
     with pytest.raises(ValueError):
         solve_poses(uv[0], conf[0], points, camera, EvalConfig())
+
+
+def test_the_paper_presets_opencv_defaults_recover_poses_and_reject_outliers() -> None:
+    from spacepose.config import load_config
+
+    paper = load_config("paper").eval
+    assert (paper.pnp_solver, paper.refine, paper.min_confidence) == ("iterative", False, 0.0)
+    rng = np.random.default_rng(4)
+    camera = Camera(K=K, dist=DISTORTION, width=660, height=500)
+    points = _keypoints_3d(seed=5)
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, K, DISTORTION)
+    exact = solve_pose(uv, np.ones(10), points, camera, paper)
+    assert exact.success and np.linalg.norm(exact.t - t) < 1e-4 and _rotation_error_deg(exact.q, q) < 1e-3
+    noisy = uv + rng.normal(0.0, 0.5, (10, 2))
+    noisy[4] += [90.0, 40.0]
+    estimate = solve_pose(noisy, np.full(10, 0.01), points, camera, paper)  # low peaks: still all used
+    assert estimate.success and not estimate.inliers[4] and estimate.inliers.sum() == 9
+    assert _rotation_error_deg(estimate.q, q) < 2.0

@@ -71,7 +71,7 @@ class ZooEntry:
 CPU_SINGLE_FRAME = ZooEntry(
     name="cpu-single-frame",
     filename="cpu-single-frame.safetensors",
-    sha256="",
+    sha256="5ef96ea3ec49f159a33463af40f1236b6c5e7e0b79f4792c1f917754e87166b1",
     summary="cpu preset, single frame (N-MA): ViT 96-d x 4 blocks, conv stem, 64x64 crops, 8 keypoints",
     recipe=ZooRecipe(
         generate=dict(sequences=6000, frames=16, width=256, height=192, seed=1000, splits=(5800.0, 100.0, 100.0),
@@ -80,6 +80,9 @@ CPU_SINGLE_FRAME = ZooEntry(
         overrides=("model.motion_aware=false", "train.epochs=14", "train.seed=1000", "train.val_every=2"),
         steps=14 * 2900,  # 92,800 training frames / batch 32 = 2,900 steps an epoch
     ),
+    # The recipe's test split: 100 sequences, 1,600 frames, four test-time turns (zoo.md).
+    held_out={"pck10_pred": 99.86, "pck5_pred": 98.92, "e_t": 0.178, "e_q_deg": 2.31, "e_q_deg_median": 1.67,
+              "e_pose": 0.062},
 )
 
 ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME,)
