@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -308,18 +309,23 @@ def test_predict_command_on_a_flat_folder_with_and_without_boxes(tmp_path: Path)
         _run(predict, common + ["--out", str(tmp_path / "bad.csv"), "--boxes", str(boxes)])
 
 
-def _metrics_file(folder: Path, setup: str, pck10: float, pck5: float, e_t: float, e_q: float, e_p: float) -> Path:
+def _metrics_file(folder: Path, setup: str, pck10: float, pck5: float, e_t: float, e_q: float, e_p: float,
+                  failures: int = 0) -> Path:
     folder.mkdir(parents=True)
+    # The strict means count each failure at 180 deg and E_P = pi + 1 (metrics.strict_pose_means).
+    e_q_all = (e_q * (100 - failures) + 180.0 * failures) / 100
+    e_p_all = (e_p * (100 - failures) + (math.pi + 1) * failures) / 100
     data = {"setup": setup, "dataset": {"root": "/data/spades", "split": "test", "source": "spades"},
             "metrics": {"pck10_pred": pck10, "pck5_pred": pck5, "pck10_gt": pck10 - 1, "pck5_gt": pck5 - 1,
-                        "e_t": e_t, "e_q_deg": e_q, "e_pose": e_p, "frames": 100, "pose_failures": 0}}
+                        "e_t": e_t, "e_q_deg": e_q, "e_pose": e_p, "frames": 100, "pose_failures": failures,
+                        "e_q_deg_all": e_q_all, "e_pose_all": e_p_all}}
     (folder / "metrics.json").write_text(json.dumps(data))
     return folder
 
 
 def test_compare_builds_table_2_with_the_best_in_bold(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     ma = _metrics_file(tmp_path / "ma" / "eval", "paper", 94.05, 84.05, 0.227, 7.57, 0.157)
-    nma = _metrics_file(tmp_path / "nma", "n-ma", 92.63, 70.33, 0.375, 8.84, 0.197)
+    nma = _metrics_file(tmp_path / "nma", "n-ma", 92.63, 70.33, 0.375, 8.84, 0.197, failures=5)
     fe = _metrics_file(tmp_path / "fe", "fe", 15.76, 8.37, 4.88, 104.42, 2.37)
     out = tmp_path / "table.md"
     code = _run(compare, [str(tmp_path / "ma"), str(nma / "metrics.json"), str(fe), "--names", "MA", "N-MA", "FE",
@@ -329,8 +335,9 @@ def test_compare_builds_table_2_with_the_best_in_bold(tmp_path: Path, capsys: py
     assert text == capsys.readouterr().out
     lines = [line for line in text.splitlines() if line.startswith("| ")]
     assert lines[0].startswith("| Setup | PCK@10")
-    assert lines[1] == "| MA | **94.05** | **84.05** | **0.227** | **7.57** | **0.157** |"
-    assert lines[2] == "| N-MA | 92.63 | 70.33 | 0.375 | 8.84 | 0.197 |"
+    assert lines[1] == "| MA | **94.05** | **84.05** | **0.227** | **7.57** | **0.157** | **7.57** | **0.157** |"
+    # N-MA's five PnP failures leave its means over posed frames alone and raise its strict ones.
+    assert lines[2] == "| N-MA | 92.63 | 70.33 | 0.375 | 8.84 | 0.197 | 17.40 | 0.394 |"
     assert lines[3].startswith("| FE | 15.76 |")
     # Without --names the rows take the configs' names.
     default = compare.comparison_table(compare.collect([ma, nma, fe]))
