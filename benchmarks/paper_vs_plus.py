@@ -1,11 +1,12 @@
-"""What each of `paper-plus`'s decoding and pose changes buys over the paper's own (`paper`).
+"""What each of `paper-plus`'s (and the `cpu` preset's) decoding and pose changes buys over the paper's.
 
     python benchmarks/paper_vs_plus.py --checkpoint zoo:cpu-single-frame --data runs/zoo/data --split test
 
 Evaluates one checkpoint on one split with the `paper` preset's decoding and PnP (argmax; OpenCV's
 solvePnPRansac defaults: 8 px, 100 iterations, confidence 0.99, SOLVEPNP_ITERATIVE; every keypoint;
-no refinement), then adds `paper-plus`'s changes one at a time, in the order listed in VARIANTS,
-so each row shows what that change adds to the ones above it. The network, its weights and its
+no refinement), then adds `paper-plus`'s changes and then the `cpu` preset's two further ones, one
+at a time in the order of VARIANTS, so each row shows what that change adds to the ones above it.
+The network, its weights and its
 test-time views (the checkpoint's eval.test_rotations) stay the same: only the keys below change.
 Results are in benchmarks/results/evaluation.md ("paper vs paper-plus").
 """
@@ -24,18 +25,19 @@ from spacepose.config import load_config
 from spacepose.data import load_dataset
 from spacepose.evaluate import evaluate_model
 
-PAPER, PLUS = load_config("paper"), load_config("paper-plus")
+PAPER, PLUS, CPU = load_config("paper"), load_config("paper-plus"), load_config("cpu")
 # (row label, the eval keys that change, whether DARK decoding is on), cumulative.
 VARIANTS = (
     ("paper: argmax, OpenCV RANSAC defaults", {}, False),
     ("+ DARK decoding", {}, True),
     ("+ threshold max(5 px, 5 % of the crop diagonal)",
      {"ransac_reprojection_px": PLUS.eval.ransac_reprojection_px, "ransac_reprojection_crop": PLUS.eval.ransac_reprojection_crop}, True),
-    ("+ SQPnP minimal solver, 200 iterations, confidence 0.999",
+    ("+ SQPnP minimal solver, 200 iterations, confidence 0.999 (= paper-plus)",
      {"pnp_solver": PLUS.eval.pnp_solver, "ransac_iterations": PLUS.eval.ransac_iterations,
       "ransac_confidence": PLUS.eval.ransac_confidence}, True),
-    ("+ keypoints under confidence 0.1 dropped", {"min_confidence": PLUS.eval.min_confidence}, True),
-    ("+ LM refinement on the inliers (= paper-plus)", {"refine": PLUS.eval.refine}, True),
+    # The cpu preset's two further steps, which paper-plus does not take (no gain measured).
+    ("+ keypoints under confidence 0.1 dropped (cpu)", {"min_confidence": CPU.eval.min_confidence}, True),
+    ("+ LM refinement on the inliers (= cpu)", {"refine": CPU.eval.refine}, True),
 )
 HEADER = ("| decoding and pose | PCK@10 pred | PCK@5 pred | E_t (m) | E_q mean / median (deg) | E_q all frames (deg) "
           "| E_P | failures | eval (s) |\n|---|---|---|---|---|---|---|---|---|")

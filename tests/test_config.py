@@ -83,7 +83,8 @@ def test_the_paper_preset_is_the_papers_recipe_and_paper_plus_holds_the_improvem
     for ablation in ("n-ma", "fe"):
         assert load_config(ablation).eval == paper.eval and load_config(ablation).data == paper.data
     plus = load_config("paper-plus")
-    assert plus.data.heatmap.decode == "dark" and plus.eval.refine and plus.eval.min_confidence == 0.1
+    assert plus.data.heatmap.decode == "dark" and plus.eval.pnp_solver == "sqpnp"
+    assert not plus.eval.refine and plus.eval.min_confidence == 0.0  # measured: no gain (evaluation.md)
     assert plus.model == paper.model and plus.train.lr == paper.train.lr
 
 
