@@ -17,6 +17,7 @@ upgrade-checkpoint OLD NEW`` converts one that you trust, once (it unpickles the
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -84,8 +85,6 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
             raise CheckpointError(f"{path}: a run folder without best.pt or last.pt")
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
-    import pickle
-
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:  # what weights_only=True raises for anything but plain data
@@ -199,8 +198,22 @@ def _plain_rng(state: dict[str, Any]) -> dict[str, Any]:
     """An RNG-state dict with numpy's tuple state as plain data (``train.rng_state``'s layout)."""
     numpy_state = state.get("numpy")
     if isinstance(numpy_state, tuple):
-        kind, keys, position, has_gauss, cached = numpy_state
-        state = {**state, "numpy": {"kind": str(kind), "keys": torch.as_tensor(keys.astype("int64")),
-                                    "position": int(position), "has_gauss": int(has_gauss),
-                                    "cached_gaussian": float(cached)}}
+        state = {**state, "numpy": numpy_state_as_plain_data(numpy_state)}
     return state
+
+
+def numpy_state_as_plain_data(state: tuple) -> dict[str, Any]:
+    """``np.random.get_state()``'s tuple as a dict of a tensor and numbers (``weights_only`` loads it)."""
+    import numpy as np
+
+    kind, keys, position, has_gauss, cached_gaussian = state
+    return {"kind": str(kind), "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
+            "position": int(position), "has_gauss": int(has_gauss), "cached_gaussian": float(cached_gaussian)}
+
+
+def numpy_state_from_plain_data(saved: dict[str, Any]) -> tuple:
+    """The inverse of ``numpy_state_as_plain_data``: the tuple ``np.random.set_state`` takes."""
+    import numpy as np
+
+    keys = saved["keys"].numpy().astype(np.uint32)
+    return (saved["kind"], keys, saved["position"], saved["has_gauss"], saved["cached_gaussian"])

@@ -262,7 +262,9 @@ def reserve_minutes(plan: DemoPlan, costs: list[StageCost]) -> float:
 
 
 def train_stages(plan: DemoPlan, stages: list[Stage], dataset, out: Path, progress: bool) -> dict[str, dict]:
-    """Train each stage in order; returns {folder: {steps, minutes, samples_per_s}}."""
+    """Train each stage in order; returns {folder: {label, steps, minutes, samples_per_s}}: minutes
+    and samples/s of the whole ``train`` call (sample cache and final validation included), the
+    cost a user waits for; the optimiser-step rate alone is in each run's log.jsonl."""
     from spacepose.train import train
 
     record: dict[str, dict] = {}

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import dataclasses
 import json
 import math
 import os
@@ -48,7 +47,15 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Sampler
 
 from spacepose.atomic import atomic_write_text
-from spacepose.checkpoint import config_of, export_safetensors, init_from_checkpoint, load_checkpoint, save_checkpoint
+from spacepose.checkpoint import (
+    config_of,
+    export_safetensors,
+    init_from_checkpoint,
+    load_checkpoint,
+    numpy_state_as_plain_data,
+    numpy_state_from_plain_data,
+    save_checkpoint,
+)
 from spacepose.config import Config, ConfigError, config_to_dict, load_config, save_config
 from spacepose.data.records import DataError, Dataset
 from spacepose.resources import capped_threads, capped_workers
@@ -180,10 +187,8 @@ def lr_factor(step: int, total_steps: int, warmup_steps: int, min_ratio: float, 
 
 def rng_state() -> dict[str, Any]:
     """Every RNG's state as tensors and plain data (checkpoints load with ``weights_only=True``)."""
-    kind, keys, position, has_gauss, cached_gaussian = np.random.get_state()
-    numpy_state = {"kind": str(kind), "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
-                   "position": int(position), "has_gauss": int(has_gauss), "cached_gaussian": float(cached_gaussian)}
-    state = {"python": random.getstate(), "numpy": numpy_state, "torch": torch.get_rng_state()}
+    state = {"python": random.getstate(), "numpy": numpy_state_as_plain_data(np.random.get_state()),
+             "torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -191,9 +196,7 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
-    saved = state["numpy"]
-    keys = saved["keys"].numpy().astype(np.uint32)
-    np.random.set_state((saved["kind"], keys, saved["position"], saved["has_gauss"], saved["cached_gaussian"]))
+    np.random.set_state(numpy_state_from_plain_data(state["numpy"]))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -388,18 +391,10 @@ def train(
         cfg = _single_frame_warm_start(cfg, dataset, run_dir, resume, device, progress, train_split, val_split)
     if resume and not (run_dir / "last.pt").exists() and (run_dir / WARM_START_DIR).exists():
         resume = False  # the motion-aware stage after a warm start had not begun: it starts now
-    from spacepose.models.encoder import resolve_normalization
-
-    # The encoder's input normalisation from its weights, recorded in config.yaml and every checkpoint.
-    cfg = dataclasses.replace(cfg, model=dataclasses.replace(
-        cfg.model, encoder=resolve_normalization(cfg.model.encoder)))
+    cfg = _run_config(cfg)
     ctx = init_distributed(device)
     if cfg.train.threads > 0:
         torch.set_num_threads(capped_threads(cfg.train.threads))
-    workers = capped_workers(cfg.data.workers)
-    if workers != cfg.data.workers:
-        cfg = copy.deepcopy(cfg)
-        cfg.data.workers = workers
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         save_config(cfg, run_dir / "config.yaml")
@@ -493,7 +488,6 @@ def train(
 
         writer = SummaryWriter(str(run_dir / "tb"))
     log = JsonlLog(run_dir / "log.jsonl" if ctx.is_main else None)
-    started = time.monotonic()
     last_metrics: dict[str, float] = {}
     stopped_early = False
     model.train()
@@ -634,6 +628,17 @@ def train(
     if ctx.enabled:
         _check_ranks_agree(model, run_dir, ctx)
     return TrainResult(run_dir, epoch, step, best, last_metrics, stopped_early)
+
+
+def _run_config(cfg: Config) -> Config:
+    """The config a run records and uses: the encoder's input normalisation resolved from its
+    weights (saved in config.yaml and every checkpoint) and data.workers capped by the usable cores."""
+    from spacepose.models.encoder import resolve_normalization
+
+    cfg = copy.deepcopy(cfg)
+    cfg.model.encoder = resolve_normalization(cfg.model.encoder)
+    cfg.data.workers = capped_workers(cfg.data.workers)
+    return cfg
 
 
 WARM_START_DIR = "warm-start"

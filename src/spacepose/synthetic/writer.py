@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import multiprocessing
-import os
 import queue
 import shutil
 import traceback
@@ -42,8 +41,8 @@ from spacepose.atomic import atomic_write_bytes
 from spacepose.config import ConfigError
 from spacepose.data import neutral
 from spacepose.data.png import encode_png
-from spacepose.resources import usable_cores
 from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
+from spacepose.resources import usable_cores
 from spacepose.synthetic import gtflow, labels, scene, trajectories
 from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
 from spacepose.synthetic.spacecraft import SpacecraftModel, proba2_model
