@@ -1,0 +1,94 @@
+"""Write the regression test's fixed checkpoint and expected predictions (tests/test_regression.py).
+
+Run once, from the repository root, when predictions are meant to change:
+``python tests/regression/make_expected.py``. The checkpoint is a tiny motion-aware network with
+random weights (seed 0) and DARK decoding; the expected predictions are its keypoints,
+confidences, boxes and PnP poses on the test split of ``test_evaluate.write_dataset``, for
+annotated crops, annotated crops with two turned views, and tracked crops.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from test_evaluate import save_tiny_checkpoint, tiny_config, write_dataset  # noqa: E402
+
+CHECKPOINT = HERE / "tiny_ma.pt"
+EXPECTED = HERE / "expected.npz"
+CASES = {"annotated": ("annotated", 1), "annotated_2_turns": ("annotated", 2), "tracked": ("tracked", 1)}
+FIELDS = ("keypoints", "confidence", "boxes")
+POSE_FIELDS = ("q", "t", "success", "inliers", "reprojection_px")
+
+
+def regression_config():
+    cfg = tiny_config(motion_aware=True, name="regression")
+    cfg.data.heatmap.decode = "dark"
+    cfg.data.augment.rotation_deg = 180.0  # so two turned views are allowed
+    return cfg
+
+
+def predictions_for(data_root: Path, crop: str, rotations: int):
+    """The predictions the current code gives for one case."""
+    from spacepose.checkpoint import load_model
+    from spacepose.data import load_dataset
+    from spacepose.inference import predict_split, with_test_rotations
+
+    torch.set_num_threads(1)
+    model, cfg = load_model(CHECKPOINT, torch.device("cpu"))
+    cfg = with_test_rotations(cfg, rotations)
+    dataset = load_dataset(data_root)
+    predictions, _ = predict_split(model, cfg, dataset, "test", torch.device("cpu"), crop=crop, workers=0, progress=False)
+    return predictions
+
+
+def training_outcome(data_root: Path, run_dir: Path) -> dict[str, np.ndarray]:
+    """Three optimiser steps from the checkpoint's config, then a validation: the weights'
+    fingerprint and the validation metrics."""
+    from spacepose.data import load_dataset
+    from spacepose.train import parameter_fingerprint, train
+
+    torch.set_num_threads(1)
+    cfg = regression_config()
+    cfg.train.batch_size, cfg.train.micro_batch, cfg.train.steps, cfg.train.warmup_steps = 4, 4, 3, 1
+    cfg.data.cache, cfg.train.flow_cache = False, False
+    result = train(cfg, load_dataset(data_root), run_dir, progress=False, val_split="test")
+    from spacepose.checkpoint import load_model
+
+    model, _ = load_model(run_dir / "last.pt", torch.device("cpu"))
+    metrics = sorted(result.last_metrics.items())
+    return {"train/fingerprint": np.array(parameter_fingerprint(model)),
+            "train/metric_names": np.array([k for k, _ in metrics]),
+            "train/metric_values": np.array([v for _, v in metrics], dtype=np.float64)}
+
+
+def as_arrays(predictions, prefix: str) -> dict[str, np.ndarray]:
+    arrays = {f"{prefix}/{name}": np.asarray(getattr(predictions, name)) for name in FIELDS}
+    arrays.update({f"{prefix}/pose_{name}": np.asarray(getattr(predictions.poses, name)) for name in POSE_FIELDS})
+    return arrays
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        root = write_dataset(Path(tmp) / "data", {"train": ["RT000"], "test": ["RT001", "RT002"]}, frames=8)
+        if not CHECKPOINT.exists():
+            save_tiny_checkpoint(CHECKPOINT, regression_config(), seed=0)
+        arrays: dict[str, np.ndarray] = {}
+        for name, (crop, rotations) in CASES.items():
+            arrays.update(as_arrays(predictions_for(root, crop, rotations), name))
+        arrays.update(training_outcome(root, Path(tmp) / "run"))
+        arrays["torch_version"] = np.array(torch.__version__)
+        arrays["cpu_capability"] = np.array(torch.backends.cpu.get_cpu_capability())
+        np.savez_compressed(EXPECTED, **arrays)
+    print(f"wrote {EXPECTED} ({len(arrays)} arrays)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,55 @@
+"""Same results before and after a refactoring: a fixed checkpoint and dataset give the recorded
+predictions and training outcome (tests/regression/make_expected.py wrote them).
+
+Bit for bit where the recording's torch version and CPU kernels (``get_cpu_capability``) are this
+machine's; other builds and instruction sets round differently, so there the keypoints must agree
+to 1e-3 px and the poses to 1e-5 (and the training's weights are not compared).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "regression"))
+
+import make_expected  # noqa: E402
+from test_evaluate import write_dataset  # noqa: E402
+
+EXPECTED = np.load(make_expected.EXPECTED)
+SAME_BUILD = (str(EXPECTED["torch_version"]) == torch.__version__
+              and str(EXPECTED["cpu_capability"]) == torch.backends.cpu.get_cpu_capability())
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_dataset(tmp_path_factory.mktemp("regression") / "data",
+                         {"train": ["RT000"], "test": ["RT001", "RT002"]}, frames=8)
+
+
+def _assert_same(name: str, got: np.ndarray, expected: np.ndarray) -> None:
+    if SAME_BUILD or got.dtype == bool:
+        np.testing.assert_array_equal(got, expected, err_msg=name)
+    else:
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-3 if "keypoints" in name else 1e-5, err_msg=name)
+
+
+@pytest.mark.parametrize("case", list(make_expected.CASES))
+def test_predictions_are_the_recorded_ones(case: str, data_root: Path) -> None:
+    crop, rotations = make_expected.CASES[case]
+    got = make_expected.as_arrays(make_expected.predictions_for(data_root, crop, rotations), case)
+    assert set(got) == {k for k in EXPECTED.files if k.startswith(case + "/")}
+    for key, value in got.items():
+        _assert_same(key, value, EXPECTED[key])
+
+
+def test_training_steps_and_validation_are_the_recorded_ones(data_root: Path, tmp_path: Path) -> None:
+    got = make_expected.training_outcome(data_root, tmp_path / "run")
+    assert list(got["train/metric_names"]) == list(EXPECTED["train/metric_names"])
+    np.testing.assert_allclose(got["train/metric_values"], EXPECTED["train/metric_values"], rtol=1e-6, equal_nan=True)
+    if SAME_BUILD:
+        assert str(got["train/fingerprint"]) == str(EXPECTED["train/fingerprint"])
