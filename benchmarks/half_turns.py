@@ -38,7 +38,7 @@ from spacepose.geometry import matrix_to_quat, project_points, quat_from_axis_an
 from spacepose.heatmaps import build_codecs, input_to_heatmap
 from spacepose.metrics import rotation_error
 from spacepose.pose import solve_pose
-from spacepose.predict import box_diagonals, inference_config, turn_averaged_heatmaps
+from spacepose.inference import box_diagonals, inference_config, turn_averaged_heatmaps
 
 HALF_TURNS = [np.array([0.0, 0.0, 0.0, 1.0])] + [quat_from_axis_angle(axis, np.pi) for axis in np.eye(3)]
 

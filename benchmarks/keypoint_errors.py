@@ -35,7 +35,7 @@ from spacepose.data import load_dataset
 from spacepose.data.samples import frame_keypoints
 from spacepose.metrics import rotation_error
 from spacepose.pose import solve_pose
-from spacepose.predict import box_diagonals
+from spacepose.inference import box_diagonals
 
 
 def keypoint_array(rows: list[dict], n: int, suffix: str = "") -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from spacepose import compare, evaluate, predict
+from spacepose import compare, evaluate, inference, predict
 from spacepose.checkpoint import save_checkpoint
 from spacepose.config import Config, ConfigError, config_to_dict, validate_config
 from spacepose.data import load_dataset
@@ -195,7 +195,7 @@ class ReplayGroundTruth(torch.nn.Module):
 def test_perfect_heatmaps_give_exact_keypoints_and_poses(data: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
     cfg = tiny_config(motion_aware=False)
     dataset = load_dataset(request.getfixturevalue(data))
-    model = ReplayGroundTruth(TripletDataset(dataset, "test", predict.inference_config(cfg), train=False))
+    model = ReplayGroundTruth(TripletDataset(dataset, "test", inference.inference_config(cfg), train=False))
     result = evaluate.evaluate_model(model, cfg, dataset, "test", tmp_path / "oracle", device="cpu", overlays=1, progress=False)
     m = result["metrics"]
     assert m["pck10_pred"] == pytest.approx(100.0) and m["pck10_gt"] == pytest.approx(100.0)
@@ -214,7 +214,7 @@ def test_turned_flow_follows_the_turned_pixels(turns: int) -> None:
     size = 8
     rng = np.random.default_rng(turns)
     flow = torch.from_numpy(rng.normal(size=(1, 2, 2, size, size))).float()
-    turned = predict.rotate_flow(flow, turns)
+    turned = inference.rotate_flow(flow, turns)
 
     def turn(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         for _ in range(turns):  # rot90 on (H, W) sends pixel (x, y) to (y, W - 1 - x)
@@ -226,7 +226,7 @@ def test_turned_flow_follows_the_turned_pixels(turns: int) -> None:
         x0, y0 = turn(np.float64(x), np.float64(y))
         x1, y1 = turn(x + u, y + v)
         np.testing.assert_allclose(turned[0, 1, :, int(y0), int(x0)].numpy(), [x1 - x0, y1 - y0], rtol=1e-6, atol=1e-6)
-    assert torch.equal(predict.rotate_flow(flow, 0), flow)
+    assert torch.equal(inference.rotate_flow(flow, 0), flow)
 
 
 def test_averaging_turned_views_keeps_perfect_heatmaps_exact(labelled_data: Path, tmp_path: Path) -> None:
@@ -237,7 +237,7 @@ def test_averaging_turned_views_keeps_perfect_heatmaps_exact(labelled_data: Path
     cfg.eval.test_rotations = 4
     validate_config(cfg)
     dataset = load_dataset(labelled_data)
-    model = ReplayGroundTruth(TripletDataset(dataset, "test", predict.inference_config(cfg), train=False))
+    model = ReplayGroundTruth(TripletDataset(dataset, "test", inference.inference_config(cfg), train=False))
     result = evaluate.evaluate_model(model, cfg, dataset, "test", tmp_path / "turns", device="cpu", overlays=0, progress=False)
     assert sorted(set(model.turns_seen)) == [0, 1, 2, 3] and len(model.turns_seen) == 4 * -(-12 // cfg.eval.batch_size)
     m = result["metrics"]
@@ -368,7 +368,7 @@ def test_a_checkpoint_evaluates_on_the_published_layouts_with_their_own_camera(l
 def test_crop_tracker_uses_file_boxes_then_the_last_pose_then_detection(labelled_data: Path) -> None:
     dataset = load_dataset(labelled_data)
     file_box = np.array([10.0, 10.0, 60.0, 50.0])
-    tracker = predict.CropTracker(dataset, margin=1.2, boxes={"img000_RT001.png": file_box})
+    tracker = inference.CropTracker(dataset, margin=1.2, boxes={"img000_RT001.png": file_box})
     box, detect = tracker.box(0, "img000_RT001.png")
     np.testing.assert_array_equal(box, file_box)
     assert not detect
@@ -389,10 +389,10 @@ def test_crop_tracker_uses_file_boxes_then_the_last_pose_then_detection(labelled
 def test_whole_image_detection_crop_covers_the_image() -> None:
     from spacepose.data.crop import crop_affine, image_to_crop
 
-    affine = crop_affine(predict.detection_box(CAMERA, 1.2), (64, 64), 1.2)
+    affine = crop_affine(inference.detection_box(CAMERA, 1.2), (64, 64), 1.2)
     corners = image_to_crop(np.array([[-0.5, -0.5], [WIDTH - 0.5, HEIGHT - 0.5]]), affine)
     np.testing.assert_allclose(corners[:, 0], [-0.5, 63.5])  # the longer side fills the crop
     assert corners[0, 1] > -0.5 and corners[1, 1] < 63.5  # the shorter one is padded
-    box = predict.keypoint_box(np.array([[0.0, 0], [10, 0], [10, 20], [0, 20], [99, 99]]),
+    box = inference.keypoint_box(np.array([[0.0, 0], [10, 0], [10, 20], [0, 20], [99, 99]]),
                                np.array([0.9, 0.9, 0.9, 0.9, 0.01]), 0.1, enlarge=2.0)
     np.testing.assert_allclose(box, [-5.0, -10.0, 15.0, 30.0])  # the weak keypoint is ignored

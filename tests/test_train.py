@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 import torch
 
-from spacepose.checkpoint import load_checkpoint
+from spacepose.checkpoint import init_from_checkpoint, load_checkpoint
 from spacepose.config import Config, ConfigError, load_config, preset_names
 from spacepose.data import load_dataset
 from spacepose.data.samples import TripletDataset
 from spacepose.models import build_model, heatmap_loss
 from spacepose.synthetic import GeneratorOptions, generate_dataset
-from spacepose import train as train_module
+from spacepose.data.flow_cache import FlowCache, warp_cached_flow
 from spacepose.train import (
     EpochSampler,
     TrainingError,
@@ -27,7 +27,6 @@ from spacepose.train import (
     train,
     validate,
     warm_start_stages,
-    warp_cached_flow,
 )
 
 TINY = [
@@ -195,7 +194,7 @@ def test_flow_cache_matches_live_flow(tiny_dataset, tmp_path):
     cfg = tiny_config("data.augment.enabled=false", "train.flow_cache=true")
     base = TripletDataset(tiny_dataset, "train", cfg, train=False)
     model = build_model(cfg)
-    cache = train_module.FlowCache(tmp_path / "cache", len(base), cfg.data.input_size)
+    cache = FlowCache(tmp_path / "cache", len(base), cfg.data.input_size)
     sample = base[0]
     live = model.compute_flow(sample["images"][None])
     cache.store(np.array([0]), live)
@@ -280,7 +279,7 @@ def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset,
         original = source[key.replace("decoders.1.", "decoder.")]
         assert torch.equal(model[key], original), key
     with pytest.raises(Exception, match="no tensor"):
-        train_module.init_from_checkpoint(torch.nn.Linear(3, 2), single / "best.pt")
+        init_from_checkpoint(torch.nn.Linear(3, 2), single / "best.pt")
 
 
 def test_cached_samples_refuse_what_they_cannot_carry(tiny_dataset, tmp_path):

@@ -7,7 +7,7 @@ own camera (K and distortion). The dataset's 3D keypoints must match the checkpo
 Protocol. Every frame of the split is a target (neighbours at the config's gap, clamped at the
 sequence edges). Crops come from the annotated boxes, as in the paper (``crop="annotated"``: the
 frame's bbox, else the box of its ground-truth keypoints), or from tracking (``crop="tracked"``,
-``spacepose.predict.predict_tracked``), which is also used when a split has neither poses nor
+``spacepose.inference.predict_tracked``), which is also used when a split has neither poses nor
 boxes. Keypoints are decoded with the config's codec, mapped back to image px through the crop
 affine and handed to PnP (``spacepose.pose``); metrics are in ``spacepose.metrics``.
 
@@ -21,8 +21,8 @@ metrics.json (with the note that no metrics could be computed) are written.
 from __future__ import annotations
 
 import argparse
-import copy
 import datetime
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,99 +32,36 @@ import torch
 from spacepose import __version__, metrics
 from spacepose.config import Config, ConfigError, config_to_dict
 from spacepose.data.records import Dataset, DataError
-from spacepose.resources import capped_threads, capped_workers
-from spacepose.predict import (
+from spacepose.inference import (
+    CROP_MODES,
     Predictions,
     check_keypoint_count,
-    inference_config,
-    predict_loader,
-    predict_tracked,
+    predict_split,
     quarter_turns,
     resolve_device,
     with_test_rotations,
-    write_keypoints_csv,
-    write_predictions,
 )
+from spacepose.resources import capped_threads
 from spacepose.report import (
+    atomic_write_text,
     draw_overlay,
     evaluation_report_md,
     plot_per_sequence_pck,
     read_rgb,
     write_dict_rows,
     write_json,
+    write_keypoints_csv,
     write_png,
-    atomic_write_text,
+    write_predictions,
 )
 
-__all__ = ["evaluate_checkpoint", "evaluate_model", "predict_loader", "write_evaluation"]
+__all__ = ["evaluate_checkpoint", "evaluate_model", "write_evaluation"]
 
-CROP_MODES = ("annotated", "tracked")
 SEQUENCE_COLUMNS = (
     "frames", "labelled_frames", "pose_failures", "failure_rate",
     "pck1_pred", "pck5_pred", "pck10_pred", "pck1_gt", "pck5_gt", "pck10_gt",
     "e_t", "e_t_rel", "e_q_deg", "e_q_rad", "e_pose", "speed_score", "speed_score_thresholded",
 )
-
-
-def _can_crop_from_labels(dataset: Dataset, split: str) -> bool:
-    return all(f.has_pose or f.bbox is not None or f.keypoints_2d is not None for s in dataset.split(split) for f in s.frames)
-
-
-def _limited_indices(total: int, limit: int | None) -> np.ndarray:
-    """Evenly spaced sample indices, so a limited run still spans every sequence."""
-    if limit is None or limit >= total:
-        return np.arange(total)
-    if limit < 1:
-        raise ValueError(f"--limit-frames must be >= 1, got {limit}")
-    return np.unique(np.linspace(0, total - 1, limit).round().astype(np.int64))
-
-
-def _truncated(dataset: Dataset, split: str, limit: int | None) -> Dataset:
-    """A copy of ``dataset`` whose split keeps the first frames of each sequence, about ``limit`` in
-    all (tracking needs consecutive frames, so frames are not spread out here)."""
-    sequences = dataset.split(split)
-    if limit is None or limit >= sum(len(s) for s in sequences):
-        return dataset
-    per_sequence = max(1, -(-limit // len(sequences)))
-    clone = copy.copy(dataset)
-    clone.splits = dict(dataset.splits)
-    clone.splits[split] = [type(s)(s.name, s.frames[:per_sequence]) for s in sequences]
-    return clone
-
-
-def run_inference(
-    model: torch.nn.Module,
-    cfg: Config,
-    dataset: Dataset,
-    split: str,
-    device: torch.device,
-    batch_size: int | None = None,
-    limit_frames: int | None = None,
-    crop: str = "annotated",
-    workers: int | None = None,
-    progress: bool = True,
-) -> tuple[Predictions, str]:
-    """Predictions for a split, and the crop mode actually used ("annotated" or "tracked")."""
-    from spacepose.data.samples import TripletDataset
-
-    if crop not in CROP_MODES:
-        raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
-    eval_cfg = inference_config(cfg)
-    if crop == "tracked" or not _can_crop_from_labels(dataset, split):
-        return predict_tracked(model, eval_cfg, _truncated(dataset, split, limit_frames), split, device, progress=progress), "tracked"
-    oracle = bool(getattr(model, "uses_flow", False)) and cfg.model.flow.model == "oracle"
-    samples = TripletDataset(dataset, split, eval_cfg, train=False, with_flow=oracle)
-    subset = torch.utils.data.Subset(samples, _limited_indices(len(samples), limit_frames).tolist())
-    workers = capped_workers(cfg.data.workers if workers is None else workers)
-    loader = torch.utils.data.DataLoader(
-        subset,
-        batch_size=batch_size or cfg.eval.batch_size,
-        shuffle=False,
-        num_workers=workers,
-        pin_memory=device.type == "cuda",
-        persistent_workers=False,
-    )
-    return predict_loader(model, loader, eval_cfg, dataset, split, device, progress=progress), "annotated"
 
 
 def _overlay_indices(predictions: Predictions, count: int) -> np.ndarray:
@@ -177,6 +114,122 @@ def _camera_info(dataset: Dataset) -> dict[str, Any]:
     return {"K": np.asarray(cam.K).tolist(), "dist": np.asarray(cam.dist).ravel().tolist(), "width": cam.width, "height": cam.height}
 
 
+@dataclass
+class MetricTables:
+    """The metrics of an evaluation: the summary (None without labels), Figure 4's per-sequence
+    rows, Table 3's PCK-filtering rows, the range bins, and notes for the report."""
+
+    summary: dict[str, Any] | None
+    sequence_rows: list[dict[str, Any]]
+    filtering_rows: list[dict[str, Any]]
+    distance_rows: list[dict[str, Any]]
+    notes: list[str]
+    labelled_frames: int
+
+
+def metric_tables(predictions: Predictions, dataset: Dataset, split: str,
+                  distance_edges: tuple[float, ...]) -> MetricTables:
+    """Every table of the report over the labelled frames of ``predictions``."""
+    fm_all = predictions.frame_metrics()
+    labelled = fm_all.has_pose
+    tables = MetricTables(None, [], [], [], [], int(labelled.sum()))
+    if not labelled.any():
+        tables.notes.append(
+            f"Split '{split}' of {dataset.root} has no pose labels: predictions.csv and keypoints.csv were "
+            "written, but no metrics could be computed."
+        )
+        return tables
+    if not labelled.all():
+        tables.notes.append(f"Metrics are over the {int(labelled.sum())} labelled frames of {len(predictions)}; "
+                            "the others have predictions only.")
+    fm = fm_all.subset(labelled)
+    tables.summary = metrics.summarize(fm)
+    tables.sequence_rows = [{"sequence": name, **{k: row[k] for k in SEQUENCE_COLUMNS}}
+                            for name, row in metrics.per_sequence(fm)]
+    tables.filtering_rows = metrics.pck_filtering(fm)
+    tables.distance_rows = metrics.by_distance(fm, distance_edges)
+    return tables
+
+
+def _write_tables(out_dir: Path, tables: MetricTables, setup: str, split: str) -> None:
+    """per_sequence.csv, per_sequence_pck.png (Figure 4), pck_filtering.csv (Table 3), by_distance.csv."""
+    rows = tables.sequence_rows
+    write_dict_rows(out_dir / "per_sequence.csv", rows)
+    plot_per_sequence_pck([r["sequence"] for r in rows], [r["pck10_pred"] for r in rows],
+                          out_dir / "per_sequence_pck.png", title=f"{setup}: per-sequence PCK@10 on {split}")
+    write_dict_rows(out_dir / "pck_filtering.csv", tables.filtering_rows)
+    write_dict_rows(out_dir / "by_distance.csv", tables.distance_rows)
+
+
+def _metrics_record(predictions: Predictions, tables: MetricTables, dataset: Dataset, split: str, cfg: Config,
+                    info: dict[str, Any], setup: str, distance_edges: tuple[float, ...]) -> dict[str, Any]:
+    """The content of metrics.json."""
+    frames = len(predictions)
+    poses = predictions.poses
+    failures = int((~poses.success).sum()) if poses is not None else frames
+    return {
+        "spacepose_version": __version__,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "setup": setup,
+        "checkpoint": str(info.get("checkpoint")) if info.get("checkpoint") else None,
+        "dataset": {
+            "root": str(dataset.root),
+            "source": dataset.source,
+            "format": info.get("format"),
+            "split": split,
+            "sequences": len(dict.fromkeys(predictions.sequence.tolist())),
+            "frames_in_split": sum(len(s) for s in dataset.split(split)),
+            "num_keypoints": dataset.num_keypoints,
+            "camera": _camera_info(dataset),
+        },
+        "evaluation": {
+            "frames": frames,
+            "labelled_frames": tables.labelled_frames,
+            "crop": info.get("crop", "annotated"),
+            "limit_frames": info.get("limit_frames"),
+            "device": info.get("device"),
+            "gap": cfg.data.gap,
+            "input_size": list(cfg.data.input_size),
+            "decode": cfg.data.heatmap.decode,
+            "pnp": config_to_dict(cfg)["eval"],
+            "distance_edges_m": list(distance_edges),
+            "pck_normalisations": {
+                "pred": "diagonal of the box of the predicted keypoints (the paper)",
+                "gt": "diagonal of the box of the ground-truth keypoints (common practice)",
+            },
+        },
+        "labelled": tables.summary is not None,
+        "notes": tables.notes,
+        "metrics": tables.summary if tables.summary is not None else {},
+        "failures": {"count": failures, "rate": failures / frames if frames else float("nan"),
+                     "reasons": poses.failure_counts() if poses is not None else {}},
+        "config": config_to_dict(cfg),
+    }
+
+
+def _report_header(result: dict[str, Any], dataset: Dataset, cfg: Config, info: dict[str, Any]) -> dict[str, Any]:
+    """The lines at the top of report.md."""
+    setup, split, camera = result["setup"], result["dataset"]["split"], dataset.camera
+    return {
+        "title": f"spacepose evaluation: {setup} on {Path(str(dataset.root)).name} / {split}",
+        "setup": setup if setup == cfg.name else f"{setup} (config {cfg.name})",
+        "checkpoint": result["checkpoint"] or "(in memory)",
+        "dataset": str(dataset.root),
+        "format": f"{info['format']} / {dataset.source}" if info.get("format") else dataset.source,
+        "split": split,
+        "sequences": result["dataset"]["sequences"],
+        "frames": f"{result['evaluation']['frames']} of {result['dataset']['frames_in_split']} "
+                  f"({result['evaluation']['crop']} crops)",
+        "views": _views_line(cfg.eval.test_rotations),
+        "camera": (
+            f"{camera.width}x{camera.height}, fx {camera.K[0, 0]:.2f}, fy {camera.K[1, 1]:.2f}, "
+            f"cx {camera.K[0, 2]:.2f}, cy {camera.K[1, 2]:.2f}, "
+            f"distortion {np.round(np.asarray(camera.dist).ravel(), 6).tolist() or 'none'}"
+        ),
+        "created": result["created"],
+    }
+
+
 def write_evaluation(
     out_dir: Path,
     predictions: Predictions,
@@ -194,100 +247,16 @@ def write_evaluation(
     setup = str(info.get("setup") or cfg.name)  # the row name `spacepose compare` shows
     write_predictions(out_dir / "predictions.csv", predictions)
     write_keypoints_csv(out_dir / "keypoints.csv", predictions)
-
-    fm_all = metrics.frame_metrics_from(predictions)
-    labelled = fm_all.has_pose
-    notes: list[str] = []
-    summary = None
-    sequence_rows: list[dict[str, Any]] = []
-    filtering_rows: list[dict[str, Any]] = []
-    distance_rows: list[dict[str, Any]] = []
-    frames = len(predictions)
-    if not labelled.any():
-        notes.append(
-            f"Split '{split}' of {dataset.root} has no pose labels: predictions.csv and keypoints.csv were "
-            "written, but no metrics could be computed."
-        )
-    else:
-        if not labelled.all():
-            notes.append(f"Metrics are over the {int(labelled.sum())} labelled frames of {frames}; the others have predictions only.")
-        fm = fm_all.subset(labelled)
-        summary = metrics.summarize(fm)
-        for name, seq_summary in metrics.per_sequence(fm):
-            sequence_rows.append({"sequence": name, **{k: seq_summary[k] for k in SEQUENCE_COLUMNS}})
-        filtering_rows = metrics.pck_filtering(fm)
-        distance_rows = metrics.by_distance(fm, distance_edges)
-        write_dict_rows(out_dir / "per_sequence.csv", sequence_rows)
-        plot_per_sequence_pck(
-            [r["sequence"] for r in sequence_rows], [r["pck10_pred"] for r in sequence_rows],
-            out_dir / "per_sequence_pck.png", title=f"{setup}: per-sequence PCK@10 on {split}",
-        )
-        write_dict_rows(out_dir / "pck_filtering.csv", filtering_rows)
-        write_dict_rows(out_dir / "by_distance.csv", distance_rows)
+    tables = metric_tables(predictions, dataset, split, distance_edges)
+    if tables.summary is not None:
+        _write_tables(out_dir, tables, setup, split)
     if info.get("crop") == "tracked":
-        notes.append("Crops were tracked from the model's own predictions, not taken from annotated boxes.")
-
-    overlay_files = write_overlays(out_dir, predictions, dataset, fm_all.errors, overlays)
-    poses = predictions.poses
-    failure_reasons = poses.failure_counts() if poses is not None else {}
-    failures = int((~poses.success).sum()) if poses is not None else frames
-    sequences = list(dict.fromkeys(predictions.sequence.tolist()))
-    result: dict[str, Any] = {
-        "spacepose_version": __version__,
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "setup": setup,
-        "checkpoint": str(info.get("checkpoint")) if info.get("checkpoint") else None,
-        "dataset": {
-            "root": str(dataset.root),
-            "source": dataset.source,
-            "format": info.get("format"),
-            "split": split,
-            "sequences": len(sequences),
-            "frames_in_split": sum(len(s) for s in dataset.split(split)),
-            "num_keypoints": dataset.num_keypoints,
-            "camera": _camera_info(dataset),
-        },
-        "evaluation": {
-            "frames": frames,
-            "labelled_frames": int(labelled.sum()),
-            "crop": info.get("crop", "annotated"),
-            "limit_frames": info.get("limit_frames"),
-            "device": info.get("device"),
-            "gap": cfg.data.gap,
-            "input_size": list(cfg.data.input_size),
-            "decode": cfg.data.heatmap.decode,
-            "pnp": config_to_dict(cfg)["eval"],
-            "distance_edges_m": list(distance_edges),
-            "pck_normalisations": {
-                "pred": "diagonal of the box of the predicted keypoints (the paper)",
-                "gt": "diagonal of the box of the ground-truth keypoints (common practice)",
-            },
-        },
-        "labelled": bool(labelled.any()),
-        "notes": notes,
-        "metrics": summary if summary is not None else {},
-        "failures": {"count": failures, "rate": failures / frames if frames else float("nan"), "reasons": failure_reasons},
-        "config": config_to_dict(cfg),
-    }
-    report_info = {
-        "title": f"spacepose evaluation: {setup} on {Path(str(dataset.root)).name} / {split}",
-        "setup": setup if setup == cfg.name else f"{setup} (config {cfg.name})",
-        "checkpoint": result["checkpoint"] or "(in memory)",
-        "dataset": str(dataset.root),
-        "format": f"{info['format']} / {dataset.source}" if info.get("format") else dataset.source,
-        "split": split,
-        "sequences": len(sequences),
-        "frames": f"{frames} of {result['dataset']['frames_in_split']} ({result['evaluation']['crop']} crops)",
-        "views": _views_line(cfg.eval.test_rotations),
-        "camera": (
-            f"{dataset.camera.width}x{dataset.camera.height}, fx {dataset.camera.K[0, 0]:.2f}, fy {dataset.camera.K[1, 1]:.2f}, "
-            f"cx {dataset.camera.K[0, 2]:.2f}, cy {dataset.camera.K[1, 2]:.2f}, "
-            f"distortion {np.round(np.asarray(dataset.camera.dist).ravel(), 6).tolist() or 'none'}"
-        ),
-        "created": result["created"],
-    }
+        tables.notes.append("Crops were tracked from the model's own predictions, not taken from annotated boxes.")
+    overlay_files = write_overlays(out_dir, predictions, dataset, predictions.frame_metrics().errors, overlays)
+    result = _metrics_record(predictions, tables, dataset, split, cfg, info, setup, distance_edges)
     report = evaluation_report_md(
-        report_info, summary, failure_reasons, sequence_rows, filtering_rows, distance_rows, overlay_files, notes
+        _report_header(result, dataset, cfg, info), tables.summary, result["failures"]["reasons"],
+        tables.sequence_rows, tables.filtering_rows, tables.distance_rows, overlay_files, tables.notes,
     )
     atomic_write_text(out_dir / "report.md", report)
     # metrics.json last: its presence marks a complete report folder.
@@ -319,7 +288,7 @@ def evaluate_model(
     device = device if isinstance(device, torch.device) else resolve_device(device)
     check_keypoint_count(dataset, cfg, (info or {}).get("checkpoint", "(in memory)"))
     model = model.to(device).eval()
-    predictions, crop_used = run_inference(model, cfg, dataset, split, device, batch_size, limit_frames, crop, workers, progress)
+    predictions, crop_used = predict_split(model, cfg, dataset, split, device, crop, batch_size, limit_frames, workers, progress)
     info = {**(info or {}), "crop": crop_used, "limit_frames": limit_frames, "device": str(device)}
     return write_evaluation(out_dir, predictions, dataset, split, cfg, info, overlays, distance_edges)
 

@@ -30,7 +30,6 @@ Definitions (the paper, section 4.2; SPNv2 ``core/utils/metrics.py`` for the SPE
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -394,39 +393,3 @@ def by_distance(fm: FrameMetrics, edges: tuple[float, ...] = DISTANCE_EDGES) -> 
             }
         )
     return rows
-
-
-def frame_metrics_from(predictions: Any) -> FrameMetrics:
-    """``frame_metrics`` of a ``spacepose.predict.Predictions`` (all its frames, labelled or not).
-
-    Without solved poses (``predictions.poses is None``) every pose counts as failed.
-    """
-    frames = len(predictions.keypoints)
-    poses = predictions.poses
-    if poses is None:
-        q_pred, t_pred, success = np.full((frames, 4), np.nan), np.full((frames, 3), np.nan), np.zeros(frames, bool)
-    else:
-        q_pred, t_pred, success = poses.q, poses.t, poses.success
-    return frame_metrics(
-        predictions.keypoints, predictions.gt_keypoints, predictions.visibility, q_pred, t_pred,
-        predictions.q_gt, predictions.t_gt, success, predictions.sequence,
-    )
-
-
-def summary_metrics(predictions: Any, dataset: Any = None) -> dict[str, float]:
-    """Validation metrics of a ``Predictions`` over its labelled frames, for training logs.
-
-    ``summarize`` keys, plus ``pck1``, ``pck5``, ``pck10``: the ground-truth-box PCK (stable for
-    choosing checkpoints: a predicted box can grow with bad predictions). Without solved poses the
-    pose keys are left out. ``dataset`` is accepted for the training loop's call and not needed.
-    """
-    fm = frame_metrics_from(predictions)
-    labelled = fm.subset(fm.has_pose | fm.visible.any(axis=1))
-    out = summarize(labelled)
-    for k in labelled.thresholds:
-        out[f"pck{threshold_key(k)}"] = out[f"pck{threshold_key(k)}_gt"]
-    if predictions.poses is None:
-        pose_keys = ("pose_failures", "failure_rate", "posed_frames", "e_t", "e_t_median", "e_t_rel", "e_q_deg",
-                     "e_q_deg_median", "e_q_rad", "e_pose", "speed_score", "speed_score_thresholded")
-        out = {k: v for k, v in out.items() if k not in pose_keys}
-    return {k: float(v) for k, v in out.items()}

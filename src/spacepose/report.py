@@ -1,4 +1,4 @@
-"""Report helpers: atomic file writers, the submission CSV, markdown tables, plots and overlays.
+"""Report helpers: atomic file writers, the submission and keypoints CSVs of ``Predictions``, markdown tables, plots and overlays.
 
 Every writer goes through a temporary file in the target's folder and ``os.replace``, so a report
 folder never holds a half-written file. Plots use matplotlib's Agg backend (no display needed).
@@ -20,6 +20,7 @@ import numpy as np
 from spacepose.atomic import atomic_write_bytes, atomic_write_text  # noqa: F401  (re-exported)
 from spacepose.data.records import Camera, DataError
 from spacepose.geometry import project_camera_points, transform_points
+from spacepose.inference.predictions import Predictions
 
 # The SPARK-2024 stream 2 submission schema, in this order.
 PREDICTION_COLUMNS = ("filename", "sequence", "Tx", "Ty", "Tz", "Qx", "Qy", "Qz", "Qw")
@@ -97,6 +98,43 @@ def write_predictions_csv(
         raise ValueError("write_predictions_csv: filenames, sequences, q and t must have one entry per frame")
     rows = ([f, s, *t[i], *q[i]] for i, (f, s) in enumerate(zip(filenames, sequences)))
     write_csv(path, PREDICTION_COLUMNS, rows, digits=10)
+
+
+def write_predictions(path: Path, predictions: Predictions) -> None:
+    """The SPARK submission CSV of ``predictions`` (nan rows where PnP failed)."""
+    poses = predictions.poses
+    if poses is None:
+        q = np.full((len(predictions), 4), np.nan)
+        t = np.full((len(predictions), 3), np.nan)
+    else:
+        q, t = poses.q, poses.t
+    write_predictions_csv(path, list(predictions.filename), list(predictions.sequence), q, t)
+
+
+def write_keypoints_csv(path: Path, predictions: Predictions) -> None:
+    """Per frame: filename, sequence, frame, pose_success, reason, reprojection_px, crop box, then
+    kp{i}_u, kp{i}_v (image px), kp{i}_conf, kp{i}_inlier for each keypoint."""
+    n = predictions.keypoints.shape[1]
+    header = ["filename", "sequence", "frame", "pose_success", "reason", "reprojection_px",
+              "box_xmin", "box_ymin", "box_xmax", "box_ymax"]
+    for i in range(n):
+        header += [f"kp{i}_u", f"kp{i}_v", f"kp{i}_conf", f"kp{i}_inlier"]
+    poses = predictions.poses
+    boxes = predictions.boxes if predictions.boxes is not None else np.full((len(predictions), 4), np.nan)
+    rows = []
+    for f in range(len(predictions)):
+        row: list[Any] = [predictions.filename[f], predictions.sequence[f], int(predictions.frame_number[f])]
+        if poses is not None:
+            row += [int(poses.success[f]), poses.reasons[f], float(poses.reprojection_px[f])]
+        else:
+            row += ["", "poses not solved", float("nan")]
+        row += [float(v) for v in boxes[f]]
+        for i in range(n):
+            inlier = int(poses.inliers[f, i]) if poses is not None else ""
+            row += [float(predictions.keypoints[f, i, 0]), float(predictions.keypoints[f, i, 1]),
+                    float(predictions.confidence[f, i]), inlier]
+        rows.append(row)
+    write_csv(path, header, rows, digits=9)
 
 
 def read_predictions_csv(path: Path) -> dict[str, Any]:

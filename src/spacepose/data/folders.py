@@ -1,0 +1,62 @@
+"""Unlabelled input: an image folder as a Dataset, and a boxes file of crop boxes per frame."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from spacepose.data.records import Camera, Dataset, DataError, Sequence
+from spacepose.data.table import group_sequences, list_images, scan_image_frames
+
+FOLDER_SPLIT = "predict"  # the one split of an image folder's Dataset
+FOLDER_FPS = 10.0  # frame rate assumed for image folders (SPARK-2024's)
+BOX_COLUMNS = ("filename", "bbox_xmin", "bbox_ymin", "bbox_xmax", "bbox_ymax")
+
+
+def read_boxes_csv(path: Path) -> dict[str, np.ndarray]:
+    """``filename, bbox_xmin, bbox_ymin, bbox_xmax, bbox_ymax`` (image px) -> {filename: (4,) box}.
+
+    DataError naming the file and row for missing columns, non-numbers and empty boxes."""
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise DataError(f"{path}: missing columns {missing}; found {reader.fieldnames}")
+            return {row["filename"]: _box_of_row(path, number, row) for number, row in enumerate(reader, start=1)}
+    except OSError as exc:
+        raise DataError(f"cannot read boxes file {path}: {exc.strerror}") from None
+
+
+def _box_of_row(path: Path, row_number: int, row: dict[str, str]) -> np.ndarray:
+    try:
+        box = np.array([float(row[c]) for c in BOX_COLUMNS[1:]])
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: row {row_number}: box values must be numbers, got {[row[c] for c in BOX_COLUMNS[1:]]}") from None
+    if not np.all(np.isfinite(box)) or box[2] <= box[0] or box[3] <= box[1]:
+        raise DataError(f"{path}: row {row_number}: expected finite xmin < xmax and ymin < ymax, got {box.tolist()}")
+    return box
+
+
+def first_image(images: Path) -> Path | None:
+    """The first image of ``images`` or of its sub-folders (to read the frame size), else None."""
+    folders = [images] + sorted(p for p in images.iterdir() if p.is_dir())
+    return next((p for d in folders for p in list_images(d)), None)
+
+
+def image_folder_dataset(images: Path, camera: Camera, keypoints_3d: np.ndarray, names: list[str]) -> Dataset:
+    """Unlabelled frames of ``images/<sequence>/<file>``, or of a flat folder (one sequence named
+    after the folder), as a Dataset with the single split "predict"; frames ordered by file number."""
+    images = Path(images)
+    if not images.is_dir():
+        raise DataError(f"{images}: image folder not found")
+    folders = [images] if list_images(images) else None
+    frames = scan_image_frames(images, FOLDER_FPS, folders)
+    sequences: dict[str, Sequence] = group_sequences(frames, images)
+    return Dataset(
+        root=images, source="images", camera=camera, keypoints_3d=np.asarray(keypoints_3d, dtype=np.float64),
+        keypoint_names=list(names), splits={FOLDER_SPLIT: list(sequences.values())}, fps=FOLDER_FPS,
+    )

@@ -1,0 +1,66 @@
+"""How inference runs: its device, its view of the config, and the checks before it starts."""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+from pathlib import Path
+
+import torch
+
+from spacepose.config import Config, ConfigError, check_test_rotations
+from spacepose.data.records import Dataset, DataError
+
+
+def resolve_device(name: str | None) -> torch.device:
+    """"cuda" / "cpu" / None (CUDA when available) -> torch.device; ConfigError for a missing GPU."""
+    if name is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"--device {name!r}: not a device name; use cpu, cuda or cuda:N") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {name}: CUDA is not available on this machine; use --device cpu")
+    return device
+
+
+def autocast(device: torch.device, cfg: Config) -> contextlib.AbstractContextManager:
+    """bf16 (or fp16 per ``train.amp``) autocast on CUDA; nothing on the CPU."""
+    if device.type != "cuda" or cfg.train.amp == "none":
+        return contextlib.nullcontext()
+    dtype = torch.float16 if cfg.train.amp == "fp16" else torch.bfloat16
+    return torch.autocast("cuda", dtype=dtype)
+
+
+def inference_config(cfg: Config) -> Config:
+    """A copy of ``cfg`` with every frame a target and neighbours clamped at the edges."""
+    cfg = copy.deepcopy(cfg)
+    cfg.data.edge_policy = "clamp"
+    cfg.data.target_stride = 1
+    return cfg
+
+
+def with_test_rotations(cfg: Config, rotations: int | None, key: str = "--test-rotations") -> Config:
+    """``cfg`` with ``eval.test_rotations`` overridden by ``rotations`` (None: unchanged); ConfigError,
+    naming ``key``, when the model's config cannot take that many turns."""
+    if rotations is None:
+        return cfg
+    check_test_rotations(cfg, rotations, key)
+    return dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, test_rotations=rotations))
+
+
+def needs_oracle_flow(model: torch.nn.Module, cfg: Config) -> bool:
+    """Whether the model takes ground-truth flow from the samples (``model.flow.model = oracle``)."""
+    return bool(getattr(model, "uses_flow", False)) and cfg.model.flow.model == "oracle"
+
+
+def check_keypoint_count(dataset: Dataset, cfg: Config, checkpoint: Path | str) -> None:
+    """DataError when the dataset's 3D keypoints do not match the checkpoint's keypoint count."""
+    if dataset.num_keypoints != cfg.num_keypoints:
+        raise DataError(
+            f"checkpoint {checkpoint} predicts {cfg.num_keypoints} keypoints but the keypoint file of "
+            f"{dataset.root} has {dataset.num_keypoints}; pass --points with the {cfg.num_keypoints} "
+            "3D keypoints the model was trained on"
+        )

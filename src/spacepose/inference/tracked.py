@@ -1,0 +1,174 @@
+"""Inference without annotated boxes: frames in time order, each crop chosen from the last pose.
+
+Frames are taken in order, all sequences in lockstep (one frame of each sequence per batch), since
+a frame's crop depends on the previous frame's pose. A frame's crop box comes from, in this order:
+the boxes file (``--boxes``); the previous frame's estimated pose (the box of the 3D keypoints
+projected with it); or a detection when there is neither (the first frame, or after a failed
+pose): the network runs on the whole image scaled into the square input (zero padded), the box of
+its confident keypoints is enlarged by ``DETECTION_ENLARGE`` and the network runs once more on that
+crop; the keypoints of that second pass give the frame's result.
+"""
+
+from __future__ import annotations
+
+import copy
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from spacepose.config import Config
+from spacepose.data.crop import crop_to_image
+from spacepose.data.records import Dataset
+from spacepose.data.samples import TripletDataset
+from spacepose.heatmaps import HeatmapCodec, build_codecs
+from spacepose.inference.crops import DETECTION_ENLARGE, CropTracker, batch_to_image, crop_box, keypoint_box
+from spacepose.inference.options import inference_config, needs_oracle_flow
+from spacepose.inference.predictions import Predictions, box_diagonals, frame_fields
+from spacepose.inference.views import infer_keypoints
+from spacepose.pose import PoseEstimate, solve_pose, stack_estimates
+from spacepose.progress import progress_bar
+
+
+@dataclass
+class _TrackedRun:
+    """What one tracked pass over a split works with: the samples, whose crop boxes it sets before
+    each frame is read (``crop_boxes``, keyed by (sequence index, frame index)), the tracker and the
+    network."""
+
+    model: torch.nn.Module
+    cfg: Config
+    codec: HeatmapCodec
+    device: torch.device
+    dataset: Dataset
+    samples: TripletDataset
+    crop_boxes: dict[tuple[int, int], np.ndarray]
+    tracker: CropTracker
+
+    def infer(self, indices: list[int]) -> list[tuple[np.ndarray, np.ndarray, dict[str, torch.Tensor]]]:
+        """Samples ``indices`` -> per sample (keypoints (N, 2) image px, confidence (N,), sample)."""
+        with ThreadPoolExecutor(max(1, self.cfg.data.workers)) as pool:  # OpenCV decodes and warps without the GIL
+            items = list(pool.map(self.samples.sample, indices))
+        images = torch.stack([item["images"] for item in items])
+        if self.device.type == "cuda":
+            images = images.pin_memory()
+        keypoints, confidence = infer_keypoints(self.model, images, self.cfg, self.codec, self.device)
+        affines = np.stack([item["affine"].numpy() for item in items])
+        return list(zip(batch_to_image(keypoints, affines), confidence, items))
+
+    def key(self, index: int) -> tuple[int, int]:
+        triplet = self.samples.triplets[index]
+        return triplet.sequence_index, triplet.target
+
+    def choose_crops(self, indices: list[int]) -> list[int]:
+        """Set the crop box of each frame; returns the frames that need a whole-image detection."""
+        detect = []
+        sequences = self.dataset.split(self.samples.split)
+        for i in indices:
+            key = self.key(i)
+            self.crop_boxes[key], whole_image = self.tracker.box(key[0], sequences[key[0]].frames[key[1]].filename)
+            if whole_image:
+                detect.append(i)
+        return detect
+
+    def detect(self, indices: list[int]) -> None:
+        """The whole image's keypoints give each frame's crop for its real pass."""
+        for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
+            box = keypoint_box(keypoints, confidence, self.cfg.eval.min_confidence, DETECTION_ENLARGE)
+            if box is not None:
+                self.crop_boxes[self.key(i)] = box
+
+    def pose_frames(self, indices: list[int]) -> list[dict[str, Any]]:
+        """The real pass on each frame's crop, its PnP pose, and the tracker told of it."""
+        results = []
+        for i, (keypoints, confidence, item) in zip(indices, self.infer(indices)):
+            key = self.key(i)
+            crop_diagonal = box_diagonals(crop_box(item["affine"].numpy(), self.cfg.data.input_size))[0]
+            estimate: PoseEstimate = solve_pose(
+                keypoints, confidence, self.dataset.keypoints_3d, self.dataset.camera, self.cfg.eval,
+                crop_diagonal=crop_diagonal,
+            )
+            self.tracker.update(key[0], estimate.q, estimate.t, estimate.success)
+            results.append({"keypoints": keypoints, "confidence": confidence, "pose": estimate, "sample": item,
+                            "box": self.crop_boxes[key].copy()})
+        return results
+
+
+def _frames_in_lockstep(samples: TripletDataset, num_sequences: int) -> list[list[int]]:
+    """Sample indices per step: step s holds frame s of every sequence that has one."""
+    per_sequence: list[list[int]] = [[] for _ in range(num_sequences)]
+    for i, triplet in enumerate(samples.triplets):
+        per_sequence[triplet.sequence_index].append(i)
+    steps = max((len(o) for o in per_sequence), default=0)
+    return [[o[step] for o in per_sequence if step < len(o)] for step in range(steps)]
+
+
+def predict_tracked(
+    model: torch.nn.Module,
+    cfg: Config,
+    dataset: Dataset,
+    split: str,
+    device: torch.device | str,
+    boxes: dict[str, np.ndarray] | None = None,
+    progress: bool = True,
+) -> Predictions:
+    """Predictions for every frame of a split without annotated boxes (module docstring).
+
+    boxes: optional {filename: (4,) box image px}; frames it lacks are tracked.
+    """
+    cfg = inference_config(cfg)
+    if needs_oracle_flow(model, cfg):
+        raise ValueError("a model with oracle flow needs ground-truth flow extras; tracking cannot provide them")
+    model.eval()
+    crop_boxes: dict[tuple[int, int], np.ndarray] = {}  # read by the TripletDataset at each sample
+    samples = TripletDataset(dataset, split, cfg, train=False, boxes=crop_boxes)
+    run = _TrackedRun(model, cfg, build_codecs(cfg)[0], torch.device(device), dataset, samples, crop_boxes,
+                      CropTracker(dataset, cfg.data.crop_margin, boxes))
+    results: list[dict[str, Any] | None] = [None] * len(samples)
+    bar = progress_bar(total=len(samples), desc=f"predict {split}", unit="frame", enabled=progress)
+    for indices in _frames_in_lockstep(samples, len(dataset.split(split))):
+        detect = run.choose_crops(indices)
+        if detect:
+            run.detect(detect)
+        for i, result in zip(indices, run.pose_frames(indices)):
+            results[i] = result
+        bar.update(len(indices))
+    bar.close()
+    return _stack_tracked(results, samples.triplets, dataset, split)
+
+
+def _stack_tracked(results: list[dict[str, Any]], triplets: list[Any], dataset: Dataset, split: str) -> Predictions:
+    """Per-frame results of ``predict_tracked`` (in triplet order) -> Predictions."""
+    n = dataset.num_keypoints
+    samples = [r["sample"] for r in results]
+    sequence_index = np.array([t.sequence_index for t in triplets], dtype=np.int64)
+    frame_index = np.array([t.target for t in triplets], dtype=np.int64)
+    gt = [crop_to_image(s["keypoints"].numpy().astype(np.float64), s["affine"].numpy()) for s in samples]
+    return Predictions(
+        **frame_fields(dataset, split, sequence_index, frame_index),
+        sequence_index=sequence_index,
+        frame_index=frame_index,
+        keypoints=np.array([r["keypoints"] for r in results]).reshape(-1, n, 2),
+        confidence=np.array([r["confidence"] for r in results]).reshape(-1, n),
+        gt_keypoints=np.array(gt).reshape(-1, n, 2),
+        visibility=np.array([s["visibility"].numpy() for s in samples], dtype=bool).reshape(-1, n),
+        q_gt=np.array([s["q"].numpy() for s in samples]).reshape(-1, 4),
+        t_gt=np.array([s["t"].numpy() for s in samples]).reshape(-1, 3),
+        poses=stack_estimates([r["pose"] for r in results], n),
+        boxes=np.array([r["box"] for r in results]).reshape(-1, 4),
+    )
+
+
+def first_frames(dataset: Dataset, split: str, limit: int | None) -> Dataset:
+    """A copy of ``dataset`` whose split keeps the first frames of each sequence, about ``limit`` in
+    all (tracking needs consecutive frames, so frames are not spread out here)."""
+    sequences = dataset.split(split)
+    if limit is None or limit >= sum(len(s) for s in sequences):
+        return dataset
+    per_sequence = max(1, -(-limit // len(sequences)))
+    clone = copy.copy(dataset)
+    clone.splits = dict(dataset.splits)
+    clone.splits[split] = [type(s)(s.name, s.frames[:per_sequence]) for s in sequences]
+    return clone
