@@ -13,7 +13,7 @@ from timm.layers import resample_abs_pos_embed
 from timm.models.vision_transformer import VisionTransformer
 
 from spacepose.config import EncoderConfig, load_config
-from spacepose.models import ViTEncoder, build_model
+from spacepose.models import ViTEncoder, build_encoder, build_model
 from spacepose.models.encoder import _checkpoint_grid
 
 torch.set_num_threads(1)
@@ -40,7 +40,7 @@ def timm_vit(img_size: int | tuple[int, int], class_token: bool = True) -> Visio
 
 
 def test_tokens_and_grid_for_any_divisible_size() -> None:
-    encoder = ViTEncoder(TINY, (64, 48))
+    encoder = build_encoder(TINY, (64, 48))
     tokens, grid = encoder(images(64, 48))
     assert tuple(tokens.shape) == (2, 12, 32) and grid == (4, 3)
     tokens, grid = encoder(images(96, 64))  # another size: the position embedding is resampled
@@ -49,19 +49,19 @@ def test_tokens_and_grid_for_any_divisible_size() -> None:
     with pytest.raises(ValueError, match="divisible by the patch size 16"):
         encoder(images(50, 48))
     with pytest.raises(ValueError, match="divisible by the patch size 16"):
-        ViTEncoder(TINY, (100, 64))
+        build_encoder(TINY, (100, 64))
 
 
 def test_round_trip_through_pth_and_safetensors(tmp_path) -> None:
     torch.manual_seed(0)
-    source = ViTEncoder(TINY, (64, 64))
+    source = build_encoder(TINY, (64, 64))
     pth, st = tmp_path / "vit.pth", tmp_path / "vit.safetensors"
     torch.save({"model": source.vit.state_dict(), "epoch": 3}, pth)
     save_file(source.vit.state_dict(), str(st))
     expected = encode(source, images(64, 64))
     for path in (pth, st):
         torch.manual_seed(1)
-        loaded = ViTEncoder(dataclasses.replace(TINY, weights=str(path)), (64, 64))
+        loaded = build_encoder(dataclasses.replace(TINY, weights=str(path)), (64, 64))
         report = loaded.load_report
         assert not report.missing and not report.unexpected and not report.mismatched
         assert len(report.matched) == len(source.vit.state_dict())
@@ -77,7 +77,7 @@ def test_loads_encoder_of_a_spacepose_checkpoint(tmp_path) -> None:
     model = build_model(cfg)
     path = tmp_path / "checkpoint.pt"
     torch.save({"model": model.state_dict(), "step": 10}, path)
-    loaded = ViTEncoder(dataclasses.replace(cfg.model.encoder, weights=str(path)), (64, 64))
+    loaded = build_encoder(dataclasses.replace(cfg.model.encoder, weights=str(path)), (64, 64))
     assert not loaded.load_report.missing
     assert any("encoder." in n for n in loaded.load_report.notes)
     torch.testing.assert_close(encode(loaded, images(64, 64)), encode(model.encoder, images(64, 64)))
@@ -95,13 +95,13 @@ def test_vitpose_backbone_keys_and_class_slot(tmp_path) -> None:
     path = tmp_path / "vitpose_b.pth"
     torch.save({"meta": {"epoch": 210}, "state_dict": state}, path)
 
-    same_size = ViTEncoder(dataclasses.replace(TINY, weights=str(path)), (256, 192))
+    same_size = build_encoder(dataclasses.replace(TINY, weights=str(path)), (256, 192))
     torch.testing.assert_close(same_size.vit.pos_embed.data, pos[:, 1:] + pos[:, :1])
     torch.testing.assert_close(same_size.vit.norm.weight.data, vit.norm.weight.data)
     assert "keypoint_head.final_layer.weight" in same_size.load_report.unexpected
     assert not same_size.load_report.missing
 
-    smaller = ViTEncoder(dataclasses.replace(TINY, weights=str(path)), (128, 128))
+    smaller = build_encoder(dataclasses.replace(TINY, weights=str(path)), (128, 128))
     expected = resample_abs_pos_embed(pos[:, 1:] + pos[:, :1], new_size=[8, 8], old_size=[16, 12], num_prefix_tokens=0)
     torch.testing.assert_close(smaller.vit.pos_embed.data, expected)
 
@@ -111,7 +111,7 @@ def test_224_checkpoint_into_256x192(tmp_path) -> None:
     vit = timm_vit(224)
     path = tmp_path / "vit_224.pth"
     torch.save(vit.state_dict(), path)
-    encoder = ViTEncoder(dataclasses.replace(TINY, weights=str(path)), (256, 192))
+    encoder = build_encoder(dataclasses.replace(TINY, weights=str(path)), (256, 192))
     expected = resample_abs_pos_embed(vit.pos_embed.data[:, 1:], new_size=[16, 12], old_size=[14, 14], num_prefix_tokens=0)
     torch.testing.assert_close(encoder.vit.pos_embed.data, expected)
     torch.testing.assert_close(encoder.vit.blocks[0].attn.qkv.weight.data, vit.blocks[0].attn.qkv.weight.data)
@@ -126,7 +126,7 @@ def test_other_patch_size_is_resampled(tmp_path) -> None:
     vit = VisionTransformer(img_size=64, patch_size=8, embed_dim=32, depth=1, num_heads=2, num_classes=0)
     path = tmp_path / "vit_p8.pth"
     torch.save(vit.state_dict(), path)
-    encoder = ViTEncoder(dataclasses.replace(TINY, weights=str(path)), (64, 64))
+    encoder = build_encoder(dataclasses.replace(TINY, weights=str(path)), (64, 64))
     assert "patch_embed.proj.weight" in encoder.load_report.matched
     assert any("patch embedding" in n for n in encoder.load_report.notes)
 
@@ -135,21 +135,21 @@ def test_wrong_files_are_clear_errors(tmp_path) -> None:
     text = tmp_path / "readme.pth"
     text.write_text("hello")
     with pytest.raises(ValueError, match=rf"{text}: not a readable torch checkpoint"):
-        ViTEncoder(dataclasses.replace(TINY, weights=str(text)), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights=str(text)), (64, 64))
     listing = tmp_path / "list.pth"
     torch.save([1, 2, 3], listing)
     with pytest.raises(ValueError, match=rf"{listing}: expected a state dict"):
-        ViTEncoder(dataclasses.replace(TINY, weights=str(listing)), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights=str(listing)), (64, 64))
     unrelated = tmp_path / "resnet.pth"
     torch.save({"conv1.weight": torch.zeros(8, 3, 7, 7), "fc.bias": torch.zeros(10)}, unrelated)
     with pytest.raises(ValueError, match=rf"{unrelated}: no parameter matches the ViT encoder"):
-        ViTEncoder(dataclasses.replace(TINY, weights=str(unrelated)), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights=str(unrelated)), (64, 64))
     wider = tmp_path / "wider.pth"
     torch.save(VisionTransformer(img_size=64, embed_dim=64, depth=1, num_heads=2, num_classes=0).state_dict(), wider)
     with pytest.raises(ValueError, match="no parameter matches"):
-        ViTEncoder(dataclasses.replace(TINY, weights=str(wider)), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights=str(wider)), (64, 64))
     with pytest.raises(ValueError, match="does not exist"):
-        ViTEncoder(dataclasses.replace(TINY, weights=str(tmp_path / "nothing.pth")), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights=str(tmp_path / "nothing.pth")), (64, 64))
 
 
 def test_hub_offline_says_what_to_do(monkeypatch) -> None:
@@ -158,7 +158,7 @@ def test_hub_offline_says_what_to_do(monkeypatch) -> None:
 
     monkeypatch.setattr(timm, "create_model", offline)
     with pytest.raises(ValueError, match=r"hub:vit_tiny.*download.*model\.encoder\.weights"):
-        ViTEncoder(dataclasses.replace(TINY, weights="hub:vit_tiny_patch16_224"), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights="hub:vit_tiny_patch16_224"), (64, 64))
 
 
 def test_hub_weights_and_normalisation(monkeypatch) -> None:
@@ -172,7 +172,7 @@ def test_hub_weights_and_normalisation(monkeypatch) -> None:
         return source
 
     monkeypatch.setattr(timm, "create_model", create_model)
-    encoder = ViTEncoder(dataclasses.replace(TINY, weights="hub:some_vit"), (224, 224))
+    encoder = build_encoder(dataclasses.replace(TINY, weights="hub:some_vit"), (224, 224))
     assert calls == [("some_vit", True)]
     torch.testing.assert_close(encoder.vit.pos_embed.data, source.pos_embed.data[:, 1:])
     white = torch.full((1, 3, 32, 32), 255, dtype=torch.uint8)
@@ -207,7 +207,7 @@ def test_big_vision_npz(tmp_path) -> None:
         arrays[mha + name + "/bias"] = arr(heads, hd)
     path = tmp_path / "augreg.npz"
     np.savez(path, **arrays)
-    encoder = ViTEncoder(dataclasses.replace(TINY, weights=str(path)), (64, 64))
+    encoder = build_encoder(dataclasses.replace(TINY, weights=str(path)), (64, 64))
     vit = encoder.vit
     np.testing.assert_allclose(vit.norm.weight.detach().numpy(), arrays["Transformer/encoder_norm/scale"])
     np.testing.assert_allclose(vit.blocks[0].mlp.fc1.weight.detach().numpy(), arrays[blk + "MlpBlock_3/Dense_0/kernel"].T)
@@ -215,7 +215,7 @@ def test_big_vision_npz(tmp_path) -> None:
     bad = tmp_path / "other.npz"
     np.savez(bad, weights=arr(3))
     with pytest.raises(ValueError, match=rf"{bad}"):
-        ViTEncoder(dataclasses.replace(TINY, weights=str(bad)), (64, 64))
+        build_encoder(dataclasses.replace(TINY, weights=str(bad)), (64, 64))
 
 
 def test_checkpoint_grid_inference() -> None:
@@ -236,7 +236,7 @@ def test_normalisation_comes_from_the_weights_and_is_used():
                              pixel_std=(1.0, 1.0, 1.0))
     assert resolve_normalization(explicit) == explicit
     small = dict(embed_dim=32, depth=1, num_heads=2, patch_size=8)
-    encoder = ViTEncoder(EncoderConfig(**small, pixel_mean=(0.5, 0.5, 0.5), pixel_std=(0.5, 0.5, 0.5)), (16, 16))
+    encoder = build_encoder(EncoderConfig(**small, pixel_mean=(0.5, 0.5, 0.5), pixel_std=(0.5, 0.5, 0.5)), (16, 16))
     grey = torch.full((1, 3, 16, 16), 0.5)
     assert torch.equal(encoder.normalize(grey), torch.zeros_like(grey))
     assert encoder.normalize(torch.ones(1, 3, 16, 16)).eq(1.0).all()

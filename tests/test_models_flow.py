@@ -46,7 +46,7 @@ def test_raft_pads_odd_sizes_and_crops_back() -> None:
     assert tuple(_pad_for_raft(torch.zeros(1, 3, 130, 201)).shape[-2:]) == (136, 208)
     assert tuple(_pad_for_raft(torch.zeros(1, 3, 136, 200)).shape[-2:]) == (136, 200)
     torch.manual_seed(0)
-    raft = RAFTFlow("raft_small", weights=None, num_flow_updates=2)
+    raft = RAFTFlow("raft_small", num_flow_updates=2)
     images = torch.randint(0, 256, (2, 3, 100, 60), dtype=torch.uint8)
     flow = raft(images, images.flip(0))
     assert flow.shape == (2, 2, 100, 60) and flow.dtype == torch.float32
@@ -54,7 +54,7 @@ def test_raft_pads_odd_sizes_and_crops_back() -> None:
 
 
 def test_raft_rejects_bad_inputs_and_stays_frozen() -> None:
-    raft = RAFTFlow("raft_small", weights=None, num_flow_updates=1)
+    raft = RAFTFlow("raft_small", num_flow_updates=1)
     with pytest.raises(ValueError, match="differ in shape"):
         raft(torch.zeros(1, 3, 64, 64), torch.zeros(1, 3, 64, 72))
     with pytest.raises(ValueError, match=r"image_t must be \(B, 3, H, W\), got \(3, 64, 64\)"):
@@ -68,7 +68,7 @@ def test_raft_rejects_bad_inputs_and_stays_frozen() -> None:
 
 def test_raft_weights_round_trip(tmp_path) -> None:
     torch.manual_seed(1)
-    source = RAFTFlow("raft_small", weights=None, num_flow_updates=2)
+    source = RAFTFlow("raft_small", num_flow_updates=2)
     plain, wrapped = tmp_path / "raft_small.pth", tmp_path / "wrapped.pth"
     torch.save(source.raft.state_dict(), plain)
     torch.save({"model": {"module." + k: v for k, v in source.raft.state_dict().items()}}, wrapped)
@@ -84,13 +84,13 @@ def test_raft_wrong_files_are_clear_errors(tmp_path) -> None:
     small = tmp_path / "small.pth"
     torch.save(RAFTFlow("raft_small").raft.state_dict(), small)
     with pytest.raises(ValueError, match=rf"{small}.*not a torchvision raft_large state dict"):
-        RAFTFlow("raft_large", weights=str(small))
+        build_flow_estimator(FlowConfig(model="raft_large", weights=str(small)))
     text = tmp_path / "notes.pth"
     text.write_text("not a checkpoint")
     with pytest.raises(ValueError, match=rf"{text}: not a readable torch checkpoint"):
-        RAFTFlow("raft_small", weights=str(text))
+        build_flow_estimator(FlowConfig(model="raft_small", weights=str(text)))
     with pytest.raises(ValueError, match="does not exist"):
-        RAFTFlow("raft_small", weights=str(tmp_path / "missing.pth"))
+        build_flow_estimator(FlowConfig(model="raft_small", weights=str(tmp_path / "missing.pth")))
 
 
 def test_raft_hub_offline_says_what_to_do(monkeypatch) -> None:
@@ -99,7 +99,7 @@ def test_raft_hub_offline_says_what_to_do(monkeypatch) -> None:
 
     monkeypatch.setattr(tv_weights_api, "load_state_dict_from_url", offline)
     with pytest.raises(ValueError, match=r"download https://download\.pytorch\.org/.*raft_small.*model\.flow\.weights"):
-        RAFTFlow("raft_small", weights="hub")
+        build_flow_estimator(FlowConfig(model="raft_small", weights="hub"))
 
 
 def test_oracle_estimator_refuses_to_estimate() -> None:

@@ -458,6 +458,117 @@ def _pose_table(summary: dict[str, Any], failure_reasons: dict[str, int]) -> str
     return markdown_table(["quantity", "value"], rows)
 
 
+_HEADER_LINES = (
+    ("setup", "Setup (config)"),
+    ("checkpoint", "Checkpoint"),
+    ("dataset", "Dataset"),
+    ("format", "Format / source"),
+    ("split", "Split"),
+    ("sequences", "Sequences"),
+    ("frames", "Frames evaluated"),
+    ("views", "Network views"),
+    ("camera", "Camera used for PnP"),
+    ("created", "Written"),
+)
+
+
+def _header_section(info: dict[str, Any], notes: list[str]) -> list[str]:
+    lines = [f"# {info.get('title', 'spacepose evaluation')}", ""]
+    lines += [f"- {label}: {info[key]}" for key, label in _HEADER_LINES if key in info]
+    lines.append("")
+    for note in notes:
+        lines += [f"> **Note.** {note}", ""]
+    return lines
+
+
+def _summary_section(summary: dict[str, Any] | None, failure_reasons: dict[str, int]) -> list[str]:
+    if summary is None:
+        failed = sum(failure_reasons.values())
+        reasons = ", ".join(f"{k}: {v}" for k, v in sorted(failure_reasons.items())) or "none"
+        return ["## Predictions", "", f"PnP found no pose for {failed} frames ({reasons}).", ""]
+    return [
+        "## Keypoints and pose",
+        "",
+        "PCK@k counts a labelled keypoint as correct when its error is below k % of the diagonal of a",
+        "keypoint bounding box: the box of the predicted keypoints (as the paper states) or of the",
+        "ground-truth keypoints (common practice). PCK is pooled over all labelled keypoints; pose",
+        "errors are means over the frames with a pose (PnP failures are counted separately).",
+        "",
+        _main_table(summary),
+        "",
+        "Mean of per-frame PCK@10: "
+        f"{format_number(summary.get('pck10_pred_frame_mean'), 2)} % (predicted box), "
+        f"{format_number(summary.get('pck10_gt_frame_mean'), 2)} % (ground-truth box).",
+        "",
+        "## Pose errors",
+        "",
+        _pose_table(summary, failure_reasons),
+        "",
+    ]
+
+
+def _rows_table(rows: list[dict[str, Any]], columns: list[tuple[str, str, int]]) -> str:
+    """A markdown table of dict rows; columns: (key, header, digits)."""
+    return markdown_table([h for _, h, _ in columns], [[r[k] for k, _, _ in columns] for r in rows],
+                          digits=[d for _, _, d in columns])
+
+
+def _sequence_section(rows: list[dict[str, Any]]) -> list[str]:
+    columns = [("sequence", "sequence", 0), ("frames", "frames", 0), ("pck10_pred", "PCK@10 pred (%)", 2),
+               ("pck10_gt", "PCK@10 gt (%)", 2), ("pck5_pred", "PCK@5 pred (%)", 2), ("e_t", "E_t (m)", 4),
+               ("e_q_deg", "E_q (deg)", 2), ("e_pose", "E_P", 4), ("pose_failures", "failures", 0)]
+    return ["## Per-sequence PCK@10 (the paper's Figure 4)", "", "![per-sequence PCK@10](per_sequence_pck.png)", "",
+            _rows_table(rows, columns), ""]
+
+
+def _filtering_section(rows: list[dict[str, Any]]) -> list[str]:
+    columns = [("setup", "Setup", 0), ("data_pct", "Data (%)", 2), ("frames", "frames", 0), ("pck10", "PCK@10 (%)", 2),
+               ("e_t", "E_t (m)", 4), ("e_q_deg", "E_q (deg)", 2), ("e_pose", "E_P", 4)]
+    return ["## PCK filtering (the paper's Table 3)", "",
+            "Metrics on the frames whose per-frame PCK@10 (predicted-keypoint box) exceeds a threshold.", "",
+            _rows_table(rows, columns), ""]
+
+
+def _distance_section(rows: list[dict[str, Any]]) -> list[str]:
+    columns = [("bin", "bin", 0), ("range_m", "range (m)", 0), ("frames", "frames", 0), ("data_pct", "Data (%)", 2),
+               ("pck10_pred", "PCK@10 pred (%)", 2), ("pck10_gt", "PCK@10 gt (%)", 2), ("e_t", "E_t (m)", 4),
+               ("e_t_rel", "E_t/‖t‖", 5), ("e_q_deg", "E_q (deg)", 2), ("e_pose", "E_P", 4),
+               ("failure_rate", "failure rate", 3)]
+    return ["## Errors against distance", "", "Bins of the ground-truth range ‖t‖ in metres.", "",
+            _rows_table(rows, columns), ""]
+
+
+def _overlay_section(overlay_files: list[str]) -> list[str]:
+    lines = [
+        "## Qualitative results (the paper's Figure 3)",
+        "",
+        "Ground truth in green, the estimate in pink: the projected box of the 3D keypoints, the body",
+        "axes and the keypoints (dots: ground truth, rings where occluded; crosses: predictions, tilted where",
+        "PnP rejected them).",
+        "",
+    ]
+    return lines + [f"![{Path(f).stem}]({f})" for f in overlay_files] + [""]
+
+
+def _files_section(with_tables: bool, with_overlays: bool) -> list[str]:
+    lines = [
+        "## Files",
+        "",
+        "- `metrics.json`: every number above, with dataset, split and checkpoint",
+        "- `predictions.csv`: poses in the SPARK submission schema (nan where PnP failed)",
+        "- `keypoints.csv`: predicted keypoints (image px), confidences and PnP inliers per frame",
+    ]
+    if with_tables:
+        lines += [
+            "- `per_sequence.csv`, `per_sequence_pck.png`: per-sequence metrics",
+            "- `pck_filtering.csv`: the PCK filtering table",
+            "- `by_distance.csv`: errors against distance",
+        ]
+    if with_overlays:
+        lines.append("- `overlays/`: qualitative overlays")
+    return lines
+
+
 def evaluation_report_md(
     info: dict[str, Any],
     summary: dict[str, Any] | None,
@@ -474,96 +585,14 @@ def evaluation_report_md(
     "sequences", "views", "camera", "created"}; summary: ``metrics.summarize`` output (None when there are no
     labels); the row lists as written to the CSV files; overlay_files: paths relative to report.md.
     """
-    lines = [f"# {info.get('title', 'spacepose evaluation')}", ""]
-    for key, label in (
-        ("setup", "Setup (config)"),
-        ("checkpoint", "Checkpoint"),
-        ("dataset", "Dataset"),
-        ("format", "Format / source"),
-        ("split", "Split"),
-        ("sequences", "Sequences"),
-        ("frames", "Frames evaluated"),
-        ("views", "Network views"),
-        ("camera", "Camera used for PnP"),
-        ("created", "Written"),
-    ):
-        if key in info:
-            lines.append(f"- {label}: {info[key]}")
-    lines.append("")
-    for note in notes:
-        lines += [f"> **Note.** {note}", ""]
-
-    if summary is not None:
-        lines += [
-            "## Keypoints and pose",
-            "",
-            "PCK@k counts a labelled keypoint as correct when its error is below k % of the diagonal of a",
-            "keypoint bounding box: the box of the predicted keypoints (as the paper states) or of the",
-            "ground-truth keypoints (common practice). PCK is pooled over all labelled keypoints; pose",
-            "errors are means over the frames with a pose (PnP failures are counted separately).",
-            "",
-            _main_table(summary),
-            "",
-            "Mean of per-frame PCK@10: "
-            f"{format_number(summary.get('pck10_pred_frame_mean'), 2)} % (predicted box), "
-            f"{format_number(summary.get('pck10_gt_frame_mean'), 2)} % (ground-truth box).",
-            "",
-            "## Pose errors",
-            "",
-            _pose_table(summary, failure_reasons),
-            "",
-        ]
-    if summary is None:
-        failed = sum(failure_reasons.values())
-        reasons = ", ".join(f"{k}: {v}" for k, v in sorted(failure_reasons.items())) or "none"
-        lines += ["## Predictions", "", f"PnP found no pose for {failed} frames ({reasons}).", ""]
+    lines = _header_section(info, notes) + _summary_section(summary, failure_reasons)
     if sequence_rows:
-        lines += ["## Per-sequence PCK@10 (the paper's Figure 4)", "", "![per-sequence PCK@10](per_sequence_pck.png)", ""]
-        headers = ["sequence", "frames", "PCK@10 pred (%)", "PCK@10 gt (%)", "PCK@5 pred (%)", "E_t (m)", "E_q (deg)", "E_P", "failures"]
-        keys = ["sequence", "frames", "pck10_pred", "pck10_gt", "pck5_pred", "e_t", "e_q_deg", "e_pose", "pose_failures"]
-        rows = [[r[k] for k in keys] for r in sequence_rows]
-        lines += [markdown_table(headers, rows, digits=[0, 0, 2, 2, 2, 4, 2, 4, 0]), ""]
+        lines += _sequence_section(sequence_rows)
     if filtering_rows:
-        lines += [
-            "## PCK filtering (the paper's Table 3)",
-            "",
-            "Metrics on the frames whose per-frame PCK@10 (predicted-keypoint box) exceeds a threshold.",
-            "",
-        ]
-        headers = ["Setup", "Data (%)", "frames", "PCK@10 (%)", "E_t (m)", "E_q (deg)", "E_P"]
-        keys = ["setup", "data_pct", "frames", "pck10", "e_t", "e_q_deg", "e_pose"]
-        rows = [[r[k] for k in keys] for r in filtering_rows]
-        lines += [markdown_table(headers, rows, digits=[0, 2, 0, 2, 4, 2, 4]), ""]
+        lines += _filtering_section(filtering_rows)
     if distance_rows:
-        lines += ["## Errors against distance", "", "Bins of the ground-truth range ‖t‖ in metres.", ""]
-        headers = ["bin", "range (m)", "frames", "Data (%)", "PCK@10 pred (%)", "PCK@10 gt (%)", "E_t (m)", "E_t/‖t‖", "E_q (deg)", "E_P", "failure rate"]
-        keys = ["bin", "range_m", "frames", "data_pct", "pck10_pred", "pck10_gt", "e_t", "e_t_rel", "e_q_deg", "e_pose", "failure_rate"]
-        rows = [[r[k] for k in keys] for r in distance_rows]
-        lines += [markdown_table(headers, rows, digits=[0, 0, 0, 2, 2, 2, 4, 5, 2, 4, 3]), ""]
+        lines += _distance_section(distance_rows)
     if overlay_files:
-        lines += [
-            "## Qualitative results (the paper's Figure 3)",
-            "",
-            "Ground truth in green, the estimate in pink: the projected box of the 3D keypoints, the body",
-            "axes and the keypoints (dots: ground truth, rings where occluded; crosses: predictions, tilted where",
-            "PnP rejected them).",
-            "",
-        ]
-        lines += [f"![{Path(f).stem}]({f})" for f in overlay_files]
-        lines.append("")
-    lines += [
-        "## Files",
-        "",
-        "- `metrics.json`: every number above, with dataset, split and checkpoint",
-        "- `predictions.csv`: poses in the SPARK submission schema (nan where PnP failed)",
-        "- `keypoints.csv`: predicted keypoints (image px), confidences and PnP inliers per frame",
-    ]
-    if sequence_rows:
-        lines += [
-            "- `per_sequence.csv`, `per_sequence_pck.png`: per-sequence metrics",
-            "- `pck_filtering.csv`: the PCK filtering table",
-            "- `by_distance.csv`: errors against distance",
-        ]
-    if overlay_files:
-        lines.append("- `overlays/`: qualitative overlays")
+        lines += _overlay_section(overlay_files)
+    lines += _files_section(bool(sequence_rows), bool(overlay_files))
     return "\n".join(lines) + "\n"

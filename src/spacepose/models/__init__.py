@@ -4,8 +4,8 @@
 ``model.motion_aware = false``, the single-frame baseline; ``heatmap_loss`` trains both.
 """
 
-from spacepose.models.encoder import ViTEncoder, WeightsReport, load_encoder_weights
-from spacepose.models.flow import DISFlow, FlowEstimator, OracleFlow, RAFTFlow, build_flow_estimator
+from spacepose.models.encoder import ViTEncoder, WeightsReport, build_encoder, load_encoder_weights
+from spacepose.models.flow import DISFlow, FlowEstimator, OracleFlow, RAFTFlow, build_flow_estimator, load_raft_weights
 from spacepose.models.fusion import CrossAttentionBlock, MotionFusion, MotionTokens
 from spacepose.models.heads import DeformableHeatmapFusion, HeatmapDecoder
 from spacepose.models.loss import heatmap_loss
@@ -27,9 +27,11 @@ __all__ = [
     "SingleFrameKeypointNet",
     "ViTEncoder",
     "WeightsReport",
+    "build_encoder",
     "build_flow_estimator",
     "build_model",
     "heatmap_loss",
     "load_encoder_weights",
+    "load_raft_weights",
     "model_summary",
 ]

@@ -114,49 +114,63 @@ class ConvStem(nn.Sequential):
 
 
 class ViTEncoder(nn.Module):
-    """A timm ViT as a dense feature extractor.
+    """A timm ViT as a dense feature extractor, with random weights (``build_encoder`` loads them).
+
+    Args:
+        input_size: (H, W) the position embedding is stored at; H and W divisible by ``patch_size``.
+        patch_size, embed_dim, depth, num_heads, mlp_ratio: the ViT's shape (ViT-B/16: 16, 768, 12,
+            12, 4.0).
+        drop_path: stochastic depth rate of the last block (timm's linear rule below it).
+        conv_stem: 3x3 stride-2 convolutions in place of the patch projection (``ConvStem``).
+        pixel_mean, pixel_std: RGB normalisation of [0, 1] pixels, the weights' own.
+        frozen: no gradients, and the ViT stays in eval mode (no dropout or drop path) through
+            ``model.train()`` (the FE ablation).
 
     Input: images (B, 3, H, W), uint8 in [0, 255] or float in [0, 1], RGB; H and W divisible by the
-    patch size p. The encoder normalises with ``cfg.pixel_mean`` / ``cfg.pixel_std``, the weights'
-    own normalisation once ``resolve_normalization`` has filled them (ImageNet's when unset).
-    Output: (tokens (B, H/p * W/p, D) float, grid (H/p, W/p)).
-
-    With ``cfg.frozen`` all parameters have requires_grad False and the ViT stays in eval mode (no
-    dropout or drop path) through ``model.train()`` (the FE ablation).
+    patch size p. Output: (tokens (B, H/p * W/p, D) float, grid (H/p, W/p)).
     """
 
-    def __init__(self, cfg: EncoderConfig, input_size: tuple[int, int]) -> None:
+    def __init__(
+        self,
+        input_size: tuple[int, int],
+        patch_size: int = 16,
+        embed_dim: int = 768,
+        depth: int = 12,
+        num_heads: int = 12,
+        mlp_ratio: float = 4.0,
+        drop_path: float = 0.0,
+        conv_stem: bool = False,
+        pixel_mean: tuple[float, float, float] = IMAGENET_MEAN,
+        pixel_std: tuple[float, float, float] = IMAGENET_STD,
+        frozen: bool = False,
+    ) -> None:
         super().__init__()
         height, width = input_size
-        if height % cfg.patch_size or width % cfg.patch_size:
-            raise ValueError(f"input size {input_size} must be divisible by the patch size {cfg.patch_size}")
-        self.patch_size = cfg.patch_size
-        self.embed_dim = cfg.embed_dim
-        self.frozen = cfg.frozen
+        if height % patch_size or width % patch_size:
+            raise ValueError(f"input size {input_size} must be divisible by the patch size {patch_size}")
+        self.patch_size = patch_size
+        self.embed_dim = embed_dim
+        self.frozen = frozen
         self.vit = VisionTransformer(
             img_size=(height, width),
-            patch_size=cfg.patch_size,
-            embed_dim=cfg.embed_dim,
-            depth=cfg.depth,
-            num_heads=cfg.num_heads,
-            mlp_ratio=cfg.mlp_ratio,
-            drop_path_rate=cfg.drop_path,
+            patch_size=patch_size,
+            embed_dim=embed_dim,
+            depth=depth,
+            num_heads=num_heads,
+            mlp_ratio=mlp_ratio,
+            drop_path_rate=drop_path,
             num_classes=0,
             global_pool="",
             class_token=False,
             dynamic_img_size=True,
         )
-        if cfg.conv_stem:
+        if conv_stem:
             # timm's PatchEmbed only calls self.proj(x) and expects (B, D, H/p, W/p) back.
-            self.vit.patch_embed.proj = ConvStem(cfg.embed_dim, cfg.patch_size)
+            self.vit.patch_embed.proj = ConvStem(embed_dim, patch_size)
         # Constants of the config, not learnt state (checkpoints record them in their config).
-        mean = cfg.pixel_mean if cfg.pixel_mean is not None else IMAGENET_MEAN
-        std = cfg.pixel_std if cfg.pixel_std is not None else IMAGENET_STD
-        self.register_buffer("pixel_mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("pixel_std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
-        self.load_report: WeightsReport | None = None
-        if cfg.weights is not None:
-            self.load_report = load_encoder_weights(self, cfg.weights)
+        self.register_buffer("pixel_mean", torch.tensor(pixel_mean, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("pixel_std", torch.tensor(pixel_std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
+        self.load_report: WeightsReport | None = None  # set by build_encoder when it loads weights
         if self.frozen:
             self.requires_grad_(False)
             self.vit.eval()
@@ -194,6 +208,31 @@ class ViTEncoder(nn.Module):
             )
         tokens = self.vit.forward_features(self.normalize(images))
         return tokens, (height // self.patch_size, width // self.patch_size)
+
+
+def build_encoder(cfg: EncoderConfig, input_size: tuple[int, int], load_weights: bool = True) -> ViTEncoder:
+    """The encoder ``cfg`` describes at ``input_size`` (H, W), with ``cfg.weights`` loaded unless
+    ``load_weights`` is False (random init, for a model whose state dict comes from a checkpoint).
+
+    Normalisation: ``cfg.pixel_mean`` / ``cfg.pixel_std``, ImageNet's when unset (a run resolves them
+    from the weights first, ``resolve_normalization``).
+    """
+    encoder = ViTEncoder(
+        tuple(input_size),
+        patch_size=cfg.patch_size,
+        embed_dim=cfg.embed_dim,
+        depth=cfg.depth,
+        num_heads=cfg.num_heads,
+        mlp_ratio=cfg.mlp_ratio,
+        drop_path=cfg.drop_path,
+        conv_stem=cfg.conv_stem,
+        pixel_mean=tuple(cfg.pixel_mean) if cfg.pixel_mean is not None else IMAGENET_MEAN,
+        pixel_std=tuple(cfg.pixel_std) if cfg.pixel_std is not None else IMAGENET_STD,
+        frozen=cfg.frozen,
+    )
+    if load_weights and cfg.weights is not None:
+        encoder.load_report = load_encoder_weights(encoder, cfg.weights)
+    return encoder
 
 
 # ----------------------------------------------------------------------------------------------

@@ -61,22 +61,20 @@ class FlowEstimator(nn.Module):
 
 
 class RAFTFlow(FlowEstimator):
-    """torchvision's RAFT, frozen.
+    """torchvision's RAFT, frozen, with random weights (``build_flow_estimator`` loads them).
 
     Args:
         variant: "raft_large" (5.3 M parameters) or "raft_small" (1.0 M).
-        weights: path to a torchvision RAFT state dict, "hub" for torchvision's default weights
-            (downloaded), or None for random weights (tests, speed measurements).
         num_flow_updates: recurrent refinement iterations (12 in torchvision's evaluation).
     """
 
-    def __init__(self, variant: str = "raft_large", weights: str | None = None, num_flow_updates: int = 12) -> None:
+    def __init__(self, variant: str = "raft_large", num_flow_updates: int = 12) -> None:
         super().__init__()
         if num_flow_updates < 1:
             raise ValueError(f"num_flow_updates = {num_flow_updates}; expected >= 1")
         self.variant = variant
         self.num_flow_updates = num_flow_updates
-        self.raft = _build_raft(variant, weights)
+        self.raft = _raft_factory(variant)[0](weights=None)
         self.raft.requires_grad_(False)
         self.raft.eval()
 
@@ -109,28 +107,33 @@ def _pad_for_raft(image: torch.Tensor) -> torch.Tensor:
     return F.pad(image, (0, target_w - width, 0, target_h - height), mode="replicate")
 
 
-def _build_raft(variant: str, weights: str | None) -> nn.Module:
-    """A torchvision RAFT with random, downloaded ("hub") or file weights."""
+def _raft_factory(variant: str):
+    """(torchvision builder, its default weights) of a RAFT variant; ValueError for another name."""
     from torchvision.models.optical_flow import Raft_Large_Weights, Raft_Small_Weights, raft_large, raft_small
 
     if variant == "raft_large":
-        factory, default = raft_large, Raft_Large_Weights.DEFAULT
-    elif variant == "raft_small":
-        factory, default = raft_small, Raft_Small_Weights.DEFAULT
-    else:
-        raise ValueError(f"RAFT variant {variant!r}; expected raft_large or raft_small")
-    if weights == "hub":
-        try:
-            return factory(weights=default, progress=False)
-        except Exception as exc:  # URLError, OSError, hash mismatch...
-            raise ValueError(
-                f"model.flow.weights = hub: could not get torchvision's {variant} weights ({exc}). "
-                f"Offline, download {default.url} elsewhere and set model.flow.weights to the file's path."
-            ) from None
-    model = factory(weights=None)
-    if weights is not None:
-        _load_raft_file(model, weights, variant)
-    return model
+        return raft_large, Raft_Large_Weights.DEFAULT
+    if variant == "raft_small":
+        return raft_small, Raft_Small_Weights.DEFAULT
+    raise ValueError(f"RAFT variant {variant!r}; expected raft_large or raft_small")
+
+
+def load_raft_weights(flow: RAFTFlow, weights: str) -> None:
+    """Load ``weights`` into ``flow``: "hub" for torchvision's default weights (downloaded, or from
+    torch's cache), else the path of a torchvision RAFT state dict. ValueError saying what to do
+    when the hub cannot be reached or the file does not fit."""
+    if weights != "hub":
+        _load_raft_file(flow.raft, weights, flow.variant)
+        return
+    default = _raft_factory(flow.variant)[1]
+    try:
+        state_dict = default.get_state_dict(progress=False)
+    except Exception as exc:  # URLError, OSError, hash mismatch...
+        raise ValueError(
+            f"model.flow.weights = hub: could not get torchvision's {flow.variant} weights ({exc}). "
+            f"Offline, download {default.url} elsewhere and set model.flow.weights to the file's path."
+        ) from None
+    flow.raft.load_state_dict(state_dict)
 
 
 def _load_raft_file(model: nn.Module, path_text: str, variant: str) -> None:
@@ -211,10 +214,15 @@ class OracleFlow(FlowEstimator):
         )
 
 
-def build_flow_estimator(cfg: FlowConfig) -> FlowEstimator:
-    """The estimator named by ``cfg.model`` with its weights and iterations."""
+def build_flow_estimator(cfg: FlowConfig, load_weights: bool = True) -> FlowEstimator:
+    """The estimator named by ``cfg.model`` with its iterations, and ``cfg.weights`` loaded unless
+    ``load_weights`` is False (random RAFT weights: tests, speed measurements, or a checkpoint that
+    brings them)."""
     if cfg.model in ("raft_large", "raft_small"):
-        return RAFTFlow(cfg.model, cfg.weights, cfg.num_flow_updates)
+        flow = RAFTFlow(cfg.model, cfg.num_flow_updates)
+        if load_weights and cfg.weights is not None:
+            load_raft_weights(flow, cfg.weights)
+        return flow
     if cfg.model == "dis":
         return DISFlow()
     if cfg.model == "oracle":

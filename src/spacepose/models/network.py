@@ -14,14 +14,12 @@ Heatmaps are (B, K, H / s, W / s) with s = patch_size / 2**num_deconv (4 in ever
 
 from __future__ import annotations
 
-import dataclasses
-
 import torch
 from torch import nn
 
 from spacepose.config import Config
-from spacepose.models.encoder import ViTEncoder
-from spacepose.models.flow import build_flow_estimator
+from spacepose.models.encoder import ViTEncoder, build_encoder
+from spacepose.models.flow import FlowEstimator, build_flow_estimator
 from spacepose.models.fusion import MotionFusion
 from spacepose.models.heads import DeformableHeatmapFusion, HeatmapDecoder
 
@@ -51,14 +49,6 @@ def _check_flow(flow: torch.Tensor, images: torch.Tensor) -> None:
         raise ValueError(f"flow: expected float {expected} (t->t-g, t->t+g; u, v in crop px), got {got}")
 
 
-def _without_weights(cfg: Config) -> Config:
-    """A copy of cfg with encoder and flow weights off (the state dict will bring them)."""
-    model = cfg.model
-    encoder = dataclasses.replace(model.encoder, weights=None)
-    flow = dataclasses.replace(model.flow, weights=None)
-    return dataclasses.replace(cfg, model=dataclasses.replace(model, encoder=encoder, flow=flow))
-
-
 class MotionAwareKeypointNet(nn.Module):
     """Motion-aware keypoint heatmaps for the middle frame of a triplet.
 
@@ -72,30 +62,48 @@ class MotionAwareKeypointNet(nn.Module):
     Submodules (the stages of ``model_summary``): ``flow``, ``encoder``, ``fusion`` (one
     MotionFusion, or two when not ``fusion.shared``), ``decoders`` (two, separate weights),
     ``deformable_fusion``.
+
+    Args:
+        encoder: the ViT on I_t (``build_encoder``); flow: the frozen estimator
+            (``build_flow_estimator``); num_keypoints: K.
+        flow_scale: flow (crop px) is multiplied by this before the motion embedding. fusion_blocks, fusion_heads,
+            fusion_mlp_ratio: the cross-attention fusion; shared_fusion: one fusion for both
+            neighbours instead of one each.
+        deconv_channels, num_deconv: each decoder's deconvolutions (heatmap stride = patch size /
+            2**num_deconv). fusion_channels, dilations: the deformable fusion's trunk width and its
+            branches' dilations.
     """
 
     uses_flow = True
 
-    def __init__(self, cfg: Config, load_weights: bool = True) -> None:
+    def __init__(
+        self,
+        encoder: ViTEncoder,
+        flow: FlowEstimator,
+        num_keypoints: int,
+        flow_scale: float = 0.05,
+        fusion_blocks: int = 1,
+        fusion_heads: int = 8,
+        fusion_mlp_ratio: float = 4.0,
+        shared_fusion: bool = False,
+        deconv_channels: int = 256,
+        num_deconv: int = 2,
+        fusion_channels: int = 64,
+        dilations: tuple[int, ...] = (3, 6, 9, 12, 15),
+    ) -> None:
         super().__init__()
-        if not load_weights:
-            cfg = _without_weights(cfg)
-        enc, head = cfg.model.encoder, cfg.model.head
-        self.patch_size = enc.patch_size
-        self.flow = build_flow_estimator(cfg.model.flow)
-        self.encoder = ViTEncoder(enc, tuple(cfg.data.input_size))
-        fusion = cfg.model.fusion
-        num_fusions = 1 if fusion.shared else 2
+        self.patch_size = encoder.patch_size
+        self.flow = flow
+        self.encoder = encoder
+        dim = encoder.embed_dim
         self.fusion = nn.ModuleList(
-            MotionFusion(
-                enc.embed_dim, enc.patch_size, cfg.model.flow.scale, fusion.blocks, fusion.num_heads, fusion.mlp_ratio
-            )
-            for _ in range(num_fusions)
+            MotionFusion(dim, encoder.patch_size, flow_scale, fusion_blocks, fusion_heads, fusion_mlp_ratio)
+            for _ in range(1 if shared_fusion else 2)
         )
         self.decoders = nn.ModuleList(
-            HeatmapDecoder(enc.embed_dim, cfg.num_keypoints, head.deconv_channels, head.num_deconv) for _ in range(2)
+            HeatmapDecoder(dim, num_keypoints, deconv_channels, num_deconv) for _ in range(2)
         )
-        self.deformable_fusion = DeformableHeatmapFusion(cfg.num_keypoints, head.fusion_channels, tuple(head.dilations))
+        self.deformable_fusion = DeformableHeatmapFusion(num_keypoints, fusion_channels, tuple(dilations))
 
     @torch.no_grad()
     def compute_flow(self, images: torch.Tensor) -> torch.Tensor:
@@ -132,18 +140,18 @@ class SingleFrameKeypointNet(nn.Module):
         images: (B, 3, 3, H, W) triplet (frame index 1, t, is used) or (B, 3, H, W), uint8 or
             float [0, 1]; ``flow`` is accepted and ignored so callers can treat both models alike.
         returns {"final": H̄_t} float (B, K, H/4, W/4).
+
+    Args: encoder (``build_encoder``), num_keypoints K, and the decoder's deconv_channels and
+    num_deconv.
     """
 
     uses_flow = False
 
-    def __init__(self, cfg: Config, load_weights: bool = True) -> None:
+    def __init__(self, encoder: ViTEncoder, num_keypoints: int, deconv_channels: int = 256, num_deconv: int = 2) -> None:
         super().__init__()
-        if not load_weights:
-            cfg = _without_weights(cfg)
-        enc, head = cfg.model.encoder, cfg.model.head
-        self.patch_size = enc.patch_size
-        self.encoder = ViTEncoder(enc, tuple(cfg.data.input_size))
-        self.decoder = HeatmapDecoder(enc.embed_dim, cfg.num_keypoints, head.deconv_channels, head.num_deconv)
+        self.patch_size = encoder.patch_size
+        self.encoder = encoder
+        self.decoder = HeatmapDecoder(encoder.embed_dim, num_keypoints, deconv_channels, num_deconv)
 
     def forward(self, images: torch.Tensor, flow: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         _check_images(images, self.patch_size, allow_single=True)
@@ -156,8 +164,19 @@ def build_model(cfg: Config, load_weights: bool = True) -> nn.Module:
     """The network ``cfg`` describes: motion-aware, or single-frame when not cfg.model.motion_aware.
 
     ``load_weights=False`` ignores ``encoder.weights`` and ``flow.weights`` (random init), for
-    rebuilding a model whose state dict comes from a checkpoint, offline.
+    rebuilding a model whose state dict comes from a checkpoint, offline. The flow estimator is built
+    before the encoder, so a seed gives the same initial weights as it always has.
     """
-    if cfg.model.motion_aware:
-        return MotionAwareKeypointNet(cfg, load_weights)
-    return SingleFrameKeypointNet(cfg, load_weights)
+    model, head, fusion = cfg.model, cfg.model.head, cfg.model.fusion
+    if not model.motion_aware:
+        encoder = build_encoder(model.encoder, tuple(cfg.data.input_size), load_weights)
+        return SingleFrameKeypointNet(encoder, cfg.num_keypoints, head.deconv_channels, head.num_deconv)
+    flow = build_flow_estimator(model.flow, load_weights)
+    encoder = build_encoder(model.encoder, tuple(cfg.data.input_size), load_weights)
+    return MotionAwareKeypointNet(
+        encoder, flow, cfg.num_keypoints,
+        flow_scale=model.flow.scale, fusion_blocks=fusion.blocks, fusion_heads=fusion.num_heads,
+        fusion_mlp_ratio=fusion.mlp_ratio, shared_fusion=fusion.shared,
+        deconv_channels=head.deconv_channels, num_deconv=head.num_deconv,
+        fusion_channels=head.fusion_channels, dilations=tuple(head.dilations),
+    )
