@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from spacepose.config import Config, LossConfig, load_config
+from spacepose.config import Config, ConfigError, LossConfig, load_config
 from spacepose.models import (
     DeformableHeatmapFusion,
     MotionAwareKeypointNet,
@@ -69,8 +69,9 @@ def test_output_shapes(size: tuple[int, int], keypoints: int) -> None:
     model = build_model(cfg)
     assert isinstance(model, MotionAwareKeypointNet)
     out = model(batch["images"], flow=batch["flow"])
-    assert set(out) == {"final", "prev", "next"}
-    assert all(tuple(v.shape) == expected and v.dtype == torch.float32 for v in out.values())
+    assert set(out) == {"final", "motion"}
+    assert tuple(out["final"].shape) == expected and out["final"].dtype == torch.float32
+    assert tuple(out["motion"].shape) == (2, 2) + expected[1:] and out["motion"].dtype == torch.float32
     single = build_model(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, motion_aware=False)))
     assert isinstance(single, SingleFrameKeypointNet)
     assert tuple(single(batch["images"])["final"].shape) == expected
@@ -123,8 +124,8 @@ def test_oracle_flow_is_required_and_used() -> None:
     with pytest.raises(ValueError, match="oracle.*flow="):
         model(batch["images"])
     with torch.no_grad():
-        a = model(batch["images"], flow=batch["flow"])["prev"]
-        b = model(batch["images"], flow=-batch["flow"])["prev"]
+        a = model(batch["images"], flow=batch["flow"])["motion"][:, 0]
+        b = model(batch["images"], flow=-batch["flow"])["motion"][:, 0]
     assert relative_difference(a, b) > 1e-3  # the heads start near zero: compare relatively
 
 
@@ -191,7 +192,7 @@ def test_shared_fusion_halves_fusion_parameters() -> None:
     assert len(shared.fusion) == 1 and len(separate.fusion) == 2
     assert 2 * count(shared) == count(separate)
     batch = random_batch(tiny_cfg())
-    assert tuple(shared(batch["images"], flow=batch["flow"])["next"].shape) == (2, 8, 16, 16)
+    assert tuple(shared(batch["images"], flow=batch["flow"])["motion"].shape) == (2, 2, 8, 16, 16)
 
 
 def test_gradient_reaches_every_trainable_parameter() -> None:
@@ -253,7 +254,8 @@ def test_paper_preset_forward() -> None:
     images = torch.randint(0, 256, (1, 3, 3, 256, 256), dtype=torch.uint8)
     with torch.no_grad():
         out = model(images)
-    assert all(tuple(v.shape) == (1, 8, 64, 64) and torch.isfinite(v).all() for v in out.values())
+    assert tuple(out["final"].shape) == (1, 8, 64, 64) and tuple(out["motion"].shape) == (1, 2, 8, 64, 64)
+    assert all(torch.isfinite(v).all() for v in out.values())
 
 
 # ------------------------------------------------------------------------------------------------
@@ -264,10 +266,10 @@ def test_loss_known_answers() -> None:
     cfg = LossConfig(final=1.0, prev=0.5, next=0.25)
     targets = torch.zeros(2, 3, 4, 8, 8)
     weights = torch.ones(2, 3, 4)
-    outputs = {k: targets[:, i].clone() for k, i in (("prev", 0), ("final", 1), ("next", 2))}
+    outputs = {"final": targets[:, 1].clone(), "motion": targets[:, [0, 2]].clone()}
     total, terms = heatmap_loss(outputs, targets, weights, cfg)
     assert total.item() == 0.0 and all(v.item() == 0.0 for v in terms.values())
-    outputs = {"final": torch.full((2, 4, 8, 8), 2.0), "prev": torch.ones(2, 4, 8, 8), "next": torch.ones(2, 4, 8, 8)}
+    outputs = {"final": torch.full((2, 4, 8, 8), 2.0), "motion": torch.ones(2, 2, 4, 8, 8)}
     weights[:, 1, :2] = 0.0  # half the joints of t masked out: final term (2^2) halves
     weights[:, 2] = 0.5  # weight 0.5 on every next joint: (0.5 * 1)^2
     total, terms = heatmap_loss(outputs, targets, weights, cfg)
@@ -290,7 +292,7 @@ def test_loss_single_frame_and_autocast() -> None:
     torch.testing.assert_close(total, expected)
     total.backward()
     assert pred.grad is not None
-    with pytest.raises(ValueError, match=r"outputs\['final'\] is \(2, 5, 4, 4\)"):
+    with pytest.raises(ValueError, match=r"the 'final' map is \(2, 5, 4, 4\)"):
         heatmap_loss({"final": torch.zeros(2, 5, 4, 4)}, targets, weights, LossConfig())
 
 
@@ -332,3 +334,42 @@ def test_summary_flops_add_up_for_raft_and_single_frame() -> None:
     single_cfg = tiny_cfg("model.motion_aware=false")
     single = model_summary(build_model(single_cfg), single_cfg)
     assert [s.name for s in single.stages] == ["encoder", "decoders"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Temporal windows
+
+
+@pytest.mark.parametrize("offsets", [(-14, -7), (-7,), (-14, -7, 7, 14)])
+def test_any_window_trains_one_map_per_neighbour(offsets: tuple[int, ...]) -> None:
+    """Causal and long windows: one fusion, decoder and motion-aware map per neighbour, the encoder
+    on the target's slot, the loss over the final map and every neighbour's map."""
+    cfg = tiny_cfg(f"data.offsets={list(offsets)}", "model.flow.model=dis")
+    model = build_model(cfg)
+    frames = len(offsets) + 1
+    assert len(model.decoders) == len(model.fusion) == len(offsets) and model.window[model.target_slot] == 0
+    images = torch.randint(0, 256, (2, frames, 3, 64, 64), dtype=torch.uint8)
+    flow = model.compute_flow(images)
+    assert tuple(flow.shape) == (2, len(offsets), 2, 64, 64)
+    out = model(images, flow=flow)
+    assert tuple(out["motion"].shape) == (2, len(offsets), 8, 16, 16)
+    targets, weights = torch.rand(2, frames, 8, 16, 16), torch.ones(2, frames, 8)
+    total, terms = heatmap_loss(out, targets, weights, cfg.loss, offsets)
+    expected_names = {"final"} | ({"prev", "next"} if offsets == (-7, 7) else {f"t{o:+d}" for o in offsets})
+    assert set(terms) == expected_names
+    total.backward()
+    assert all(d.final.weight.grad is not None for d in model.decoders)
+    # The encoder reads the target slot only: changing every other frame moves no motion token's query.
+    single = build_model(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, motion_aware=False))).eval()
+    other = images.clone()
+    other[:, [s for s in range(frames) if s != model.target_slot]] = 0
+    with torch.no_grad():
+        torch.testing.assert_close(single(images)["final"], single(other)["final"])
+
+
+def test_a_window_of_another_length_is_refused() -> None:
+    model = build_model(tiny_cfg("data.offsets=[-14,-7]"))
+    with pytest.raises(ValueError, match=r"expected \(B, 3, 3, H, W\)"):
+        model(torch.zeros(1, 5, 3, 64, 64, dtype=torch.uint8))
+    with pytest.raises(ConfigError, match="increasing"):
+        tiny_cfg("data.offsets=[7,-7]")

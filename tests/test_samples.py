@@ -93,35 +93,56 @@ def small_config(**augment) -> Config:
 
 
 def test_skip_policy_drops_targets_without_both_neighbours():
-    triplets = sequence_triplets(0, 10, gap=3, edge_policy="skip")
+    triplets = sequence_triplets(0, 10, (-3, 3), edge_policy="skip")
     assert [tr.target for tr in triplets] == [3, 4, 5, 6]
-    assert all(tr.prev == tr.target - 3 and tr.next == tr.target + 3 for tr in triplets)
-    assert sequence_triplets(0, 6, gap=3, edge_policy="skip") == []
+    assert all(tr.frames == (tr.target - 3, tr.target, tr.target + 3) and tr.target_slot == 1 for tr in triplets)
+    assert sequence_triplets(0, 6, (-3, 3), edge_policy="skip") == []
 
 
 def test_clamp_policy_keeps_edge_targets_with_clamped_neighbours():
-    triplets = sequence_triplets(2, 10, gap=3, edge_policy="clamp")
+    triplets = sequence_triplets(2, 10, (-3, 3), edge_policy="clamp")
     assert [tr.target for tr in triplets] == list(range(10))
-    assert triplets[0] == Triplet(2, 0, 0, 3)
-    assert triplets[1] == Triplet(2, 1, 0, 4)
-    assert triplets[8] == Triplet(2, 8, 5, 9)
-    assert triplets[0].frames == (0, 0, 3)
-    assert sequence_triplets(0, 1, gap=7, edge_policy="clamp") == [Triplet(0, 0, 0, 0)]
+    assert triplets[0] == Triplet(2, 0, (0, 0, 3), 1)
+    assert triplets[1] == Triplet(2, 1, (0, 1, 4), 1)
+    assert triplets[8] == Triplet(2, 8, (5, 8, 9), 1)
+    assert triplets[0].neighbours == (0, 3)
+    assert sequence_triplets(0, 1, (-7, 7), edge_policy="clamp") == [Triplet(0, 0, (0, 0, 0), 1)]
+
+
+def test_causal_window_at_the_start_of_a_sequence_stays_causal():
+    """[-14, -7]: frames t-14, t-7, t with t last; clamped at the start, never after t."""
+    clamped = sequence_triplets(0, 20, (-14, -7), edge_policy="clamp")
+    assert [tr.target for tr in clamped] == list(range(20))
+    assert all(tr.target_slot == 2 and max(tr.frames) == tr.target for tr in clamped)
+    assert clamped[0].frames == (0, 0, 0) and clamped[9].frames == (0, 2, 9) and clamped[19].frames == (5, 12, 19)
+    skipped = sequence_triplets(0, 20, (-14, -7), edge_policy="skip")
+    assert [tr.target for tr in skipped] == list(range(14, 20))  # no future frame needed: to the end
+    assert sequence_triplets(0, 5, (-7,), edge_policy="clamp")[4] == Triplet(0, 4, (0, 4), 1)
+
+
+def test_long_window_at_both_edges():
+    long = sequence_triplets(0, 30, (-14, -7, 7, 14), edge_policy="clamp")
+    assert long[0].frames == (0, 0, 0, 7, 14) and long[0].target_slot == 2
+    assert long[29].frames == (15, 22, 29, 29, 29)
+    assert long[10].neighbours == (0, 3, 17, 24)
+    assert [tr.target for tr in sequence_triplets(0, 30, (-14, -7, 7, 14), edge_policy="skip")] == list(range(14, 16))
+    with pytest.raises(ValueError, match="increasing"):
+        sequence_triplets(0, 30, (7, -7))
 
 
 def test_target_stride_and_single_frame_mode():
-    assert [tr.target for tr in sequence_triplets(0, 20, 7, "skip", target_stride=2)] == [7, 9, 11]
-    assert [tr.target for tr in sequence_triplets(0, 10, 7, "clamp", target_stride=4)] == [0, 4, 8]
-    single = sequence_triplets(0, 20, 7, "skip", single_frame=True)
+    assert [tr.target for tr in sequence_triplets(0, 20, (-7, 7), "skip", target_stride=2)] == [7, 9, 11]
+    assert [tr.target for tr in sequence_triplets(0, 10, (-7, 7), "clamp", target_stride=4)] == [0, 4, 8]
+    single = sequence_triplets(0, 20, (-7, 7), "skip", single_frame=True)
     assert [tr.target for tr in single] == list(range(7, 13))  # the same targets as the full model
-    assert all(tr.prev == tr.target == tr.next for tr in single)
+    assert all(tr.frames == (tr.target,) * 3 for tr in single)
     with pytest.raises(ValueError, match="edge_policy"):
-        sequence_triplets(0, 5, 2, "wrap")
+        sequence_triplets(0, 5, (-2, 2), "wrap")
 
 
 def test_sample_triplets_spans_sequences():
     sequences = [Sequence("a", [None] * 5), Sequence("b", []), Sequence("c", [None] * 3)]
-    triplets = sample_triplets(sequences, gap=1, edge_policy="skip")
+    triplets = sample_triplets(sequences, (-1, 1), edge_policy="skip")
     assert [(tr.sequence_index, tr.target) for tr in triplets] == [(0, 1), (0, 2), (0, 3), (2, 1)]
 
 
@@ -369,6 +390,35 @@ def test_neighbour_targets_motion_aware_or_plain(tmp_path):
     plain = TripletDataset(dataset, "train", cfg, train=False)[4]
     assert np.allclose(plain["heatmaps"][0].numpy(), standard.encode(k_prev, np.ones(8, bool))[0])
     assert not np.allclose(plain["heatmaps"][0].numpy(), motion["heatmaps"][0].numpy())
+
+
+def test_each_neighbour_of_a_causal_window_gets_its_motion_aware_target(tmp_path):
+    """data.offsets=[-4, -2]: frames t-4, t-2, t; H_t at the last slot, each neighbour's ellipse
+    along t's displacement to that neighbour; the cached batch path gives the same targets."""
+    from spacepose.data.cache import CachedTriplets
+
+    dataset = make_dataset(tmp_path, lengths=(8,))
+    cfg = small_config()
+    cfg.data.offsets = (-4, -2)
+    cfg.data.heatmap.motion_threshold = 0.0
+    cfg.data.heatmap.elongation = 0.5
+    samples = TripletDataset(dataset, "train", cfg, train=False)
+    item = samples[6]
+    assert item["images"].shape == (3, 3, 64, 64) and item["heatmaps"].shape[:2] == (3, 8)
+    assert item["weights"].shape == (3, 8)
+    affine = item["affine"].numpy()
+    frames = dataset.splits["train"][0].frames
+    standard, codec = samples_module.build_codecs(cfg)
+    crop = {i: image_to_crop(frame_keypoints(frames[i], dataset)[0], affine) for i in (2, 4, 6)}
+    assert np.allclose(item["heatmaps"][2].numpy(), standard.encode(crop[6], np.ones(8, bool))[0])
+    for slot, neighbour in ((0, 2), (1, 4)):
+        expected, _ = codec.encode(crop[6], np.ones(8, bool), crop[neighbour] - crop[6])
+        assert np.allclose(item["heatmaps"][slot].numpy(), expected)
+    assert np.allclose(item["keypoints"].numpy(), crop[6], atol=1e-4)
+    cached = CachedTriplets.build(samples).batch(torch.tensor([6]), None)
+    torch.testing.assert_close(cached["heatmaps"][0], item["heatmaps"], atol=2e-3, rtol=0)
+    assert torch.equal(cached["images"][0, 2], item["images"][2]) or \
+        (cached["images"][0, 2].int() - item["images"][2].int()).abs().max() <= 1
 
 
 def test_single_frame_mode_reads_one_image(tmp_path, monkeypatch):

@@ -180,7 +180,7 @@ def test_nan_loss_stops_with_a_clear_message(tiny_dataset, tmp_path, monkeypatch
     train(tiny_config("train.epochs=1"), tiny_dataset, run, progress=False)
     good_step = load_checkpoint(run / "last.pt")["step"]
 
-    def nan_loss(outputs, targets, weights, cfg):
+    def nan_loss(outputs, targets, weights, cfg, offsets=(-7, 7)):
         loss = outputs["final"].sum() * float("nan")
         return loss, {"final": loss.detach()}
 
@@ -280,6 +280,28 @@ def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset,
         assert torch.equal(model[key], original), key
     with pytest.raises(Exception, match="no tensor"):
         init_from_checkpoint(torch.nn.Linear(3, 2), single / "best.pt")
+
+
+def test_windows_train_evaluate_and_refuse_checkpoints_of_another_window(tiny_dataset, tmp_path):
+    """A causal [-4, -2] model trains from an N-MA start (cached path) and from the live path with
+    the flow cache, records its offsets, evaluates; its checkpoint seeds no model of another window."""
+    from spacepose.checkpoint import CheckpointError, config_of, load_model
+    from spacepose.evaluate import evaluate_model
+
+    single = tmp_path / "n-ma"
+    train(tiny_config("train.epochs=1", "model.motion_aware=false"), tiny_dataset, single, progress=False)
+    causal = tmp_path / "causal"
+    train(tiny_config("train.epochs=1", "data.offsets=[-4,-2]", f"train.init_from={single / 'best.pt'}"),
+          tiny_dataset, causal, progress=False, max_steps=2)
+    assert config_of(load_checkpoint(causal / "last.pt")).data.neighbour_offsets == (-4, -2)
+    live = tmp_path / "long"
+    train(tiny_config("train.epochs=1", "data.offsets=[-2,-1,1,2]", "data.cache=false", "train.flow_cache=true"),
+          tiny_dataset, live, progress=False, max_steps=2)
+    model, cfg = load_model(causal / "last.pt")
+    result = evaluate_model(model, cfg, tiny_dataset, "test", tmp_path / "eval", overlays=0, progress=False)
+    assert result["evaluation"]["offsets"] == [-4, -2] and result["evaluation"]["look_ahead_frames"] == 0
+    with pytest.raises(CheckpointError, match=r"data.offsets \[-4, -2\].*data.offsets=\[-4,-2\]"):
+        init_from_checkpoint(build_model(tiny_config()), causal / "last.pt")
 
 
 def test_cached_samples_refuse_what_they_cannot_carry(tiny_dataset, tmp_path):

@@ -108,6 +108,20 @@ def config_of(state: dict[str, Any], path: Path | str = "checkpoint") -> Config:
         raise CheckpointError(str(exc)) from None
 
 
+def check_offsets(state: dict[str, Any], path: Path | str, offsets: tuple[int, ...]) -> None:
+    """CheckpointError unless a motion-aware checkpoint was trained with these neighbour offsets
+    (its fusions and decoders belong to its window's neighbours); a single-frame checkpoint has no
+    window and fits any."""
+    cfg = config_of(state, path)
+    recorded = cfg.data.neighbour_offsets
+    if cfg.model.motion_aware and tuple(recorded) != tuple(offsets):
+        raise CheckpointError(
+            f"{path} is a motion-aware model of data.offsets {list(recorded)}; this run's window is "
+            f"{list(offsets)}: use data.offsets=[{','.join(str(o) for o in recorded)}] or start from a "
+            "single-frame checkpoint, whose decoder seeds every neighbour's"
+        )
+
+
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, Config]:
     """Rebuild the model of a checkpoint (or a run folder: best.pt, else last.pt) in eval mode.
 
@@ -148,9 +162,13 @@ def init_from_checkpoint(model: torch.nn.Module, path: Path) -> dict[str, list[s
     lets a single-frame (N-MA) run seed a motion-aware one: its ``decoder.*`` also fills every
     ``decoders.<i>.*`` (the pair decoders have the single-frame decoder's architecture). Returns
     {"loaded": names filled, "skipped": checkpoint names not used, "missing": model names left at
-    their initialisation}; CheckpointError when nothing fits (a checkpoint of another model).
+    their initialisation}; CheckpointError when nothing fits (a checkpoint of another model) and
+    when a motion-aware checkpoint's window is not the model's (``check_offsets``).
     """
-    source = load_checkpoint(path)["model"]
+    state = load_checkpoint(path)
+    if getattr(model, "offsets", None) is not None:
+        check_offsets(state, path, model.offsets)
+    source = state["model"]
     target = model.state_dict()
     mapped: dict[str, torch.Tensor] = {}
     used: set[str] = set()

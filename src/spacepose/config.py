@@ -74,8 +74,11 @@ class HeatmapConfig:
 class DataConfig:
     """How sequences become training samples."""
 
-    gap: int = 7  # g: neighbours are t - g and t + g
-    edge_policy: str = "clamp"  # "skip" targets without both neighbours, or "clamp" to the sequence
+    gap: int = 7  # g: neighbours are t - g and t + g (the paper's window), unless offsets are set
+    # The temporal window: non-zero frame offsets of the neighbours, increasing, e.g. [-14, -7]
+    # (causal: no future frame, for online use) or [-14, -7, 7, 14] (long). null: [-gap, gap].
+    offsets: tuple[int, ...] | None = None
+    edge_policy: str = "clamp"  # "skip" targets missing a neighbour, or "clamp" neighbours to the sequence
     target_stride: int = 1  # use every k-th frame as a target per epoch
     input_size: tuple[int, int] = (256, 256)  # (H, W) of the crop fed to the model
     crop_margin: float = 1.2  # crop side = margin * max(bbox width, bbox height)
@@ -89,6 +92,27 @@ class DataConfig:
     cache_max_gb: float = 8.0
     heatmap: HeatmapConfig = field(default_factory=HeatmapConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    @property
+    def neighbour_offsets(self) -> tuple[int, ...]:
+        """The neighbours' frame offsets, increasing: ``offsets``, or (-gap, gap) when unset."""
+        return tuple(self.offsets) if self.offsets is not None else (-self.gap, self.gap)
+
+    @property
+    def window(self) -> tuple[int, ...]:
+        """Every frame offset of a sample in time order, 0 (the target) included: the order of the
+        frame axis of images, heatmaps and weights."""
+        return tuple(sorted(self.neighbour_offsets + (0,)))
+
+    @property
+    def target_slot(self) -> int:
+        """The index of the target frame in ``window``."""
+        return self.window.index(0)
+
+    @property
+    def look_ahead(self) -> int:
+        """Frames after t a pose for frame t waits for (0 for a causal window)."""
+        return max(0, max(self.neighbour_offsets))
 
 
 @dataclass
@@ -239,6 +263,18 @@ class Config:
         h, w = self.data.input_size
         s = self.data.heatmap.stride
         return h // s, w // s
+
+
+def _check_offsets(offsets: tuple[int, ...] | None) -> None:
+    """ConfigError unless ``data.offsets`` is null or a non-empty increasing list of non-zero frames."""
+    if offsets is None:
+        return
+    offsets = tuple(offsets)
+    if not offsets or 0 in offsets or list(offsets) != sorted(set(offsets)):
+        raise ConfigError(
+            f"data.offsets = {list(offsets)}; expected non-zero frame offsets in increasing order, e.g. "
+            "[-7, 7] (the paper), [-14, -7] (causal) or [-14, -7, 7, 14] (long); null for [-gap, gap]"
+        )
 
 
 def preset_names() -> list[str]:
@@ -453,6 +489,7 @@ def validate_config(cfg: Config) -> None:
         raise ConfigError(f"num_keypoints = {cfg.num_keypoints}; PnP needs at least 4")
     if cfg.data.gap < 1:
         raise ConfigError(f"data.gap = {cfg.data.gap}; expected >= 1")
+    _check_offsets(cfg.data.offsets)
     h, w = cfg.data.input_size
     p = cfg.model.encoder.patch_size
     s = cfg.data.heatmap.stride

@@ -201,7 +201,8 @@ def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> tuple[float, f
     seconds = []
     for _ in range(steps + 1):
         t0 = time.perf_counter()
-        loss, _ = heatmap_loss(model(batch["images"]), batch["heatmaps"], batch["weights"], cfg.loss)
+        loss, _ = heatmap_loss(model(batch["images"]), batch["heatmaps"], batch["weights"], cfg.loss,
+                               cfg.data.neighbour_offsets)
         loss.backward()
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)

@@ -39,6 +39,7 @@ from spacepose.inference import (
     predict_split,
     quarter_turns,
     resolve_device,
+    window_description,
     with_test_rotations,
 )
 from spacepose.resources import capped_threads
@@ -189,6 +190,10 @@ def _metrics_record(predictions: Predictions, tables: MetricTables, dataset: Dat
             "limit_frames": info.get("limit_frames"),
             "device": info.get("device"),
             "gap": cfg.data.gap,
+            "offsets": list(cfg.data.neighbour_offsets) if cfg.model.motion_aware else [],
+            "look_ahead_frames": cfg.data.look_ahead if cfg.model.motion_aware else 0,
+            "look_ahead_s": (cfg.data.look_ahead if cfg.model.motion_aware else 0) / dataset.fps if dataset.fps else None,
+            "window": window_description(cfg, dataset.fps),
             "input_size": list(cfg.data.input_size),
             "decode": cfg.data.heatmap.decode,
             "pnp": config_to_dict(cfg)["eval"],
@@ -221,6 +226,7 @@ def _report_header(result: dict[str, Any], dataset: Dataset, cfg: Config, info: 
         "frames": f"{result['evaluation']['frames']} of {result['dataset']['frames_in_split']} "
                   f"({result['evaluation']['crop']} crops)",
         "views": _views_line(cfg.eval.test_rotations),
+        "window": result["evaluation"]["window"],
         "camera": (
             f"{camera.width}x{camera.height}, fx {camera.K[0, 0]:.2f}, fy {camera.K[1, 1]:.2f}, "
             f"cx {camera.K[0, 2]:.2f}, cy {camera.K[1, 2]:.2f}, "
@@ -337,6 +343,7 @@ def evaluate_checkpoint(
 def _summary_lines(result: dict[str, Any], out_dir: Path) -> list[str]:
     m = result["metrics"]
     lines = [f"spacepose evaluate: {result['evaluation']['frames']} frames of {result['dataset']['root']} / {result['dataset']['split']}"]
+    lines.append(f"  window: {result['evaluation']['window']}")
     for note in result["notes"]:
         lines.append(f"note: {note}")
     if m:

@@ -395,34 +395,38 @@ def triplet_targets(
     visibility: Sequence,
     batched: bool = False,
     occluded: str = "ignore",
+    target_slot: int = 1,
 ) -> tuple[list, list]:
-    """The targets H_{t-g}, H_t, H_{t+g} of a triplet (or a batch of them), as lists of 3.
+    """The targets of a sample's window (or a batch of them), one per frame slot: H_t at
+    ``target_slot`` and a map per neighbour (H_{t-g}, H_t, H_{t+g} for the paper's window).
 
-    ``keypoints[s]``, ``visibility[s]``: crop px and visibility of slot s (frames t-g, t, t+g),
-    (N, 2) / (N,) numpy arrays, or (B, N, 2) / (B, N) tensors with ``batched``. H_t is the standard
-    map of frame t; H_{t+-g} follows ``cfg.data.heatmap.neighbour_target``: "motion_aware" draws
-    t's keypoints as ellipses along their displacement to the neighbour, "neighbour" the
-    neighbour's own plain map. Self-occluded keypoints (labelled, i.e. finite, but not visible)
-    follow ``occluded`` (``cfg.data.heatmap.occluded_targets``): "ignore" gives them weight 0,
-    "draw" draws them like visible ones, "empty" supervises an empty map (weight 1, no peak).
-    Keypoints outside the heatmap get weight 0 always. Returns ([maps_prev, maps_t, maps_next],
-    [weights ...]); the one policy of both the per-sample and the cached training paths.
+    ``keypoints[s]``, ``visibility[s]``: crop px and visibility of slot s (the window's frames in
+    time order), (N, 2) / (N,) numpy arrays, or (B, N, 2) / (B, N) tensors with ``batched``. H_t is
+    the standard map of frame t; a neighbour's map follows ``cfg.data.heatmap.neighbour_target``:
+    "motion_aware" draws t's keypoints as ellipses along their displacement to the neighbour,
+    "neighbour" the neighbour's own plain map. Self-occluded keypoints (labelled, i.e. finite, but
+    not visible) follow ``occluded`` (``cfg.data.heatmap.occluded_targets``): "ignore" gives them
+    weight 0, "draw" draws them like visible ones, "empty" supervises an empty map (weight 1, no
+    peak). Keypoints outside the heatmap get weight 0 always. Returns (maps per slot, weights per
+    slot); the one policy of both the per-sample and the cached training paths.
     """
+    slots = len(keypoints)
     drawn = list(visibility) if occluded == "ignore" else [_labelled(k) for k in keypoints]
     standard, motion = codecs
     encode_standard = standard.encode_batch if batched else standard.encode
     encode_motion = motion.encode_batch if batched else motion.encode
-    maps, weights = [None] * 3, [None] * 3
-    maps[1], weights[1] = encode_standard(keypoints[1], drawn[1])
-    owner = [1, 1, 1]  # whose keypoints each map draws
-    for slot in (0, 2):
+    t = target_slot
+    maps, weights = [None] * slots, [None] * slots
+    maps[t], weights[t] = encode_standard(keypoints[t], drawn[t])
+    owner = [t] * slots  # whose keypoints each map draws
+    for slot in (s for s in range(slots) if s != t):
         if neighbour_target == "motion_aware":
-            maps[slot], weights[slot] = encode_motion(keypoints[1], drawn[1], keypoints[slot] - keypoints[1])
+            maps[slot], weights[slot] = encode_motion(keypoints[t], drawn[t], keypoints[slot] - keypoints[t])
         else:
             maps[slot], weights[slot] = encode_standard(keypoints[slot], drawn[slot])
             owner[slot] = slot
     if occluded == "empty":
-        maps = [_without_hidden(maps[slot], visibility[owner[slot]]) for slot in range(3)]
+        maps = [_without_hidden(maps[slot], visibility[owner[slot]]) for slot in range(slots)]
     return maps, weights
 
 

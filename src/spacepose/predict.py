@@ -20,7 +20,13 @@ import torch
 
 from spacepose.data.folders import FOLDER_SPLIT, first_image, image_folder_dataset, read_boxes_csv
 from spacepose.data.records import DataError
-from spacepose.inference import check_keypoint_count, predict_tracked, resolve_device, with_test_rotations
+from spacepose.inference import (
+    check_keypoint_count,
+    predict_tracked,
+    resolve_device,
+    window_description,
+    with_test_rotations,
+)
 from spacepose.report import write_keypoints_csv, write_predictions
 from spacepose.resources import capped_threads
 
@@ -60,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     boxes = read_boxes_csv(args.boxes) if args.boxes is not None else None
     if cfg.train.threads > 0 and device.type == "cpu":
         torch.set_num_threads(capped_threads(cfg.train.threads))
+    print(f"spacepose predict: {window_description(cfg, dataset.fps)}")
     predictions = predict_tracked(model, cfg, dataset, FOLDER_SPLIT, device, boxes=boxes)
     write_predictions(args.out, predictions)
     keypoints_path = args.out.with_name(f"{args.out.stem}_keypoints.csv")

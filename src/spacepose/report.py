@@ -467,6 +467,7 @@ _HEADER_LINES = (
     ("sequences", "Sequences"),
     ("frames", "Frames evaluated"),
     ("views", "Network views"),
+    ("window", "Temporal window"),
     ("camera", "Camera used for PnP"),
     ("created", "Written"),
 )

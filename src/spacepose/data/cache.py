@@ -82,7 +82,7 @@ class _SequenceContextCrops(torch.utils.data.Dataset):
         for index in indices:
             triplet = self.samples.triplets[index]
             labels = [frame_keypoints(sequence.frames[i], dataset) for i in triplet.frames]
-            box = self.samples.crop_box(triplet, sequence.frames[triplet.target], labels[1][0])
+            box = self.samples.crop_box(triplet, sequence.frames[triplet.target], labels[triplet.target_slot][0])
             rows.append((triplet, labels, box, crop_affine(box, self.size, self.margin)))
         # Each frame decoded once, only the window its triplets' context crops read.
         users: dict[int, list[np.ndarray]] = {}
@@ -125,12 +125,13 @@ class _SequenceContextCrops(torch.utils.data.Dataset):
 class CachedTriplets:
     """The context crops and labels of every triplet of a ``TripletDataset``, in memory.
 
-    T triplets, F stored frames (3; 1 in single-frame mode, where all three slots are frame t),
-    N keypoints, context crops (Hc, Wc):
+    T triplets, W frames in the window (``cfg.data.window``; 3 for the paper's t-g, t, t+g), F
+    stored frames (W; 1 in single-frame mode, where every slot is frame t), N keypoints, context
+    crops (Hc, Wc):
 
     images (T, F, 3, Hc, Wc) uint8 RGB; context_affine (T, 2, 3) float64, full image px -> context
-    px; boxes (T, 4) float64, the crop box of frame t; keypoints (T, 3, N, 2) float64 full-image px
-    of frames t-g, t, t+g (NaN where unknown); visibility (T, 3, N) bool; same_as_target (T, 3)
+    px; boxes (T, 4) float64, the crop box of frame t; keypoints (T, W, N, 2) float64 full-image px
+    of the window's frames (NaN where unknown); visibility (T, W, N) bool; same_as_target (T, W)
     bool; q (T, 4), t (T, 3) float64 (NaN when unlabelled); sequence_index, frame_index (T,) int64.
     """
 
@@ -163,7 +164,8 @@ class CachedTriplets:
         from spacepose.progress import progress_bar
 
         cfg = samples.cfg
-        slots = (1,) if samples.single_frame else (0, 1, 2)
+        window = len(cfg.data.window)
+        slots = (cfg.data.target_slot,) if samples.single_frame else tuple(range(window))
         total = len(samples)
         needed = cache_bytes(total, len(slots), cfg)
         if needed > cfg.data.cache_max_gb * 2**30:
@@ -181,8 +183,8 @@ class CachedTriplets:
         images = torch.zeros((total, len(slots), 3) + size, dtype=torch.uint8)
         arrays = {
             "context_affine": np.zeros((total, 2, 3)), "boxes": np.zeros((total, 4)),
-            "keypoints": np.zeros((total, 3, n, 2)), "visibility": np.zeros((total, 3, n), dtype=bool),
-            "same_as_target": np.zeros((total, 3), dtype=bool), "pose": np.zeros((total, 7)),
+            "keypoints": np.zeros((total, window, n, 2)), "visibility": np.zeros((total, window, n), dtype=bool),
+            "same_as_target": np.zeros((total, window), dtype=bool), "pose": np.zeros((total, 7)),
             "sequence_index": np.zeros(total, dtype=np.int64), "frame_index": np.zeros(total, dtype=np.int64),
         }
         loader = torch.utils.data.DataLoader(job, batch_size=None, shuffle=False, num_workers=workers)
@@ -222,6 +224,7 @@ class CachedTriplets:
         to_full = _invert(context_affine)
         context_to_crop = _compose(affine, to_full)
 
+        t = cfg.data.target_slot
         images = self.images[indices].to(device)  # (B, F, 3, Hc, Wc)
         frames = images.shape[1]
         flat = images.reshape((count * frames,) + images.shape[2:]).float() / 255.0
@@ -229,27 +232,27 @@ class CachedTriplets:
         size = tuple(cfg.data.input_size)
         crops = warp_batch(flat, per_frame, size).reshape((count, frames, 3) + size)
         if augment:
-            same = self.same_as_target[indices][:, [1]] if frames == 1 else self.same_as_target[indices]
+            same = self.same_as_target[indices][:, [t]] if frames == 1 else self.same_as_target[indices]
             crops = apply_photometric_batch(crops, same, cfg.data.augment, generator)
         crops = (crops * 255.0).round_().clamp_(0, 255).to(torch.uint8)
         if frames == 1:
-            crops = crops.expand(count, 3, *crops.shape[2:]).contiguous()
+            crops = crops.expand(count, len(cfg.data.window), *crops.shape[2:]).contiguous()
 
-        keypoints_full = self.keypoints[indices]  # (B, 3, N, 2)
+        keypoints_full = self.keypoints[indices]  # (B, F, N, 2)
         crop_keypoints = keypoints_full @ affine[:, None, :, :2].transpose(-1, -2) + affine[:, None, None, :, 2]
         visibility = self.visibility[indices]
         crop_keypoints, visibility = crop_keypoints.to(device), visibility.to(device)
         maps, weights = triplet_targets(self.codecs, cfg.data.heatmap.neighbour_target,
                                         crop_keypoints.unbind(1), visibility.unbind(1), batched=True,
-                                        occluded=cfg.data.heatmap.occluded_targets)
+                                        occluded=cfg.data.heatmap.occluded_targets, target_slot=t)
         heatmaps, weights = torch.stack(maps, dim=1), torch.stack(weights, dim=1)
         return {
             "images": crops,
             "heatmaps": heatmaps,
             "weights": weights,
             "affine": affine.to(device),
-            "keypoints": crop_keypoints[:, 1].float().to(device),
-            "visibility": visibility[:, 1].to(device),
+            "keypoints": crop_keypoints[:, t].float().to(device),
+            "visibility": visibility[:, t].to(device),
             "q": self.q[indices].to(device),
             "t": self.t[indices].to(device),
             "sequence_index": self.sequence_index[indices].to(device),

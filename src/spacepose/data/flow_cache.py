@@ -21,17 +21,17 @@ from spacepose.progress import progress_bar
 class FlowCache:
     """The frozen flow model's output per training target, computed once on the un-augmented crop.
 
-    Stored as float16 in a memory-mapped file ``flow_cache/flow.f16`` of shape (targets, 2, 2, H, W)
+    Stored as float16 in a memory-mapped file ``flow_cache/flow.f16`` of shape (targets, K, 2, H, W)
     with a ``filled`` flag per target, so it survives resumes and is shared by the processes of a
     node. Under geometric augmentation the cached field is warped into the augmented crop
     (``warp_to``): the flow between two frames seen through the same affine S is
     ``f_aug(x) = L f_base(S^-1 x)`` with L the linear part of S.
     """
 
-    def __init__(self, folder: Path, num_targets: int, input_size: tuple[int, int]):
+    def __init__(self, folder: Path, num_targets: int, input_size: tuple[int, int], neighbours: int = 2):
         folder.mkdir(parents=True, exist_ok=True)
         h, w = input_size
-        shape = (num_targets, 2, 2, h, w)
+        shape = (num_targets, neighbours, 2, h, w)
         data_path, flag_path = folder / "flow.f16", folder / "filled.u8"
         mode = "r+" if data_path.exists() and flag_path.exists() else "w+"
         self.data = np.memmap(data_path, dtype=np.float16, mode=mode, shape=shape)
@@ -55,8 +55,8 @@ class FlowCache:
 def warp_cached_flow(flow: torch.Tensor, base_affine: torch.Tensor, aug_affine: torch.Tensor) -> torch.Tensor:
     """Move flow fields from the base crop into the augmented crop of the same frames.
 
-    flow: (B, 2, 2, H, W) crop px of the base crop; base_affine, aug_affine: (B, 2, 3) full image
-    -> crop px. Returns (B, 2, 2, H, W) in the augmented crop (zero where the base crop saw nothing).
+    flow: (B, K, 2, H, W) crop px of the base crop; base_affine, aug_affine: (B, 2, 3) full image
+    -> crop px. Returns (B, K, 2, H, W) in the augmented crop (zero where the base crop saw nothing).
     """
     b, pairs, _, h, w = flow.shape
     def full(a: torch.Tensor) -> torch.Tensor:
@@ -84,7 +84,7 @@ def fill_flow_cache(
 ) -> None:
     """Compute the flow of every target ``cache`` lacks, this rank's share of them (every
     world_size-th from ``rank``), on the un-augmented samples ``base_set`` (a ``TripletDataset``
-    with ``train=False``). ``compute_flow``: uint8 (B, 3, 3, H, W) -> float (B, 2, 2, H, W)."""
+    with ``train=False``). ``compute_flow``: uint8 (B, F, 3, H, W) -> float (B, K, 2, H, W)."""
     todo = cache.missing()[rank::world_size]
     if not len(todo):
         return
@@ -100,7 +100,7 @@ def fill_flow_cache(
 
 
 def cached_flow_for(batch: dict[str, torch.Tensor], cache: FlowCache, base_set) -> torch.Tensor:
-    """Cached flows (B, 2, 2, H, W) for a batch of augmented samples (``sample_index``, ``affine``),
+    """Cached flows (B, K, 2, H, W) for a batch of augmented samples (``sample_index``, ``affine``),
     warped from the base crops of ``base_set`` into the batch's crops."""
     indices = batch["sample_index"].cpu()
     flow = cache.fetch(indices)

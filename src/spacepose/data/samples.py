@@ -170,7 +170,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self.input_size = (int(cfg.data.input_size[0]), int(cfg.data.input_size[1]))
         self.standard_codec, self.motion_codec = build_codecs(cfg)
         self.triplets: list[Triplet] = sample_triplets(
-            self.sequences, cfg.data.gap, cfg.data.edge_policy, cfg.data.target_stride, self.single_frame
+            self.sequences, cfg.data.neighbour_offsets, cfg.data.edge_policy, cfg.data.target_stride, self.single_frame
         )
 
     def __len__(self) -> int:
@@ -219,14 +219,14 @@ class TripletDataset(torch.utils.data.Dataset):
         (no augmentation when ``rng`` is None)."""
         triplet = self.triplets[index]
         sequence = self.sequences[triplet.sequence_index]
-        slots = triplet.frames
+        slots, target_slot = triplet.frames, triplet.target_slot
         frames = [sequence.frames[i] for i in slots]
         labels = [frame_keypoints(frame, self.dataset) for frame in frames]
-        target_frame = frames[1]
+        target_frame = frames[target_slot]
 
         augment = self.augment and rng is not None
         jitter = sample_crop_jitter(rng, self.cfg.data.augment) if augment else CropJitter()
-        box = self.crop_box(triplet, target_frame, labels[1][0])
+        box = self.crop_box(triplet, target_frame, labels[target_slot][0])
         try:
             affine = crop_affine(
                 box, self.input_size, self.cfg.data.crop_margin, jitter.scale, jitter.shift, jitter.rotation_deg
@@ -239,19 +239,19 @@ class TripletDataset(torch.utils.data.Dataset):
         if augment:
             crops = apply_photometric(crops, sample_photometric(rng, self.cfg.data.augment), rng)
         by_frame = dict(zip(distinct, crops))
-        # (3, H, W, 3) BGR -> (3, 3, H, W) RGB in one copy.
+        # (F, H, W, 3) BGR -> (F, 3, H, W) RGB in one copy.
         images = np.stack([by_frame[i] for i in slots])[..., ::-1].transpose(0, 3, 1, 2)
 
         crop_keypoints = [image_to_crop(keypoints, affine) for keypoints, _ in labels]
-        heatmaps, weights = self._targets(crop_keypoints, [visibility for _, visibility in labels])
+        heatmaps, weights = self._targets(crop_keypoints, [visibility for _, visibility in labels], target_slot)
         q, t = frame_pose(target_frame)
         sample = {
             "images": torch.from_numpy(np.ascontiguousarray(images)),
             "heatmaps": torch.from_numpy(heatmaps),
             "weights": torch.from_numpy(weights),
             "affine": torch.from_numpy(affine),
-            "keypoints": torch.from_numpy(crop_keypoints[1].astype(np.float32)),
-            "visibility": torch.from_numpy(labels[1][1].copy()),
+            "keypoints": torch.from_numpy(crop_keypoints[target_slot].astype(np.float32)),
+            "visibility": torch.from_numpy(labels[target_slot][1].copy()),
             "q": torch.from_numpy(q),
             "t": torch.from_numpy(t),
             "sequence_index": torch.tensor(triplet.sequence_index, dtype=torch.int64),
@@ -322,28 +322,31 @@ class TripletDataset(torch.utils.data.Dataset):
                 f"is {camera.width}x{camera.height}"
             )
 
-    def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Heatmaps (3, N, h, w) and weights (3, N) for H_{t-g}, H_t, H_{t+g}."""
+    def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray],
+                 target_slot: int) -> tuple[np.ndarray, np.ndarray]:
+        """Heatmaps (F, N, h, w) and weights (F, N), one per frame slot of the window."""
         codecs = (self.standard_codec, self.motion_codec)
         heatmap = self.cfg.data.heatmap
         maps, weights = triplet_targets(codecs, heatmap.neighbour_target, keypoints, visibility,
-                                        occluded=heatmap.occluded_targets)
+                                        occluded=heatmap.occluded_targets, target_slot=target_slot)
         return np.stack(maps), np.stack(weights)
 
     def _flow(self, frames: list[Frame], triplet: Triplet, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Oracle flow t -> t-g and t -> t+g in crop px: (2, 2, H, W) float32 and (2, H, W) bool.
+        """Oracle flow from t to each neighbour in crop px: (K, 2, H, W) float32 and (K, H, W) bool.
 
-        The extras are named by the actual frame distance, which is below g at clamped edges; a
-        neighbour that is t itself has zero flow, valid everywhere.
+        The extras are named by the actual frame distance, which is below the offset at clamped
+        edges; a neighbour that is t itself has zero flow, valid everywhere.
         """
         out_h, out_w = self.input_size
-        flows = np.zeros((2, 2, out_h, out_w), dtype=np.float32)
-        valids = np.ones((2, out_h, out_w), dtype=bool)
+        neighbours = triplet.neighbours
+        flows = np.zeros((len(neighbours), 2, out_h, out_w), dtype=np.float32)
+        valids = np.ones((len(neighbours), out_h, out_w), dtype=bool)
         target = frames[triplet.target]
-        for slot, (neighbour, direction) in enumerate(((triplet.prev, "prev"), (triplet.next, "next"))):
+        for slot, neighbour in enumerate(neighbours):
             distance = abs(neighbour - triplet.target)
             if distance == 0:
                 continue
+            direction = "prev" if neighbour < triplet.target else "next"
             path = extras_path(self.dataset.extras_root, target, "flow", distance, direction)
             flow, valid = self._read_flow(path)
             flows[slot], valids[slot] = warp_flow(flow, valid, affine, self.input_size)

@@ -1,22 +1,27 @@
-"""Triplet sampling: a target frame t and its neighbours t - g and t + g in one sequence.
+"""Window sampling: a target frame t and its neighbours t + o for each offset o of the window.
 
-Indices are positions in ``Sequence.frames`` (sorted by frame number), so g counts frames of the
-sequence as stored; g = 7 in the paper ("a seven-frame interval").
+The paper's window is offsets (-g, +g) with g = 7 ("a seven-frame interval"), the samples'
+triplets t-g, t, t+g; ``data.offsets`` sets any other, e.g. causal (-14, -7) or long
+(-14, -7, 7, 14). Indices are positions in ``Sequence.frames`` (sorted by frame number), so an
+offset counts frames of the sequence as stored. A sample's frames are in time order, the target at
+``target_slot`` (``DataConfig.window``); for the paper's window that is (t-g, t, t+g) with the
+target in the middle.
 
 Edge policy (``cfg.data.edge_policy``):
 
-- "skip": only targets with both neighbours inside the sequence, g <= t <= n - 1 - g; a sequence
-  shorter than 2g + 1 frames gives no target.
+- "skip": only targets whose every neighbour lies inside the sequence; a sequence shorter than the
+  window gives no target.
 - "clamp": every frame is a target; a neighbour outside the sequence is clamped to its first or
-  last frame (so it is nearer than g, or t itself at the ends; in a sequence of one frame all
-  three are the same frame).
+  last frame (so it is nearer than its offset, or t itself at the ends; in a sequence of one frame
+  every slot is the same frame). A causal window stays causal: a clamped past neighbour is never
+  after t.
 
 Target stride k (``cfg.data.target_stride``): every k-th of the eligible targets of each sequence,
 starting with the first eligible one.
 
-Single-frame mode (the N-MA baseline): both neighbours are the target itself, and the targets are
-those the motion-aware sampler would choose under the same policy, so the two models are trained
-and scored on the same frames.
+Single-frame mode (the N-MA baseline): every slot is the target itself, and the targets are those
+the motion-aware sampler would choose under the same policy, so the two models are trained and
+scored on the same frames.
 """
 
 from __future__ import annotations
@@ -30,58 +35,66 @@ EDGE_POLICIES = ("skip", "clamp")
 
 @dataclass(frozen=True)
 class Triplet:
-    """Positions of one sample: ``sequence_index`` in the split's list of sequences, and the
-    target, previous and next frames as indices into that sequence's ``frames``."""
+    """Positions of one sample (a triplet for the paper's window): ``sequence_index`` in the split's
+    list of sequences, the ``target`` frame, and ``frames``, every frame of the window as indices
+    into that sequence's ``frames`` in time order, the target at ``target_slot``."""
 
     sequence_index: int
     target: int
-    prev: int
-    next: int
+    frames: tuple[int, ...]
+    target_slot: int = 1
 
     @property
-    def frames(self) -> tuple[int, int, int]:
-        """(prev, target, next): the triplet order used everywhere (t-g, t, t+g)."""
-        return (self.prev, self.target, self.next)
+    def neighbours(self) -> tuple[int, ...]:
+        """The neighbour frames, in window order (the target's slot left out)."""
+        return self.frames[: self.target_slot] + self.frames[self.target_slot + 1 :]
+
+
+def _check(offsets: tuple[int, ...], edge_policy: str, target_stride: int) -> None:
+    if not offsets or 0 in offsets or list(offsets) != sorted(set(offsets)):
+        raise ValueError(f"offsets must be non-zero and increasing, got {list(offsets)}")
+    if target_stride < 1:
+        raise ValueError(f"target_stride must be >= 1, got {target_stride}")
+    if edge_policy not in EDGE_POLICIES:
+        raise ValueError(f"edge_policy {edge_policy!r}; expected one of {', '.join(EDGE_POLICIES)}")
 
 
 def sequence_triplets(
     sequence_index: int,
     length: int,
-    gap: int,
+    offsets: tuple[int, ...],
     edge_policy: str = "clamp",
     target_stride: int = 1,
     single_frame: bool = False,
 ) -> list[Triplet]:
-    """The triplets of one sequence of ``length`` frames (module docstring for the rules)."""
-    if gap < 1:
-        raise ValueError(f"gap must be >= 1, got {gap}")
-    if target_stride < 1:
-        raise ValueError(f"target_stride must be >= 1, got {target_stride}")
-    if edge_policy not in EDGE_POLICIES:
-        raise ValueError(f"edge_policy {edge_policy!r}; expected one of {', '.join(EDGE_POLICIES)}")
+    """The samples of one sequence of ``length`` frames (module docstring for the rules)."""
+    offsets = tuple(offsets)
+    _check(offsets, edge_policy, target_stride)
+    window = tuple(sorted(offsets + (0,)))
+    slot = window.index(0)
     if edge_policy == "skip":
-        eligible = range(gap, length - gap)
+        eligible = range(max(0, -window[0]), length - max(0, window[-1]))
     else:
         eligible = range(length)
     triplets = []
     for t in eligible[::target_stride]:
         if single_frame:
-            prev, nxt = t, t
+            frames = (t,) * len(window)
         else:
-            prev, nxt = max(t - gap, 0), min(t + gap, length - 1)
-        triplets.append(Triplet(sequence_index, t, prev, nxt))
+            frames = tuple(min(max(t + o, 0), length - 1) for o in window)
+        triplets.append(Triplet(sequence_index, t, frames, slot))
     return triplets
 
 
 def sample_triplets(
     sequences: list[Sequence],
-    gap: int,
+    offsets: tuple[int, ...],
     edge_policy: str = "clamp",
     target_stride: int = 1,
     single_frame: bool = False,
 ) -> list[Triplet]:
-    """All triplets of an epoch over ``sequences``, in sequence then frame order."""
+    """All samples of an epoch over ``sequences``, in sequence then frame order."""
     triplets: list[Triplet] = []
     for index, sequence in enumerate(sequences):
-        triplets += sequence_triplets(index, len(sequence.frames), gap, edge_policy, target_stride, single_frame)
+        triplets += sequence_triplets(index, len(sequence.frames), offsets, edge_policy, target_stride, single_frame)
     return triplets

@@ -22,6 +22,7 @@ from spacepose.inference.options import (
     check_keypoint_count,
     inference_config,
     resolve_device,
+    window_description,
     with_test_rotations,
 )
 from spacepose.inference.predictions import Predictions, box_diagonals, concatenate_predictions
@@ -52,5 +53,6 @@ __all__ = [
     "resolve_device",
     "rotate_flow",
     "turn_averaged_heatmaps",
+    "window_description",
     "with_test_rotations",
 ]

@@ -51,6 +51,17 @@ def with_test_rotations(cfg: Config, rotations: int | None, key: str = "--test-r
     return dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, test_rotations=rotations))
 
 
+def window_description(cfg: Config, fps: float | None) -> str:
+    """The model's temporal window and look-ahead in frames and seconds, e.g. "frames t-7, t, t+7;
+    look-ahead 7 frames (0.70 s at 10 Hz)"; the single-frame model sees frame t alone."""
+    if not cfg.model.motion_aware:
+        return "frame t alone (single-frame model); look-ahead 0 frames"
+    names = ", ".join("t" if o == 0 else f"t{o:+d}" for o in cfg.data.window)
+    ahead = cfg.data.look_ahead
+    seconds = f" ({ahead / fps:.2f} s at {fps:g} Hz)" if fps else ""
+    return f"frames {names}; look-ahead {ahead} frames{seconds}" + (" (causal)" if ahead == 0 else "")
+
+
 def needs_oracle_flow(model: torch.nn.Module, cfg: Config) -> bool:
     """Whether the model takes ground-truth flow from the samples (``model.flow.model = oracle``)."""
     return bool(getattr(model, "uses_flow", False)) and cfg.model.flow.model == "oracle"

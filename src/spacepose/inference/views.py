@@ -53,7 +53,7 @@ def infer_keypoints(
     model: torch.nn.Module, images: torch.Tensor, cfg: Config, codec: HeatmapCodec, device: torch.device,
     flow: torch.Tensor | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """uint8 (B, 3, 3, H, W) triplet crops -> keypoints (B, N, 2) crop px and confidence (B, N).
+    """uint8 (B, F, 3, H, W) window crops -> keypoints (B, N, 2) crop px and confidence (B, N).
 
     Runs under ``torch.inference_mode`` and, on CUDA, autocast (bf16 unless ``train.amp`` says fp16
     or none); heatmaps are averaged over ``cfg.eval.test_rotations`` quarter turns of the crops.

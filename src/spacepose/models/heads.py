@@ -144,37 +144,48 @@ class DeformableBranch(nn.Module):
 
 
 class DeformableHeatmapFusion(nn.Module):
-    """H̄_{t-g}, H̄_{t+g} (B, K, h, w) -> H̄_t (B, K, h, w), DCPose-style.
+    """K motion-aware maps H̄_{t+o} (B, N, h, w) -> H̄_t (B, N, h, w), DCPose-style.
 
-    A trunk (two 3x3 conv + ReLU, ``channels`` features) reads [prev, next, prev - next]; each
-    branch (one per dilation) deformably convolves the average (prev + next) / 2 with offsets and
-    masks predicted from the trunk; the branch outputs are averaged. The average (rather than the
-    concatenation) is the input so that a pass-through initialisation is a per-channel identity.
-    At initialisation the output is (prev + next) / 2 up to float rounding.
+    A trunk (two 3x3 conv + ReLU, ``channels`` features) reads the maps and the differences of
+    consecutive ones ([prev, next, prev - next] for the paper's pair); each branch (one per
+    dilation) deformably convolves their average with offsets and masks predicted from the trunk;
+    the branch outputs are averaged. The average (rather than the concatenation) is the input so
+    that a pass-through initialisation is a per-channel identity: at initialisation the output is
+    the maps' mean up to float rounding.
     """
 
     def __init__(
-        self, num_keypoints: int, channels: int = 64, dilations: tuple[int, ...] = (3, 6, 9, 12, 15)
+        self, num_keypoints: int, channels: int = 64, dilations: tuple[int, ...] = (3, 6, 9, 12, 15),
+        num_maps: int = 2,
     ) -> None:
         super().__init__()
         if not dilations:
             raise ValueError("deformable fusion needs at least one dilation (model.head.dilations)")
+        if num_maps < 1:
+            raise ValueError(f"deformable fusion needs at least one map, got num_maps = {num_maps}")
         self.num_keypoints = num_keypoints
+        self.num_maps = num_maps
         self.trunk = nn.Sequential(
-            nn.Conv2d(3 * num_keypoints, channels, kernel_size=3, padding=1),
+            nn.Conv2d((2 * num_maps - 1) * num_keypoints, channels, kernel_size=3, padding=1),
             nn.ReLU(inplace=True),
             nn.Conv2d(channels, channels, kernel_size=3, padding=1),
             nn.ReLU(inplace=True),
         )
         self.branches = nn.ModuleList(DeformableBranch(num_keypoints, channels, d) for d in dilations)
 
-    def forward(self, prev_map: torch.Tensor, next_map: torch.Tensor) -> torch.Tensor:
-        if prev_map.shape != next_map.shape or prev_map.dim() != 4 or prev_map.shape[1] != self.num_keypoints:
+    def forward(self, *maps: torch.Tensor) -> torch.Tensor:
+        shapes = {tuple(m.shape) for m in maps}
+        if len(maps) != self.num_maps or len(shapes) != 1 or maps[0].dim() != 4 or maps[0].shape[1] != self.num_keypoints:
             raise ValueError(
-                f"deformable fusion expects two (B, {self.num_keypoints}, h, w) maps, got "
-                f"{tuple(prev_map.shape)} and {tuple(next_map.shape)}"
+                f"deformable fusion expects {self.num_maps} (B, {self.num_keypoints}, h, w) maps, got "
+                f"{[tuple(m.shape) for m in maps]}"
             )
-        features = self.trunk(torch.cat([prev_map, next_map, prev_map - next_map], dim=1))
-        average = 0.5 * (prev_map + next_map)
+        differences = [a - b for a, b in zip(maps[:-1], maps[1:])]
+        features = self.trunk(torch.cat(list(maps) + differences, dim=1))
+        total = maps[0]
+        for m in maps[1:]:
+            total = total + m
+        # 0.5 * (a + b) for the pair: the same float operations as the two-map fusion always did.
+        average = total * (1.0 / len(maps)) if len(maps) > 1 else total
         outputs = [branch(features, average) for branch in self.branches]
         return torch.stack(outputs).mean(dim=0)

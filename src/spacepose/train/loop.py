@@ -212,7 +212,7 @@ def prepare_flow_cache(model: torch.nn.Module, cfg: Config, dataset: Dataset, sp
     if not (cfg.train.flow_cache and cfg.model.motion_aware and cfg.model.flow.model != "oracle"):
         return None
     base_set = TripletDataset(dataset, split, cfg, train=False)
-    cache = FlowCache(run_dir / "flow_cache", len(base_set), cfg.data.input_size)
+    cache = FlowCache(run_dir / "flow_cache", len(base_set), cfg.data.input_size, len(cfg.data.neighbour_offsets))
     fill_flow_cache(cache, base_set, model.compute_flow, ctx.device, cfg.eval.batch_size, cfg.data.workers,
                     ctx.rank, ctx.world_size, progress and ctx.is_main)
     if ctx.enabled:
@@ -370,7 +370,8 @@ class _Run:
             flow = batch["flow"]
         with _autocast(self.cfg, self.ctx.device):
             outputs = state.ddp_model(batch["images"], flow=flow) if flow is not None else state.ddp_model(batch["images"])
-        loss, terms = models.heatmap_loss(outputs, batch["heatmaps"], batch["weights"], self.cfg.loss)
+        loss, terms = models.heatmap_loss(outputs, batch["heatmaps"], batch["weights"], self.cfg.loss,
+                                          self.cfg.data.neighbour_offsets)
         if not torch.isfinite(loss):
             raise TrainingError(
                 f"loss became {loss.item()} at epoch {state.epoch + 1}, step {state.step}; "
