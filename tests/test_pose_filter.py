@@ -1,0 +1,55 @@
+"""The SE(3) filter: a constant-rate tumble is tracked with bounded error; a half-turned
+measurement lies far outside the gate."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from spacepose.geometry import quat_from_axis_angle, quat_multiply
+from spacepose.metrics import rotation_error
+from spacepose.tracking.filter import CHI2_6DOF_999, initial_state, mahalanobis, predict, update
+
+DT = 0.1
+RATE = np.radians(10.0) * np.array([0.3, 0.9, -0.3]) / np.linalg.norm([0.3, 0.9, -0.3])  # 10 deg/s
+MEASUREMENT_COV = np.diag([np.radians(2.0) ** 2] * 3 + [0.05**2] * 3)
+
+
+def truth(k: int) -> tuple[np.ndarray, np.ndarray]:
+    q0 = quat_from_axis_angle(np.array([1.0, 0.2, 0.1]), 0.4)
+    angle = np.linalg.norm(RATE) * DT * k
+    q = quat_multiply(quat_from_axis_angle(RATE / np.linalg.norm(RATE), angle), q0)
+    return q, np.array([0.2, -0.1, 10.0]) + np.array([0.0, 0.01, -0.05]) * k
+
+
+def test_a_constant_rate_tumble_is_tracked_with_bounded_error() -> None:
+    rng = np.random.default_rng(0)
+    sigma_q, sigma_t = np.radians(2.0), 0.05
+    state = None
+    errors = []
+    for k in range(150):
+        q, t = truth(k)
+        noisy_q = quat_multiply(quat_from_axis_angle(rng.normal(size=3), sigma_q * abs(rng.normal())), q)
+        noisy_t = t + sigma_t * rng.normal(size=3)
+        if state is None:
+            state = initial_state(noisy_q, noisy_t, MEASUREMENT_COV, np.radians(30.0), 1.0)
+            continue
+        state = predict(state, DT, np.radians(1.0) ** 2, 0.01**2)
+        assert mahalanobis(state, noisy_q, noisy_t, MEASUREMENT_COV) < CHI2_6DOF_999
+        state = update(state, noisy_q, noisy_t, MEASUREMENT_COV)
+        errors.append((np.degrees(rotation_error(state.q[None], q[None])[0]), np.linalg.norm(state.t - t)))
+    settled = np.array(errors[30:])
+    assert settled[:, 0].max() < 2.0 and settled[:, 0].mean() < 0.8  # below the 2 deg measurement noise
+    assert settled[:, 1].mean() < 0.03
+    np.testing.assert_allclose(state.w, RATE, atol=np.radians(1.0))
+    np.testing.assert_allclose(state.v, [0.0, 0.1, -0.5], atol=0.05)
+
+
+def test_a_half_turned_measurement_is_outside_the_gate() -> None:
+    state = initial_state(*truth(0), MEASUREMENT_COV, np.radians(30.0), 1.0)
+    for k in range(1, 20):
+        state = update(predict(state, DT, np.radians(1.0) ** 2, 0.01**2), *truth(k), MEASUREMENT_COV)
+    q, t = truth(20)
+    state = predict(state, DT, np.radians(1.0) ** 2, 0.01**2)
+    flipped = quat_multiply(q, quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.pi))  # a body half turn
+    assert mahalanobis(state, q, t, MEASUREMENT_COV) < CHI2_6DOF_999
+    assert mahalanobis(state, flipped, t, MEASUREMENT_COV) > 100 * CHI2_6DOF_999
