@@ -4,6 +4,7 @@ measurement lies far outside the gate."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from spacepose.geometry import quat_from_axis_angle, quat_multiply
 from spacepose.metrics import rotation_error
@@ -53,3 +54,47 @@ def test_a_half_turned_measurement_is_outside_the_gate() -> None:
     flipped = quat_multiply(q, quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.pi))  # a body half turn
     assert mahalanobis(state, q, t, MEASUREMENT_COV) < CHI2_6DOF_999
     assert mahalanobis(state, flipped, t, MEASUREMENT_COV) > 100 * CHI2_6DOF_999
+
+
+PROBA2_LIKE = np.array([[0.015, 1.08, 0.375], [0.015, 1.08, -0.375], [0.015, -1.08, 0.375], [0.015, -1.08, -0.375],
+                        [0.3, 0.35, -0.4], [-0.3, -0.35, -0.4], [0.12, -0.15, 0.68], [0.15, 0.2, -0.55]])
+
+
+def test_the_tracker_resolves_half_turned_stretches_and_smooths() -> None:
+    """A tumble whose network answers are half-turned look-alikes (its keypoints relabelled) at the
+    start and on a stretch: the online track carries the attitude through the stretch, and the
+    smoothed track fixes the start as well."""
+    from spacepose.config import TrackConfig
+    from spacepose.data.records import Camera
+    from spacepose.geometry import project_points
+    from spacepose.pose import PoseEstimate
+    from spacepose.tracking.lookalikes import lookalike_pose, lookalikes_from_config
+    from spacepose.tracking.tracker import SequenceTracker
+
+    points = PROBA2_LIKE
+    camera = Camera(np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), 640, 480)
+    cfg = TrackConfig()
+    lookalikes = lookalikes_from_config([list(r) for r in cfg.lookalikes], points)
+    tracker = SequenceTracker(lookalikes, points, camera, cfg)
+    rng = np.random.default_rng(1)
+    online = []
+    for k in range(120):
+        q, t = truth(k)
+        keypoints = project_points(q, t, points, camera.K) + rng.normal(scale=0.5, size=(8, 2))
+        noisy = quat_multiply(quat_from_axis_angle(rng.normal(size=3), np.radians(0.5) * abs(rng.normal())), q)
+        measured = (noisy, t)
+        if k < 4 or 40 <= k < 60:  # the network answers with the look-alike: relabelled keypoints
+            keypoints = keypoints[lookalikes[2].permutation]
+            measured = lookalike_pose(noisy, t, lookalikes[2], points)
+        estimate = PoseEstimate(measured[0], measured[1], True, np.ones(8, bool), "", 0.7)
+        online.append(tracker.step(0.1 * k, estimate, keypoints, np.ones(8)))
+
+    def error(q: np.ndarray, k: int) -> float:
+        return float(np.degrees(rotation_error(q[None], truth(k)[0][None])[0]))
+
+    assert all(error(online[k].q, k) < 5.0 for k in range(10, 120))  # the look-alike stretch is carried through
+    assert sum(p.candidate == "lookalike 2" for p in online[40:60]) >= 18
+    smoothed = tracker.smoothed(120)
+    assert all(error(smoothed[k].q, k) < 5.0 for k in range(120))  # the start too, once the evidence is in
+    with pytest.raises(ValueError, match="out of order"):
+        tracker.step(5.0, estimate, keypoints, np.ones(8))

@@ -248,6 +248,45 @@ class EvalConfig:
 
 
 @dataclass
+class TrackConfig:
+    """``spacepose track``: the SE(3) filter over per-frame poses and its look-alike hypotheses
+    (spacepose.tracking). Angles in degrees, lengths in metres, times in seconds."""
+
+    # Process noise: spectral densities of white angular and linear acceleration, as their square
+    # roots (deg/s^2 / sqrt(Hz), m/s^2 / sqrt(Hz)). A tumbling target at constant rate needs little;
+    # higher values follow faster changes of rate at the cost of more jitter.
+    angular_accel_deg: float = 2.0
+    linear_accel_m: float = 0.05
+    # Velocity uncertainty of a new track (it starts at rest).
+    initial_rate_deg_s: float = 30.0
+    initial_speed_m_s: float = 0.5
+    # A measured pose's covariance is sigma^2 (J^T J)^-1, J the Jacobian of its inlier keypoints'
+    # projections (image px) in attitude and position; sigma = max(this, the PnP reprojection error).
+    min_keypoint_sigma_px: float = 1.0
+    # Innovation gate: the squared Mahalanobis distance (6 degrees of freedom) a measurement may have;
+    # 22.46 is the 0.999 quantile. A track that rejects reinit_after frames in a row starts again.
+    gate_chi2: float = 22.46
+    reinit_after: int = 5
+    # Look-alike attitudes (body rotation vectors, deg) tried beside each measured pose: the three
+    # body half-turns of a box-like spacecraft (Proba-2's, whose wings look alike under each), plus
+    # those find_lookalikes finds in points.json within lookalike_tolerance (RMS residual / radius).
+    lookalikes: tuple[tuple[float, float, float], ...] = ((180.0, 0.0, 0.0), (0.0, 180.0, 0.0), (0.0, 0.0, 180.0))
+    lookalike_tolerance: float = 0.05
+    # A candidate's cost adds to its d2 the fit of its reprojected keypoints to the network's:
+    # fit_weight x the confidence-weighted mean of min((residual / sigma)^2, fit_clip^2). The PnP
+    # pose fits its keypoints; a look-alike fits them only where the keypoint set is symmetric.
+    fit_weight: float = 6.0
+    fit_clip: float = 3.0
+    # Hypotheses: a new track opens one per candidate (the pose and its look-alikes); a track whose
+    # summed cost exceeds the best's by prune_margin is closed. Every hypothesis always finds a
+    # candidate in the look-alike orbit, so only the costs part them: the margin is ~40 frames of
+    # full disagreement, so a short look-alike stretch never closes the right track.
+    prune_margin: float = 2000.0
+    # The crop of the next frame: the box of the keypoints projected with the predicted pose.
+    crop_from_track: bool = True
+
+
+@dataclass
 class Config:
     name: str = "custom"
     num_keypoints: int = 8
@@ -256,6 +295,7 @@ class Config:
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
 
     @property
     def heatmap_size(self) -> tuple[int, int]:

@@ -56,13 +56,19 @@ def initial_state(q: np.ndarray, t: np.ndarray, measurement_cov: np.ndarray, ang
     return FilterState(quat_normalize(np.asarray(q, float)), np.zeros(3), np.asarray(t, float).copy(), np.zeros(3), P)
 
 
+def transition(w: np.ndarray, dt: float) -> np.ndarray:
+    """(12, 12) first-order propagation of the error state over ``dt`` at angular velocity ``w``."""
+    F = np.eye(12)
+    F[:3, :3] = quat_to_matrix(rotvec_to_quat(np.asarray(w, float) * dt))
+    F[:3, 3:6] = dt * np.eye(3)
+    F[6:9, 9:12] = dt * np.eye(3)
+    return F
+
+
 def predict(state: FilterState, dt: float, angular_accel: float, linear_accel: float) -> FilterState:
     """The state ``dt`` seconds later under constant velocities (module docstring)."""
     turn = rotvec_to_quat(state.w * dt)
-    F = np.eye(12)
-    F[:3, :3] = quat_to_matrix(turn)
-    F[:3, 3:6] = dt * np.eye(3)
-    F[6:9, 9:12] = dt * np.eye(3)
+    F = transition(state.w, dt)
     block = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     Q = np.zeros((12, 12))
     for density, (pos, vel) in ((angular_accel, (0, 3)), (linear_accel, (6, 9))):
@@ -71,6 +77,32 @@ def predict(state: FilterState, dt: float, angular_accel: float, linear_accel: f
             Q[np.ix_(index, index)] = density * block
     return FilterState(quat_normalize(quat_multiply(turn, state.q)), state.w.copy(), state.t + state.v * dt,
                        state.v.copy(), F @ state.P @ F.T + Q)
+
+
+def difference(a: FilterState, b: FilterState) -> np.ndarray:
+    """(12,) the error state that takes ``b`` to ``a``: (Log(R_a R_b^T), w_a - w_b, t_a - t_b, v_a - v_b)."""
+    rotation = quat_to_rotvec(quat_normalize(quat_multiply(a.q, quat_inverse(b.q))))
+    return np.concatenate([rotation, a.w - b.w, a.t - b.t, a.v - b.v])
+
+
+def compose(state: FilterState, delta: np.ndarray, P: np.ndarray) -> FilterState:
+    """``state`` moved by the error state ``delta`` (12,), with covariance ``P``."""
+    q = quat_normalize(quat_multiply(rotvec_to_quat(delta[:3]), state.q))
+    return FilterState(q, state.w + delta[3:6], state.t + delta[6:9], state.v + delta[9:12], P)
+
+
+def smooth(filtered: list[FilterState], predicted: list[FilterState | None], dts: list[float]) -> list[FilterState]:
+    """Rauch-Tung-Striebel smoothing of one track: ``filtered[k]`` the estimate after frame k,
+    ``predicted[k]`` the prediction into frame k from k - 1 (None for the first), ``dts[k]`` the
+    time from frame k - 1 to k. Returns the smoothed estimates, each using every frame of the track."""
+    smoothed = [filtered[-1]]
+    for k in range(len(filtered) - 2, -1, -1):
+        after, ahead = smoothed[0], predicted[k + 1]
+        F = transition(filtered[k].w, dts[k + 1])
+        gain = filtered[k].P @ F.T @ np.linalg.inv(ahead.P)
+        P = filtered[k].P + gain @ (after.P - ahead.P) @ gain.T
+        smoothed.insert(0, compose(filtered[k], gain @ difference(after, ahead), 0.5 * (P + P.T)))
+    return smoothed
 
 
 def residual(state: FilterState, q: np.ndarray, t: np.ndarray) -> np.ndarray:

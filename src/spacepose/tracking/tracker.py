@@ -1,0 +1,196 @@
+"""Tracking one sequence: per-frame PnP poses and their look-alikes into a filtered trajectory.
+
+Each frame brings candidates: the PnP pose and, for each look-alike rotation, the pose that swaps
+look-alike keypoints (``lookalikes.lookalike_pose``), all with the PnP pose's covariance, each with
+the fit of its reprojected keypoints to the network's (``candidate_fit``). A track (one ``filter``
+state) takes, among the candidates inside its gate (squared Mahalanobis distance d2 <= the gate),
+the one of least d2 + fit, and otherwise coasts on its prediction; its cost sums d2 + fit, or the
+gate plus the worst fit for a frame it could not use. The look-alike candidates of a frame form one
+orbit, so every hypothesis finds a candidate: over time the right one pays the fit only where the
+network answered with a look-alike, the others wherever it did not. With no track yet (the first frame with a pose, or after a
+re-initialisation), one track opens per candidate: the hypotheses stay open until their costs part
+by ``prune_margin``. The best track (lowest cost) gives each frame's online estimate; when it has
+gone ``reinit_after`` frames in a row without a usable measurement, the tracks close and new ones
+open at the next pose. ``smoothed`` runs an RTS pass over each segment's winning track.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spacepose.config import TrackConfig
+from spacepose.data.records import Camera
+from spacepose.pose import PoseEstimate
+from spacepose.tracking import filter as ekf
+from spacepose.tracking.lookalikes import Lookalike, lookalike_pose
+from spacepose.tracking.measurement import measurement_covariance
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A pose a frame's keypoints support: q (4,) xyzw, t (3,) m, covariance (6, 6), its label
+    ("pnp", or "lookalike k" for the k-th look-alike) and its fit cost (``candidate_fit``)."""
+
+    q: np.ndarray
+    t: np.ndarray
+    covariance: np.ndarray
+    label: str
+    fit: float = 0.0
+
+
+@dataclass
+class TrackedPose:
+    """One frame's tracked estimate: q, t, angular velocity w (rad/s, camera axes), velocity v (m/s);
+    whether the frame's measurement was used, which candidate (or ""), its d2, the tracks open."""
+
+    q: np.ndarray
+    t: np.ndarray
+    w: np.ndarray
+    v: np.ndarray
+    used: bool
+    candidate: str
+    d2: float
+    tracks_open: int
+
+    @classmethod
+    def missing(cls) -> "TrackedPose":
+        nan3 = np.full(3, np.nan)
+        return cls(np.full(4, np.nan), nan3, nan3.copy(), nan3.copy(), False, "", float("nan"), 0)
+
+
+@dataclass
+class Track:
+    """One hypothesis: its filter state, summed cost, frames in a row without a usable measurement,
+    and its history (filtered and predicted states, time steps, frame positions) for smoothing."""
+
+    state: ekf.FilterState
+    cost: float = 0.0
+    unsupported: int = 0
+    filtered: list[ekf.FilterState] = field(default_factory=list)
+    predicted: list[ekf.FilterState | None] = field(default_factory=list)
+    dts: list[float] = field(default_factory=list)
+    positions: list[int] = field(default_factory=list)
+    last: tuple[bool, str, float] = (True, "pnp", 0.0)
+
+
+def candidate_fit(q: np.ndarray, t: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray, keypoints_3d: np.ndarray,
+                  camera: Camera, sigma_px: float, cfg: TrackConfig) -> float:
+    """``fit_weight`` x the confidence-weighted mean over keypoints of min((r / sigma)^2, clip^2), r the
+    distance (image px) between a pose's projection of a keypoint and the network's keypoint."""
+    from spacepose.geometry import project_points
+
+    finite = np.all(np.isfinite(keypoints), axis=1)
+    weights = np.clip(np.nan_to_num(confidence), 0.0, 1.0) * finite
+    if weights.sum() <= 0:
+        return 0.0
+    projected = project_points(q, t, keypoints_3d, camera.K, camera.dist)
+    residual = np.linalg.norm(np.where(finite[:, None], projected - keypoints, 0.0), axis=1)
+    scaled = np.minimum((residual / sigma_px) ** 2, cfg.fit_clip**2)
+    return float(cfg.fit_weight * (weights * scaled).sum() / weights.sum())
+
+
+def candidates_of(estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.ndarray, lookalikes: list[Lookalike],
+                  keypoints_3d: np.ndarray, camera: Camera, cfg: TrackConfig) -> list[Candidate]:
+    """The frame's PnP pose and its look-alikes, with their fits to the frame's keypoints (image px)
+    and confidences (none when PnP failed)."""
+    if not estimate.success:
+        return []
+    covariance = measurement_covariance(estimate.q, estimate.t, keypoints_3d, estimate.inliers, camera,
+                                        estimate.reprojection_px, cfg.min_keypoint_sigma_px)
+    sigma = max(cfg.min_keypoint_sigma_px, float(np.nan_to_num(estimate.reprojection_px)))
+    poses = [(estimate.q, estimate.t, "pnp")]
+    poses += [(*lookalike_pose(estimate.q, estimate.t, lookalike, keypoints_3d), f"lookalike {k}")
+              for k, lookalike in enumerate(lookalikes)]
+    return [Candidate(q, t, covariance, label,
+                      candidate_fit(q, t, keypoints, confidence, keypoints_3d, camera, sigma, cfg))
+            for q, t, label in poses]
+
+
+class SequenceTracker:
+    """Online tracking of one sequence's frames, given in time order (module docstring)."""
+
+    def __init__(self, lookalikes: list[Lookalike], keypoints_3d: np.ndarray, camera: Camera, cfg: TrackConfig):
+        self.lookalikes, self.keypoints_3d, self.camera, self.cfg = lookalikes, keypoints_3d, camera, cfg
+        self.tracks: list[Track] = []
+        self.closed: list[list[Track]] = []  # the tracks of each finished segment
+        self.time: float | None = None
+        self.position = -1
+
+    def predicted_pose(self, time: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The best track's pose predicted at ``time`` (for the next frame's crop), or None."""
+        if not self.tracks:
+            return None
+        best = min(self.tracks, key=lambda track: track.cost)
+        state = self._predict(best.state, time - self.time)
+        return state.q, state.t
+
+    def step(self, time: float, estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.ndarray) -> TrackedPose:
+        """Take the next frame (``time`` in seconds, after the previous frame's): its PnP result and
+        the network's keypoints (N, 2) image px and confidences (N,) that gave it."""
+        if self.time is not None and time <= self.time:
+            raise ValueError(f"frames out of order: time {time} s after {self.time} s")
+        dt = 0.0 if self.time is None else time - self.time
+        self.time, self.position = time, self.position + 1
+        found = candidates_of(estimate, keypoints, confidence, self.lookalikes, self.keypoints_3d, self.camera, self.cfg)
+        if self.tracks:
+            for track in self.tracks:
+                self._advance(track, dt, found)
+            self._prune()
+            best = min(self.tracks, key=lambda track: track.cost)
+            if best.unsupported >= self.cfg.reinit_after:
+                self.closed.append(self.tracks)
+                self.tracks = []
+        if not self.tracks and found:
+            self.tracks = [self._open(candidate) for candidate in found]
+        if not self.tracks:
+            return TrackedPose.missing()
+        best = min(self.tracks, key=lambda track: track.cost)
+        used, label, d2 = best.last
+        return TrackedPose(best.state.q, best.state.t, best.state.w, best.state.v, used, label, d2, len(self.tracks))
+
+    def _predict(self, state: ekf.FilterState, dt: float) -> ekf.FilterState:
+        return ekf.predict(state, dt, np.radians(self.cfg.angular_accel_deg) ** 2, self.cfg.linear_accel_m**2)
+
+    def _open(self, candidate: Candidate) -> Track:
+        state = ekf.initial_state(candidate.q, candidate.t, candidate.covariance,
+                                  np.radians(self.cfg.initial_rate_deg_s), self.cfg.initial_speed_m_s)
+        return Track(state, cost=candidate.fit, filtered=[state], predicted=[None], dts=[0.0],
+                     positions=[self.position], last=(True, candidate.label, 0.0))
+
+    def _advance(self, track: Track, dt: float, found: list[Candidate]) -> None:
+        """Predict ``track`` into this frame and update it with its cheapest gated candidate."""
+        predicted = self._predict(track.state, dt)
+        distances = [ekf.mahalanobis(predicted, c.q, c.t, c.covariance) for c in found]
+        gated = [i for i, d2 in enumerate(distances) if d2 <= self.cfg.gate_chi2]
+        if gated:
+            chosen = min(gated, key=lambda i: distances[i] + found[i].fit)
+            candidate = found[chosen]
+            track.state = ekf.update(predicted, candidate.q, candidate.t, candidate.covariance)
+            track.cost += distances[chosen] + candidate.fit
+            track.unsupported = 0
+            track.last = (True, candidate.label, distances[chosen])
+        else:
+            track.state = predicted
+            track.cost += (self.cfg.gate_chi2 + max(c.fit for c in found)) if found else 0.0
+            track.unsupported += 1
+            track.last = (False, "", min(distances) if distances else float("nan"))
+        track.filtered.append(track.state)
+        track.predicted.append(predicted)
+        track.dts.append(dt)
+        track.positions.append(self.position)
+
+    def _prune(self) -> None:
+        best = min(track.cost for track in self.tracks)
+        self.tracks = [track for track in self.tracks if track.cost <= best + self.cfg.prune_margin]
+
+    def smoothed(self, frames: int) -> list[ekf.FilterState | None]:
+        """Per frame position (0..frames-1), the RTS-smoothed state of its segment's winning track
+        (None where no track covered the frame). Call after the sequence's last frame."""
+        out: list[ekf.FilterState | None] = [None] * frames
+        for segment in self.closed + ([self.tracks] if self.tracks else []):
+            winner = min(segment, key=lambda track: track.cost)
+            for position, state in zip(winner.positions, ekf.smooth(winner.filtered, winner.predicted, winner.dts)):
+                out[position] = state
+        return out
