@@ -366,24 +366,33 @@ def test_a_checkpoint_evaluates_on_the_published_layouts_with_their_own_camera(l
 
 
 def test_crop_tracker_uses_file_boxes_then_the_last_pose_then_detection(labelled_data: Path) -> None:
+    from spacepose.pose import PoseEstimate
+
     dataset = load_dataset(labelled_data)
+    first, second = dataset.split("test")
+    frames = {f.filename: f for s in (first, second) for f in s.frames}
     file_box = np.array([10.0, 10.0, 60.0, 50.0])
     tracker = inference.CropTracker(dataset, margin=1.2, boxes={"img000_RT001.png": file_box})
-    box, detect = tracker.box(0, "img000_RT001.png")
+    box, detect = tracker.box(0, frames["img000_RT001.png"])
     np.testing.assert_array_equal(box, file_box)
     assert not detect
-    box, detect = tracker.box(0, "img001_RT001.png")
+    box, detect = tracker.box(0, frames["img001_RT001.png"])
     assert detect  # no pose yet: the whole image
     q, t = np.array([0.1, 0.2, 0.0, 0.97]), np.array([0.1, 0.0, 5.0])
-    tracker.update(0, q, t, success=True)
-    box, detect = tracker.box(0, "img001_RT001.png")
+
+    def posed(t: np.ndarray, success: bool = True) -> PoseEstimate:
+        return PoseEstimate(q, t, success, np.ones(len(POINTS), bool))
+
+    none = (np.zeros((len(POINTS), 2)), np.ones(len(POINTS)))
+    tracker.update(0, frames["img000_RT001.png"], posed(t), *none)
+    box, detect = tracker.box(0, frames["img001_RT001.png"])
     assert not detect
     np.testing.assert_allclose(box, bounding_box(project_points(q, t, POINTS, CAMERA.K)))
-    assert tracker.box(1, "img001_RT002.png")[1]  # other sequences are tracked separately
-    tracker.update(0, q, np.array([50.0, 0.0, 5.0]), success=True)  # a pose far outside the image
-    assert tracker.box(0, "img002_RT001.png")[1]
-    tracker.update(0, q, t, success=False)
-    assert tracker.box(0, "img002_RT001.png")[1]
+    assert tracker.box(1, frames["img001_RT002.png"])[1]  # other sequences are tracked separately
+    tracker.update(0, frames["img001_RT001.png"], posed(np.array([50.0, 0.0, 5.0])), *none)  # far outside
+    assert tracker.box(0, frames["img002_RT001.png"])[1]
+    tracker.update(0, frames["img001_RT001.png"], posed(t, success=False), *none)
+    assert tracker.box(0, frames["img002_RT001.png"])[1]
 
 
 def test_whole_image_detection_crop_covers_the_image() -> None:

@@ -8,8 +8,10 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "spacepose"
-COMMANDS = {"cli", "demo", "evaluate", "predict", "train", "compare", "show_config", "upgrade", "report", "export"}
-LOWER_LAYERS = ("inference", "models", "data", "synthetic", "pose", "metrics", "heatmaps", "geometry", "checkpoint")
+COMMANDS = {"cli", "demo", "evaluate", "predict", "track", "train", "compare", "show_config", "upgrade", "report",
+            "export"}
+LOWER_LAYERS = ("inference", "tracking", "models", "data", "synthetic", "pose", "metrics", "heatmaps", "geometry",
+                "checkpoint")
 MAX_FUNCTION_LINES = 80
 
 

@@ -126,9 +126,16 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn
     """Rebuild the model of a checkpoint (or a run folder: best.pt, else last.pt) in eval mode.
 
     Weights named in the saved config (encoder ImageNet init, RAFT) are not re-read: the state
-    dict holds every parameter, so a checkpoint is self-contained.
+    dict holds every parameter, so a checkpoint is self-contained. A ``.onnx`` file exported by
+    ``spacepose export`` loads as an ``OnnxKeypointNet`` (ONNX Runtime behind the same call
+    contract; the CPU provider, CUDA's where onnxruntime has it) with the config in its metadata.
     """
     from spacepose.models import build_model
+
+    if str(path).endswith(".onnx"):
+        from spacepose.models.onnx import load_onnx_model
+
+        return load_onnx_model(path)
 
     state = load_checkpoint(path, map_location="cpu")
     cfg = config_of(state, path)

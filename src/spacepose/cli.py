@@ -17,7 +17,7 @@ from spacepose.data.records import DataError
 def build_parser() -> argparse.ArgumentParser:
     # Imports are inside the function so that `spacepose --help` stays fast and a subcommand's heavy
     # dependencies (torch, moderngl) load only when it runs.
-    from spacepose import compare, demo, evaluate, predict, show_config, train, upgrade
+    from spacepose import compare, demo, evaluate, export, predict, show_config, track, train, upgrade
     from spacepose.data import validate
     from spacepose.synthetic import cli as generate
     from spacepose.zoo import cli as zoo
@@ -33,8 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
         ("train", "train a keypoint network", train),
         ("evaluate", "evaluate a checkpoint on a labelled split and write a report", evaluate),
         ("predict", "predict poses for unlabelled image sequences", predict),
+        ("track", "track poses over image sequences: per-frame PnP filtered on SE(3), look-alike hypotheses", track),
         ("compare", "compare evaluations side by side (the paper's Table 2)", compare),
         ("demo", "generate data, fine-tune MA and N-MA from the zoo on the CPU, evaluate and compare", demo),
+        ("export", "export a checkpoint to ONNX and check ONNX Runtime against PyTorch", export),
         ("zoo", "list spacepose's own pretrained weights, or rebuild one from its recipe", zoo),
         ("upgrade-checkpoint", "convert a trusted checkpoint of an earlier spacepose to plain data", upgrade),
     ]

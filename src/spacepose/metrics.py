@@ -393,3 +393,46 @@ def by_distance(fm: FrameMetrics, edges: tuple[float, ...] = DISTANCE_EDGES) -> 
             }
         )
     return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# Tracks
+
+
+def jitter_deg(q_pred: np.ndarray, q_gt: np.ndarray, sequence: np.ndarray) -> float:
+    """RMS, degrees, over consecutive frames of one sequence (both posed), of the angle between the
+    estimated frame-to-frame rotation R_{k+1} R_k^T and the true one: how much an estimate shakes
+    about the truth's own motion. q (F, 4) xyzw in frame order; NaN rows are skipped."""
+    from spacepose.geometry import quat_conjugate, quat_multiply
+
+    q_pred, q_gt = _as_float(q_pred), _as_float(q_gt)
+    sequence = np.asarray(sequence)
+    same = sequence[1:] == sequence[:-1]
+    valid = np.all(np.isfinite(q_pred), axis=1) & np.all(np.isfinite(q_gt), axis=1)
+    pairs = same & valid[1:] & valid[:-1]
+    if not pairs.any():
+        return float("nan")
+    step_pred = quat_multiply(q_pred[1:][pairs], quat_conjugate(q_pred[:-1][pairs]))
+    step_gt = quat_multiply(q_gt[1:][pairs], quat_conjugate(q_gt[:-1][pairs]))
+    angles = np.degrees(rotation_error(step_pred, step_gt))
+    return float(np.sqrt(np.mean(angles**2)))
+
+
+def track_summary(q_pred: np.ndarray, t_pred: np.ndarray, q_gt: np.ndarray, t_gt: np.ndarray,
+                  sequence: np.ndarray, far_deg: float = 90.0) -> dict[str, float]:
+    """The figures that compare a track with per-frame poses over labelled frames in frame order:
+    E_t mean, E_q mean and median (deg), E_P mean, the share (%) of frames more than ``far_deg`` off,
+    jitter (``jitter_deg``), and the share (%) of frames without a pose (counted as off)."""
+    errors = pose_errors(q_pred, t_pred, q_gt, t_gt)
+    posed = np.isfinite(errors.e_q_deg)
+    far = (~posed) | (np.nan_to_num(errors.e_q_deg, nan=180.0) > far_deg)
+    return {
+        "frames": int(len(posed)),
+        "e_t": _mean(errors.e_t[posed]),
+        "e_q_deg": _mean(errors.e_q_deg[posed]),
+        "e_q_deg_median": _median(errors.e_q_deg[posed]),
+        "e_pose": _mean(errors.e_pose[posed]),
+        "far_pct": 100.0 * float(far.mean()) if len(far) else float("nan"),
+        "jitter_deg": jitter_deg(q_pred, q_gt, sequence),
+        "unposed_pct": 100.0 * float((~posed).mean()) if len(posed) else float("nan"),
+    }

@@ -47,16 +47,59 @@ def first_image(images: Path) -> Path | None:
     return next((p for d in folders for p in list_images(d)), None)
 
 
-def image_folder_dataset(images: Path, camera: Camera, keypoints_3d: np.ndarray, names: list[str]) -> Dataset:
+def image_folder_dataset(images: Path, camera: Camera, keypoints_3d: np.ndarray, names: list[str],
+                         fps: float = FOLDER_FPS) -> Dataset:
     """Unlabelled frames of ``images/<sequence>/<file>``, or of a flat folder (one sequence named
-    after the folder), as a Dataset with the single split "predict"; frames ordered by file number."""
+    after the folder), as a Dataset with the single split "predict"; frames ordered by file number,
+    frame n at n / ``fps`` seconds."""
     images = Path(images)
     if not images.is_dir():
         raise DataError(f"{images}: image folder not found")
     folders = [images] if list_images(images) else None
-    frames = scan_image_frames(images, FOLDER_FPS, folders)
+    frames = scan_image_frames(images, fps, folders)
     sequences: dict[str, Sequence] = group_sequences(frames, images)
     return Dataset(
         root=images, source="images", camera=camera, keypoints_3d=np.asarray(keypoints_3d, dtype=np.float64),
-        keypoint_names=list(names), splits={FOLDER_SPLIT: list(sequences.values())}, fps=FOLDER_FPS,
+        keypoint_names=list(names), splits={FOLDER_SPLIT: list(sequences.values())}, fps=fps,
     )
+
+
+def extract_video_frames(video: Path, out: Path) -> Path:
+    """The frames of a video file (OpenCV VideoCapture) as PNGs ``out/<video stem>/frame_000000.png``
+    ..., one sequence in time order; returns the folder of the sequence's frames' parent (an
+    ``image_folder_dataset`` root). DataError naming the file when it cannot be opened or holds no
+    frame."""
+    import cv2
+
+    video = Path(video)
+    if not video.is_file():
+        raise DataError(f"--video {video}: file not found")
+    capture = cv2.VideoCapture(str(video))
+    if not capture.isOpened():
+        raise DataError(f"--video {video}: OpenCV cannot open it as a video (codec or container not supported?)")
+    folder = Path(out) / video.stem
+    folder.mkdir(parents=True, exist_ok=True)
+    count = 0
+    try:
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            if not cv2.imwrite(str(folder / f"frame_{count:06d}.png"), frame):
+                raise DataError(f"cannot write {folder / f'frame_{count:06d}.png'}")
+            count += 1
+    finally:
+        capture.release()
+    if count == 0:
+        raise DataError(f"--video {video}: no frame could be read")
+    return Path(out)
+
+
+def video_fps(video: Path) -> float | None:
+    """The frame rate a video file declares, or None."""
+    import cv2
+
+    capture = cv2.VideoCapture(str(video))
+    fps = capture.get(cv2.CAP_PROP_FPS) if capture.isOpened() else 0.0
+    capture.release()
+    return float(fps) if fps and fps > 0 else None

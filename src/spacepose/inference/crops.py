@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from spacepose.data.crop import crop_to_image
-from spacepose.data.records import Camera, Dataset
+from spacepose.data.records import Camera, Dataset, Frame
 from spacepose.geometry import bounding_box, project_points
+from spacepose.pose import PoseEstimate
 
 DETECTION_ENLARGE = 1.25  # the detected keypoints' box is enlarged by this before the second pass
 
@@ -69,7 +70,11 @@ def plausible_box(box: np.ndarray, camera: Camera) -> bool:
 
 class CropTracker:
     """Where to crop each sequence's next frame: the boxes file, else the box of the previous
-    frame's estimated pose, else a detection on the whole image."""
+    frame's estimated pose, else a detection on the whole image.
+
+    The crop source of ``predict_tracked``: ``box(sequence_index, frame)`` before a frame is read,
+    ``update(sequence_index, frame, estimate, keypoints, confidence)`` once it is posed.
+    """
 
     def __init__(self, dataset: Dataset, margin: float, boxes: dict[str, np.ndarray] | None = None):
         self.camera = dataset.camera
@@ -78,19 +83,25 @@ class CropTracker:
         self.full_image_box = detection_box(dataset.camera, margin)
         self.last_pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def box(self, sequence_index: int, filename: str) -> tuple[np.ndarray, bool]:
+    def box(self, sequence_index: int, frame: Frame) -> tuple[np.ndarray, bool]:
         """(crop box, whether it is the whole-image detection box) for a sequence's next frame."""
-        if filename in self.boxes:
-            return np.asarray(self.boxes[filename], dtype=np.float64), False
+        if frame.filename in self.boxes:
+            return np.asarray(self.boxes[frame.filename], dtype=np.float64), False
         if sequence_index in self.last_pose:
-            box = pose_box(*self.last_pose[sequence_index], self.keypoints_3d, self.camera)
-            if plausible_box(box, self.camera):
-                return box, False
+            return self.pose_box_or_detection(*self.last_pose[sequence_index])
         return self.full_image_box.copy(), True
 
-    def update(self, sequence_index: int, q: np.ndarray, t: np.ndarray, success: bool) -> None:
+    def pose_box_or_detection(self, q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The box of the keypoints under a pose, or the whole image when that box is implausible."""
+        box = pose_box(q, t, self.keypoints_3d, self.camera)
+        if plausible_box(box, self.camera):
+            return box, False
+        return self.full_image_box.copy(), True
+
+    def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
+               confidence: np.ndarray) -> None:
         """Remember a frame's pose; a failure makes the next frame re-detect."""
-        if success:
-            self.last_pose[sequence_index] = (q, t)
+        if estimate.success:
+            self.last_pose[sequence_index] = (estimate.q, estimate.t)
         else:
             self.last_pose.pop(sequence_index, None)

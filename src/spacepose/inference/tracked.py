@@ -31,6 +31,8 @@ from spacepose.inference.views import infer_keypoints
 from spacepose.pose import PoseEstimate, solve_pose, stack_estimates
 from spacepose.progress import progress_bar
 
+DETECTION_PASSES = 1  # passes before the real one: whole image -> crop (more passes measured no better)
+
 
 @dataclass
 class _TrackedRun:
@@ -45,7 +47,7 @@ class _TrackedRun:
     dataset: Dataset
     samples: TripletDataset
     crop_boxes: dict[tuple[int, int], np.ndarray]
-    tracker: CropTracker
+    crops: CropTracker  # or any crop source with its box / update methods (inference.track.TrackCrops)
 
     def infer(self, indices: list[int]) -> list[tuple[np.ndarray, np.ndarray, dict[str, torch.Tensor]]]:
         """Samples ``indices`` -> per sample (keypoints (N, 2) image px, confidence (N,), sample)."""
@@ -68,17 +70,19 @@ class _TrackedRun:
         sequences = self.dataset.split(self.samples.split)
         for i in indices:
             key = self.key(i)
-            self.crop_boxes[key], whole_image = self.tracker.box(key[0], sequences[key[0]].frames[key[1]].filename)
+            self.crop_boxes[key], whole_image = self.crops.box(key[0], sequences[key[0]].frames[key[1]])
             if whole_image:
                 detect.append(i)
         return detect
 
-    def detect(self, indices: list[int]) -> None:
-        """The whole image's keypoints give each frame's crop for its real pass."""
-        for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
-            box = keypoint_box(keypoints, confidence, self.cfg.eval.min_confidence, DETECTION_ENLARGE)
-            if box is not None:
-                self.crop_boxes[self.key(i)] = box
+    def detect(self, indices: list[int], passes: int = DETECTION_PASSES) -> None:
+        """The whole image's keypoints give each frame's crop, and each crop's keypoints the next
+        one's, ``passes`` times: a cascade that settles the crop's scale before the real pass."""
+        for _ in range(passes):
+            for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
+                box = keypoint_box(keypoints, confidence, self.cfg.eval.min_confidence, DETECTION_ENLARGE)
+                if box is not None:
+                    self.crop_boxes[self.key(i)] = box
 
     def pose_frames(self, indices: list[int]) -> list[dict[str, Any]]:
         """The real pass on each frame's crop, its PnP pose, and the tracker told of it."""
@@ -90,7 +94,8 @@ class _TrackedRun:
                 keypoints, confidence, self.dataset.keypoints_3d, self.dataset.camera, self.cfg.eval,
                 crop_diagonal=crop_diagonal,
             )
-            self.tracker.update(key[0], estimate.q, estimate.t, estimate.success)
+            frame = self.dataset.split(self.samples.split)[key[0]].frames[key[1]]
+            self.crops.update(key[0], frame, estimate, keypoints, confidence)
             results.append({"keypoints": keypoints, "confidence": confidence, "pose": estimate, "sample": item,
                             "box": self.crop_boxes[key].copy()})
         return results
@@ -113,10 +118,13 @@ def predict_tracked(
     device: torch.device | str,
     boxes: dict[str, np.ndarray] | None = None,
     progress: bool = True,
+    crops: CropTracker | None = None,
 ) -> Predictions:
     """Predictions for every frame of a split without annotated boxes (module docstring).
 
-    boxes: optional {filename: (4,) box image px}; frames it lacks are tracked.
+    boxes: optional {filename: (4,) box image px}; frames it lacks are tracked. crops: the crop
+    source (default a ``CropTracker`` from the previous pose; ``inference.track.TrackCrops`` crops
+    from the pose filter's prediction and tracks the sequence as it goes).
     """
     cfg = inference_config(cfg)
     if needs_oracle_flow(model, cfg):
@@ -124,8 +132,8 @@ def predict_tracked(
     model.eval()
     crop_boxes: dict[tuple[int, int], np.ndarray] = {}  # read by the TripletDataset at each sample
     samples = TripletDataset(dataset, split, cfg, train=False, boxes=crop_boxes)
-    run = _TrackedRun(model, cfg, build_codecs(cfg)[0], torch.device(device), dataset, samples, crop_boxes,
-                      CropTracker(dataset, cfg.data.crop_margin, boxes))
+    crops = crops if crops is not None else CropTracker(dataset, cfg.data.crop_margin, boxes)
+    run = _TrackedRun(model, cfg, build_codecs(cfg)[0], torch.device(device), dataset, samples, crop_boxes, crops)
     results: list[dict[str, Any] | None] = [None] * len(samples)
     bar = progress_bar(total=len(samples), desc=f"predict {split}", unit="frame", enabled=progress)
     for indices in _frames_in_lockstep(samples, len(dataset.split(split))):

@@ -174,8 +174,9 @@ class DeformableHeatmapFusion(nn.Module):
         self.branches = nn.ModuleList(DeformableBranch(num_keypoints, channels, d) for d in dilations)
 
     def forward(self, *maps: torch.Tensor) -> torch.Tensor:
-        shapes = {tuple(m.shape) for m in maps}
-        if len(maps) != self.num_maps or len(shapes) != 1 or maps[0].dim() != 4 or maps[0].shape[1] != self.num_keypoints:
+        # Shapes compared pairwise, not in a set: traced sizes (ONNX export) do not hash by value.
+        if (len(maps) != self.num_maps or any(m.shape != maps[0].shape for m in maps) or maps[0].dim() != 4
+                or maps[0].shape[1] != self.num_keypoints):
             raise ValueError(
                 f"deformable fusion expects {self.num_maps} (B, {self.num_keypoints}, h, w) maps, got "
                 f"{[tuple(m.shape) for m in maps]}"

@@ -1,0 +1,156 @@
+"""Sequence-level inference: frames in time order, cropped where the pose track predicts the
+spacecraft, posed per frame, and filtered into a track (``spacepose.tracking``).
+
+``track_split`` runs ``predict_tracked`` with ``TrackCrops`` as its crop source: before a frame is
+read, its crop is the box of the keypoints projected with the best track's prediction at the
+frame's time (attitude, position and their rates), or, with no track (the first frame, or after a
+lost track), a whole-image detection pass. After the frame's PnP, the frame's pose, keypoints and
+confidences go to the sequence's ``SequenceTracker``. Online: the tracked pose of frame t uses
+frames up to t only (plus the network's own look-ahead, its window's future neighbours).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from spacepose.config import Config
+from spacepose.data.records import Dataset, Frame
+from spacepose.inference.crops import CropTracker, keypoint_box, plausible_box, pose_box
+from spacepose.inference.predictions import Predictions
+from spacepose.inference.tracked import predict_tracked
+from spacepose.pose import PoseEstimate
+from spacepose.tracking.lookalikes import Lookalike, find_lookalikes, lookalikes_from_config
+from spacepose.tracking.tracker import SequenceTracker, TrackedPose
+
+
+def track_lookalikes(cfg: Config, keypoints_3d: np.ndarray) -> list[Lookalike]:
+    """The look-alikes the tracker tries: the configured rotations (``track.lookalikes``) and those
+    ``find_lookalikes`` finds within ``track.lookalike_tolerance`` that are not among them."""
+    configured = lookalikes_from_config([list(r) for r in cfg.track.lookalikes], keypoints_3d)
+    found = find_lookalikes(keypoints_3d, tolerance=cfg.track.lookalike_tolerance)
+
+    def same(a: Lookalike, b: Lookalike) -> bool:
+        return np.degrees(np.arccos(np.clip((np.trace(a.rotation.T @ b.rotation) - 1) / 2, -1, 1))) < 2.0
+
+    return configured + [f for f in found if not any(same(f, c) for c in configured)]
+
+
+class TrackCrops:
+    """The crop source that tracks: one ``SequenceTracker`` per sequence (``inference.tracked``'s
+    box / update contract). ``results[sequence_index][frame_index]`` holds each frame's online
+    ``TrackedPose``; ``filter_seconds`` the time spent in the trackers."""
+
+    def __init__(self, dataset: Dataset, cfg: Config, boxes: dict[str, np.ndarray] | None = None):
+        self.lookalikes = track_lookalikes(cfg, dataset.keypoints_3d)
+        self.fallback = CropTracker(dataset, cfg.data.crop_margin, boxes)
+        self.dataset, self.cfg = dataset, cfg
+        self.trackers: dict[int, SequenceTracker] = {}
+        self.results: dict[int, dict[int, TrackedPose]] = {}
+        # Per sequence: the box of the last frame's confident keypoints (image px) and the time and
+        # pose it was seen at, which the next crop moves along the track's predicted motion.
+        self.last_box: dict[int, tuple[np.ndarray, float, np.ndarray, np.ndarray]] = {}
+        self.filter_seconds = 0.0
+        self.use_track_for_crops = cfg.track.crop_from_track
+
+    def tracker(self, sequence_index: int) -> SequenceTracker:
+        if sequence_index not in self.trackers:
+            self.trackers[sequence_index] = SequenceTracker(self.lookalikes, self.dataset.keypoints_3d,
+                                                            self.dataset.camera, self.cfg.track)
+            self.results[sequence_index] = {}
+        return self.trackers[sequence_index]
+
+    def box(self, sequence_index: int, frame: Frame) -> tuple[np.ndarray, bool]:
+        """The boxes file's box; else the last frame's keypoint box moved (and scaled) as the
+        track's prediction moves the projected keypoints; else a whole-image detection.
+
+        The keypoints' own box rather than the box of the predicted pose's projection: the
+        network's 2D keypoints fix the spacecraft's extent in the image far better than PnP fixes
+        its depth, and a crop of the wrong scale feeds back into worse keypoints."""
+        if frame.filename in self.fallback.boxes or not self.use_track_for_crops:
+            return self.fallback.box(sequence_index, frame)
+        predicted = self.tracker(sequence_index).predicted_pose(float(frame.timestamp))
+        if predicted is None or sequence_index not in self.last_box:
+            return self.fallback.full_image_box.copy(), True
+        box, _, q_seen, t_seen = self.last_box[sequence_index]
+        before = pose_box(q_seen, t_seen, self.dataset.keypoints_3d, self.dataset.camera)
+        after = pose_box(*predicted, self.dataset.keypoints_3d, self.dataset.camera)
+        moved = _moved_box(box, before, after)
+        if not plausible_box(moved, self.dataset.camera):
+            return self.fallback.full_image_box.copy(), True
+        return moved, False
+
+    def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
+               confidence: np.ndarray) -> None:
+        self.fallback.update(sequence_index, frame, estimate, keypoints, confidence)
+        t0 = time.perf_counter()
+        tracked = self.tracker(sequence_index).step(float(frame.timestamp), estimate, keypoints, confidence)
+        self.filter_seconds += time.perf_counter() - t0
+        self.results[sequence_index][frame.index] = tracked
+        box = keypoint_box(keypoints, confidence, 0.0)  # every keypoint: the spacecraft's whole extent
+        if box is not None and tracked.used and np.all(np.isfinite(tracked.q)):
+            self.last_box[sequence_index] = (box, float(frame.timestamp), tracked.q, tracked.t)
+        elif not np.all(np.isfinite(tracked.q)):
+            self.last_box.pop(sequence_index, None)
+
+
+def _moved_box(box: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``box`` shifted by the centre shift from ``before`` to ``after`` and scaled by their size ratio."""
+    centre = (box[:2] + box[2:]) / 2 + ((after[:2] + after[2:]) - (before[:2] + before[2:])) / 2
+    side_before = max(before[2] - before[0], before[3] - before[1], 1e-6)
+    side_after = max(after[2] - after[0], after[3] - after[1], 1e-6)
+    half = (box[2:] - box[:2]) / 2 * float(np.clip(side_after / side_before, 0.8, 1.25))
+    return np.concatenate([centre - half, centre + half])
+
+
+@dataclass
+class TrackedPoses:
+    """Per frame of a ``Predictions`` (same order): q (F, 4), t (F, 3), w (F, 3) rad/s and v (F, 3)
+    m/s, NaN where no track covered the frame; used (F,) whether the frame's measurement was taken;
+    candidate (F,) which one ("pnp", "lookalike k" or "")."""
+
+    q: np.ndarray
+    t: np.ndarray
+    w: np.ndarray
+    v: np.ndarray
+    used: np.ndarray
+    candidate: np.ndarray
+
+
+def _stack(poses: list) -> TrackedPoses:
+    nan3 = np.full(3, np.nan)
+    rows = [(p.q, p.t, p.w, p.v, p.used, p.candidate) if p is not None else (np.full(4, np.nan), nan3, nan3, nan3, False, "")
+            for p in poses]
+    return TrackedPoses(*(np.array([r[i] for r in rows]) for i in range(4)),
+                        np.array([r[4] for r in rows], dtype=bool), np.array([r[5] for r in rows], dtype=object))
+
+
+@dataclass
+class TrackRun:
+    """What ``track_split`` gives: the per-frame ``predictions``, the ``online`` track, the
+    ``smoothed`` one (None unless asked for), the look-alikes tried and the trackers' seconds."""
+
+    predictions: Predictions
+    online: TrackedPoses
+    smoothed: TrackedPoses | None
+    lookalikes: list[Lookalike]
+    filter_seconds: float
+
+
+def track_split(model: torch.nn.Module, cfg: Config, dataset: Dataset, split: str, device: torch.device,
+                smooth: bool = False, boxes: dict[str, np.ndarray] | None = None, progress: bool = True) -> TrackRun:
+    """Track every sequence of a split (module docstring); ``smooth`` adds the offline RTS pass."""
+    crops = TrackCrops(dataset, cfg, boxes)
+    predictions = predict_tracked(model, cfg, dataset, split, device, boxes=boxes, progress=progress, crops=crops)
+    online = [crops.results[s][int(n)] for s, n in zip(predictions.sequence_index, predictions.frame_number)]
+    smoothed = None
+    if smooth:
+        t0 = time.perf_counter()
+        per_sequence = {s: tracker.smoothed(len(crops.results[s])) for s, tracker in crops.trackers.items()}
+        crops.filter_seconds += time.perf_counter() - t0
+        states = [per_sequence[int(s)][int(f)] for s, f in zip(predictions.sequence_index, predictions.frame_index)]
+        smoothed = _stack([None if st is None else TrackedPose(st.q, st.t, st.w, st.v, True, "", 0.0, 1) for st in states])
+    return TrackRun(predictions, _stack(online), smoothed, crops.lookalikes, crops.filter_seconds)
