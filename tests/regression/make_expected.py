@@ -5,6 +5,10 @@ Run once, from the repository root, when predictions are meant to change:
 random weights (seed 0) and DARK decoding; the expected predictions are its keypoints,
 confidences, boxes and PnP poses on the test split of ``test_evaluate.write_dataset``, for
 annotated crops, annotated crops with two turned views, and tracked crops.
+
+History: recorded before the inference refactoring (issue 17) and reproduced bit for bit after it;
+the tracked case re-recorded once when tracked crops moved to the pose track and detection to a
+confidence scale search (issue 18), a deliberate change of what tracking predicts.
 """
 
 from __future__ import annotations

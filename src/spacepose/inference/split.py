@@ -9,6 +9,7 @@ from spacepose.data.records import Dataset
 from spacepose.inference.annotated import annotated_loader, predict_annotated
 from spacepose.inference.options import inference_config, needs_oracle_flow
 from spacepose.inference.predictions import Predictions
+from spacepose.inference.track import TrackCrops
 from spacepose.inference.tracked import first_frames, predict_tracked
 
 CROP_MODES = ("annotated", "tracked")
@@ -35,8 +36,8 @@ def predict_split(
     """Predictions for every frame of a split, and the crop mode actually used.
 
     crop "annotated": the paper's protocol, crops from the labels (``predict_annotated``);
-    "tracked", or a split without labels to crop around: crops tracked from the model's own poses
-    (``predict_tracked``). ``limit_frames``: about that many frames, evenly spaced (annotated) or
+    "tracked", or a split without labels to crop around: frames in time order, each cropped where
+    the pose track (``inference.track.TrackCrops``) predicts the spacecraft (``predict_tracked``). ``limit_frames``: about that many frames, evenly spaced (annotated) or
     the first of each sequence (tracked, which needs consecutive frames).
     """
     if crop not in CROP_MODES:
@@ -44,7 +45,8 @@ def predict_split(
     eval_cfg = inference_config(cfg)
     if crop == "tracked" or not can_crop_from_labels(dataset, split):
         subset = first_frames(dataset, split, limit_frames)
-        return predict_tracked(model, eval_cfg, subset, split, device, progress=progress), "tracked"
+        crops = TrackCrops(subset, eval_cfg)  # crops where the pose track predicts the spacecraft
+        return predict_tracked(model, eval_cfg, subset, split, device, progress=progress, crops=crops), "tracked"
     loader = annotated_loader(eval_cfg, dataset, split, device, needs_oracle_flow(model, cfg),
                               batch_size, limit_frames, workers)
     return predict_annotated(model, loader, eval_cfg, dataset, split, device, progress=progress), "annotated"

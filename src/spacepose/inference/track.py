@@ -26,6 +26,8 @@ from spacepose.pose import PoseEstimate
 from spacepose.tracking.lookalikes import Lookalike, find_lookalikes, lookalikes_from_config
 from spacepose.tracking.tracker import SequenceTracker, TrackedPose
 
+TRACK_BOX_ENLARGE = 1.1  # the last keypoints' box, enlarged by this, is the next crop's box
+
 
 def track_lookalikes(cfg: Config, keypoints_3d: np.ndarray) -> list[Lookalike]:
     """The look-alikes the tracker tries: the configured rotations (``track.lookalikes``) and those
@@ -90,7 +92,9 @@ class TrackCrops:
         tracked = self.tracker(sequence_index).step(float(frame.timestamp), estimate, keypoints, confidence)
         self.filter_seconds += time.perf_counter() - t0
         self.results[sequence_index][frame.index] = tracked
-        box = keypoint_box(keypoints, confidence, 0.0)  # every keypoint: the spacecraft's whole extent
+        # Every keypoint (the spacecraft's whole extent), with headroom: a crop smaller than the
+        # spacecraft pulls its keypoints inside it, which would shrink the next crop again.
+        box = keypoint_box(keypoints, confidence, 0.0, TRACK_BOX_ENLARGE)
         if box is not None and tracked.used and np.all(np.isfinite(tracked.q)):
             self.last_box[sequence_index] = (box, float(frame.timestamp), tracked.q, tracked.t)
         elif not np.all(np.isfinite(tracked.q)):

@@ -5,8 +5,9 @@ a frame's crop depends on the previous frame's pose. A frame's crop box comes fr
 the boxes file (``--boxes``); the previous frame's estimated pose (the box of the 3D keypoints
 projected with it); or a detection when there is neither (the first frame, or after a failed
 pose): the network runs on the whole image scaled into the square input (zero padded), the box of
-its confident keypoints is enlarged by ``DETECTION_ENLARGE`` and the network runs once more on that
-crop; the keypoints of that second pass give the frame's result.
+its confident keypoints is enlarged by ``DETECTION_ENLARGE``, the network runs on that box at
+``DETECTION_SCALES`` and the most confident scale's keypoints give the crop of the frame's real
+pass (``_TrackedRun.detect``).
 """
 
 from __future__ import annotations
@@ -31,7 +32,10 @@ from spacepose.inference.views import infer_keypoints
 from spacepose.pose import PoseEstimate, solve_pose, stack_estimates
 from spacepose.progress import progress_bar
 
-DETECTION_PASSES = 1  # passes before the real one: whole image -> crop (more passes measured no better)
+# Detection (module docstring): the whole-image keypoints' box at these scales; the most confident
+# scale's keypoints, their box enlarged by DETECTION_REFINE_ENLARGE, give the real pass's crop.
+DETECTION_SCALES = (1.0, 1.6, 2.5, 4.0)
+DETECTION_REFINE_ENLARGE = 1.1
 
 
 @dataclass
@@ -75,14 +79,29 @@ class _TrackedRun:
                 detect.append(i)
         return detect
 
-    def detect(self, indices: list[int], passes: int = DETECTION_PASSES) -> None:
-        """The whole image's keypoints give each frame's crop, and each crop's keypoints the next
-        one's, ``passes`` times: a cascade that settles the crop's scale before the real pass."""
-        for _ in range(passes):
+    def detect(self, indices: list[int]) -> None:
+        """Each frame's crop from the whole image: the box of the whole-image pass's more confident
+        keypoints (``_confident_box``), tried at ``DETECTION_SCALES``; the box of the keypoints of
+        the most confident scale is the crop of the frame's real pass. From the whole image the
+        spacecraft is a few px of the input, so only its most confident keypoints place it, and
+        their box is smaller than the spacecraft; a crop of the right centre gives the spacecraft's
+        extent at 0.85-1.5x the right size but clips it below, and the network's confidence peaks
+        near the right size (measured on the demo's frames), hence scales from 1x up."""
+        for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
+            box = _confident_box(keypoints, confidence)
+            if box is not None:
+                self.crop_boxes[self.key(i)] = box
+        first = {i: self.crop_boxes[self.key(i)].copy() for i in indices}
+        best: dict[int, tuple[float, np.ndarray | None]] = {i: (-1.0, None) for i in indices}
+        for scale in DETECTION_SCALES:
+            for i in indices:
+                self.crop_boxes[self.key(i)] = _scaled_box(first[i], scale)
             for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
-                box = keypoint_box(keypoints, confidence, self.cfg.eval.min_confidence, DETECTION_ENLARGE)
-                if box is not None:
-                    self.crop_boxes[self.key(i)] = box
+                score = float(np.nan_to_num(confidence).mean())
+                if score > best[i][0]:
+                    best[i] = (score, keypoint_box(keypoints, confidence, 0.0, DETECTION_REFINE_ENLARGE))
+        for i in indices:
+            self.crop_boxes[self.key(i)] = best[i][1] if best[i][1] is not None else first[i]
 
     def pose_frames(self, indices: list[int]) -> list[dict[str, Any]]:
         """The real pass on each frame's crop, its PnP pose, and the tracker told of it."""
@@ -99,6 +118,25 @@ class _TrackedRun:
             results.append({"keypoints": keypoints, "confidence": confidence, "pose": estimate, "sample": item,
                             "box": self.crop_boxes[key].copy()})
         return results
+
+
+def _confident_box(keypoints: np.ndarray, confidence: np.ndarray) -> np.ndarray | None:
+    """Box of the more confident half of the keypoints (at least 4), enlarged by DETECTION_ENLARGE."""
+    finite = np.all(np.isfinite(keypoints), axis=1)
+    order = np.argsort(-np.where(finite, np.nan_to_num(confidence), -np.inf), kind="stable")
+    keep = order[: max(4, len(order) // 2)]
+    keep = keep[finite[keep]]
+    if len(keep) < 2:
+        return None
+    mask = np.zeros(len(keypoints), bool)
+    mask[keep] = True
+    return keypoint_box(keypoints, np.where(mask, 1.0, 0.0), 0.5, DETECTION_ENLARGE)
+
+
+def _scaled_box(box: np.ndarray, scale: float) -> np.ndarray:
+    """``box`` (xmin, ymin, xmax, ymax) scaled about its centre."""
+    centre, half = (box[:2] + box[2:]) / 2, (box[2:] - box[:2]) / 2 * scale
+    return np.concatenate([centre - half, centre + half])
 
 
 def _frames_in_lockstep(samples: TripletDataset, num_sequences: int) -> list[list[int]]:

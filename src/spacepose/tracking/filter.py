@@ -69,12 +69,13 @@ def predict(state: FilterState, dt: float, angular_accel: float, linear_accel: f
     """The state ``dt`` seconds later under constant velocities (module docstring)."""
     turn = rotvec_to_quat(state.w * dt)
     F = transition(state.w, dt)
-    block = np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
     Q = np.zeros((12, 12))
-    for density, (pos, vel) in ((angular_accel, (0, 3)), (linear_accel, (6, 9))):
-        for axis in range(3):
-            index = [pos + axis, vel + axis]
-            Q[np.ix_(index, index)] = density * block
+    eye = np.eye(3)
+    for density, pos in ((angular_accel, 0), (linear_accel, 6)):
+        vel = pos + 3
+        Q[pos:vel, pos:vel] = density * dt**3 / 3 * eye
+        Q[pos:vel, vel:vel + 3] = Q[vel:vel + 3, pos:vel] = density * dt**2 / 2 * eye
+        Q[vel:vel + 3, vel:vel + 3] = density * dt * eye
     return FilterState(quat_normalize(quat_multiply(turn, state.q)), state.w.copy(), state.t + state.v * dt,
                        state.v.copy(), F @ state.P @ F.T + Q)
 
@@ -116,6 +117,15 @@ def mahalanobis(state: FilterState, q: np.ndarray, t: np.ndarray, measurement_co
     r = residual(state, q, t)
     S = _H @ state.P @ _H.T + measurement_cov
     return float(r @ np.linalg.solve(S, r))
+
+
+def mahalanobis_many(state: FilterState, q: np.ndarray, t: np.ndarray, measurement_cov: np.ndarray) -> np.ndarray:
+    """(C,) squared Mahalanobis distances of C measured poses q (C, 4), t (C, 3) sharing one
+    covariance (a pose and its look-alikes): one inverse for all."""
+    rotation = quat_to_rotvec(quat_normalize(quat_multiply(quat_normalize(q), quat_inverse(state.q))))
+    r = np.concatenate([rotation, t - state.t], axis=-1)
+    S = _H @ state.P @ _H.T + measurement_cov
+    return np.einsum("ci,ci->c", r, np.linalg.solve(S, r.T).T)
 
 
 def update(state: FilterState, q: np.ndarray, t: np.ndarray, measurement_cov: np.ndarray) -> FilterState:

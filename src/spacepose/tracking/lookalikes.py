@@ -13,7 +13,7 @@ keypoint pi(i): the two answer the same image if the labels are swapped.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -31,10 +31,10 @@ class Lookalike:
     permutation: np.ndarray
     residual_m: float
     angle_deg: float
+    quaternion: np.ndarray = field(init=False, repr=False, compare=False)
 
-    @property
-    def quaternion(self) -> np.ndarray:
-        return matrix_to_quat(self.rotation)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "quaternion", matrix_to_quat(self.rotation))  # xyzw, computed once
 
 
 def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -12,24 +12,46 @@ from __future__ import annotations
 import numpy as np
 
 from spacepose.data.records import Camera
-from spacepose.geometry import project_points, quat_multiply, rotvec_to_quat
+from spacepose.geometry import project_camera_points, rotvec_to_quat, transform_points
 
 STEP_RAD = 1e-6
 STEP_M = 1e-6
 
 
-def projection_jacobian(q: np.ndarray, t: np.ndarray, points: np.ndarray, camera: Camera) -> np.ndarray:
-    """(2M, 6) d u / d (dtheta, dt) of M body points at pose (q, t), central differences."""
-    columns = []
+def _perturbations() -> np.ndarray:
+    """(12, 4, 3) affine maps of camera points: +- a small left rotation about each axis, then +- a
+    small shift along each axis (rows: the 3 x 3 linear part, then the shift)."""
+    from spacepose.geometry import quat_to_matrix
+
+    maps = []
     for axis in range(6):
-        step = np.zeros(6)
-        step[axis] = STEP_RAD if axis < 3 else STEP_M
-        projected = []
         for sign in (1.0, -1.0):
-            q_step = quat_multiply(rotvec_to_quat(sign * step[:3]), q)
-            projected.append(project_points(q_step, t + sign * step[3:], points, camera.K, camera.dist))
-        columns.append(((projected[0] - projected[1]) / (2 * step[axis])).reshape(-1))
-    return np.stack(columns, axis=1)
+            linear, shift = np.eye(3), np.zeros(3)
+            if axis < 3:
+                rotvec = np.zeros(3)
+                rotvec[axis] = sign * STEP_RAD
+                linear = quat_to_matrix(rotvec_to_quat(rotvec))
+            else:
+                shift[axis - 3] = sign * STEP_M
+            maps.append(np.vstack([linear, shift]))
+    return np.stack(maps)
+
+
+PERTURBATIONS = _perturbations()
+
+
+def projection_jacobian(q: np.ndarray, t: np.ndarray, points: np.ndarray, camera: Camera) -> np.ndarray:
+    """(2M, 6) d u / d (dtheta, dt) of M body points at pose (q, t), central differences, all twelve
+    perturbed projections in one vectorised call."""
+    cam = transform_points(q, t, points)  # (M, 3)
+    centred = cam - t
+    # A left rotation E turns camera points about the camera origin's translate: E (p - t) + t.
+    moved = np.einsum("kij,mj->kmi", PERTURBATIONS[:, :3], centred)
+    moved = moved + t + PERTURBATIONS[:, None, 3]
+    projected = project_camera_points(moved, camera.K, camera.dist)  # (12, M, 2)
+    steps = np.array([STEP_RAD] * 3 + [STEP_M] * 3)
+    columns = (projected[0::2] - projected[1::2]) / (2 * steps[:, None, None])  # (6, M, 2)
+    return columns.reshape(6, -1).T
 
 
 def measurement_covariance(q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, inliers: np.ndarray,

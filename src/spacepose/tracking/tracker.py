@@ -2,7 +2,7 @@
 
 Each frame brings candidates: the PnP pose and, for each look-alike rotation, the pose that swaps
 look-alike keypoints (``lookalikes.lookalike_pose``), all with the PnP pose's covariance, each with
-the fit of its reprojected keypoints to the network's (``candidate_fit``). A track (one ``filter``
+the fit of its reprojected keypoints to the network's (``candidate_fits``). A track (one ``filter``
 state) takes, among the candidates inside its gate (squared Mahalanobis distance d2 <= the gate),
 the one of least d2 + fit, and otherwise coasts on its prediction; its cost sums d2 + fit, or the
 gate plus the worst fit for a frame it could not use. The look-alike candidates of a frame form one
@@ -22,6 +22,7 @@ import numpy as np
 
 from spacepose.config import TrackConfig
 from spacepose.data.records import Camera
+from spacepose.geometry import project_points
 from spacepose.pose import PoseEstimate
 from spacepose.tracking import filter as ekf
 from spacepose.tracking.lookalikes import Lookalike, lookalike_pose
@@ -31,7 +32,7 @@ from spacepose.tracking.measurement import measurement_covariance
 @dataclass(frozen=True)
 class Candidate:
     """A pose a frame's keypoints support: q (4,) xyzw, t (3,) m, covariance (6, 6), its label
-    ("pnp", or "lookalike k" for the k-th look-alike) and its fit cost (``candidate_fit``)."""
+    ("pnp", or "lookalike k" for the k-th look-alike) and its fit cost (``candidate_fits``)."""
 
     q: np.ndarray
     t: np.ndarray
@@ -75,20 +76,19 @@ class Track:
     last: tuple[bool, str, float] = (True, "pnp", 0.0)
 
 
-def candidate_fit(q: np.ndarray, t: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray, keypoints_3d: np.ndarray,
-                  camera: Camera, sigma_px: float, cfg: TrackConfig) -> float:
-    """``fit_weight`` x the confidence-weighted mean over keypoints of min((r / sigma)^2, clip^2), r the
-    distance (image px) between a pose's projection of a keypoint and the network's keypoint."""
-    from spacepose.geometry import project_points
-
+def candidate_fits(q: np.ndarray, t: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
+                   keypoints_3d: np.ndarray, camera: Camera, sigma_px: float, cfg: TrackConfig) -> np.ndarray:
+    """(C,) fit costs of C poses q (C, 4), t (C, 3): ``fit_weight`` x the confidence-weighted mean over
+    keypoints of min((r / sigma)^2, clip^2), r the distance (image px) between a pose's projection of
+    a keypoint and the network's keypoint (N, 2)."""
     finite = np.all(np.isfinite(keypoints), axis=1)
     weights = np.clip(np.nan_to_num(confidence), 0.0, 1.0) * finite
     if weights.sum() <= 0:
-        return 0.0
-    projected = project_points(q, t, keypoints_3d, camera.K, camera.dist)
-    residual = np.linalg.norm(np.where(finite[:, None], projected - keypoints, 0.0), axis=1)
+        return np.zeros(len(q))
+    projected = project_points(q, t, keypoints_3d, camera.K, camera.dist)  # (C, N, 2)
+    residual = np.linalg.norm(np.where(finite[:, None], projected - np.nan_to_num(keypoints), 0.0), axis=-1)
     scaled = np.minimum((residual / sigma_px) ** 2, cfg.fit_clip**2)
-    return float(cfg.fit_weight * (weights * scaled).sum() / weights.sum())
+    return cfg.fit_weight * (scaled * weights).sum(axis=-1) / weights.sum()
 
 
 def candidates_of(estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.ndarray, lookalikes: list[Lookalike],
@@ -103,9 +103,9 @@ def candidates_of(estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.
     poses = [(estimate.q, estimate.t, "pnp")]
     poses += [(*lookalike_pose(estimate.q, estimate.t, lookalike, keypoints_3d), f"lookalike {k}")
               for k, lookalike in enumerate(lookalikes)]
-    return [Candidate(q, t, covariance, label,
-                      candidate_fit(q, t, keypoints, confidence, keypoints_3d, camera, sigma, cfg))
-            for q, t, label in poses]
+    fits = candidate_fits(np.array([p[0] for p in poses]), np.array([p[1] for p in poses]), keypoints, confidence,
+                          keypoints_3d, camera, sigma, cfg)
+    return [Candidate(q, t, covariance, label, float(fit)) for (q, t, label), fit in zip(poses, fits)]
 
 
 class SequenceTracker:
@@ -162,7 +162,8 @@ class SequenceTracker:
     def _advance(self, track: Track, dt: float, found: list[Candidate]) -> None:
         """Predict ``track`` into this frame and update it with its cheapest gated candidate."""
         predicted = self._predict(track.state, dt)
-        distances = [ekf.mahalanobis(predicted, c.q, c.t, c.covariance) for c in found]
+        distances = list(ekf.mahalanobis_many(predicted, np.array([c.q for c in found]), np.array([c.t for c in found]),
+                                              found[0].covariance)) if found else []
         gated = [i for i, d2 in enumerate(distances) if d2 <= self.cfg.gate_chi2]
         if gated:
             chosen = min(gated, key=lambda i: distances[i] + found[i].fit)
