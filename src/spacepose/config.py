@@ -255,8 +255,9 @@ class TrackConfig:
     # Process noise: spectral densities of white angular and linear acceleration, as their square
     # roots (deg/s^2 / sqrt(Hz), m/s^2 / sqrt(Hz)). A tumbling target at constant rate needs little;
     # higher values follow faster changes of rate at the cost of more jitter.
-    angular_accel_deg: float = 2.0
-    linear_accel_m: float = 0.05
+    # Measured on the demo's long sequences (benchmarks/results/tracking.md): 1.0 and 0.2.
+    angular_accel_deg: float = 1.0
+    linear_accel_m: float = 0.2
     # Velocity uncertainty of a new track (it starts at rest).
     initial_rate_deg_s: float = 30.0
     initial_speed_m_s: float = 0.5
@@ -278,10 +279,13 @@ class TrackConfig:
     fit_weight: float = 6.0
     fit_clip: float = 3.0
     # Hypotheses: a new track opens one per candidate (the pose and its look-alikes); a track whose
-    # summed cost exceeds the best's by prune_margin is closed. Every hypothesis always finds a
-    # candidate in the look-alike orbit, so only the costs part them: the margin is ~40 frames of
-    # full disagreement, so a short look-alike stretch never closes the right track.
-    prune_margin: float = 2000.0
+    # summed cost exceeds the best's by prune_margin (~10 frames of full disagreement) is closed.
+    # Every hypothesis always finds a candidate in the look-alike orbit, so only the costs part
+    # them; and when the best track has taken a look-alike over the network's own pose reopen_after
+    # frames in a row, the frame's candidates open as new hypotheses beside it, so a wrong choice
+    # made early is undone as soon as the evidence turns.
+    prune_margin: float = 500.0
+    reopen_after: int = 10
     # The crop of the next frame: the box of the keypoints projected with the predicted pose.
     crop_from_track: bool = True
 

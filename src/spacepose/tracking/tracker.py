@@ -74,6 +74,7 @@ class Track:
     dts: list[float] = field(default_factory=list)
     positions: list[int] = field(default_factory=list)
     last: tuple[bool, str, float] = (True, "pnp", 0.0)
+    against_network: int = 0  # frames in a row it took a look-alike over the network's own pose
 
 
 def candidate_fits(q: np.ndarray, t: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
@@ -114,7 +115,8 @@ class SequenceTracker:
     def __init__(self, lookalikes: list[Lookalike], keypoints_3d: np.ndarray, camera: Camera, cfg: TrackConfig):
         self.lookalikes, self.keypoints_3d, self.camera, self.cfg = lookalikes, keypoints_3d, camera, cfg
         self.tracks: list[Track] = []
-        self.closed: list[list[Track]] = []  # the tracks of each finished segment
+        self.opened: list[Track] = []  # every track of the current segment, closed ones included
+        self.closed: list[tuple[list[Track], list[Track]]] = []  # (open at its end, all) per finished segment
         self.time: float | None = None
         self.position = -1
 
@@ -140,10 +142,13 @@ class SequenceTracker:
             self._prune()
             best = min(self.tracks, key=lambda track: track.cost)
             if best.unsupported >= self.cfg.reinit_after:
-                self.closed.append(self.tracks)
-                self.tracks = []
+                self.closed.append((self.tracks, self.opened))
+                self.tracks, self.opened = [], []
+            elif best.against_network >= self.cfg.reopen_after and found:
+                self._reopen(best, found)
         if not self.tracks and found:
             self.tracks = [self._open(candidate) for candidate in found]
+            self.opened = list(self.tracks)
         if not self.tracks:
             return TrackedPose.missing()
         best = min(self.tracks, key=lambda track: track.cost)
@@ -171,6 +176,7 @@ class SequenceTracker:
             track.state = ekf.update(predicted, candidate.q, candidate.t, candidate.covariance)
             track.cost += distances[chosen] + candidate.fit
             track.unsupported = 0
+            track.against_network = 0 if candidate.label == "pnp" else track.against_network + 1
             track.last = (True, candidate.label, distances[chosen])
         else:
             track.state = predicted
@@ -182,16 +188,34 @@ class SequenceTracker:
         track.dts.append(dt)
         track.positions.append(self.position)
 
+    def _reopen(self, best: Track, found: list[Candidate]) -> None:
+        """Open the frame's candidates as hypotheses beside ``best``, at its cost; their history
+        starts here, so smoothing uses a reopened track's frames only (``smoothed``)."""
+        for candidate in found:
+            track = self._open(candidate)
+            track.cost += best.cost
+            self.tracks.append(track)
+            self.opened.append(track)
+        best.against_network = 0
+
     def _prune(self) -> None:
         best = min(track.cost for track in self.tracks)
         self.tracks = [track for track in self.tracks if track.cost <= best + self.cfg.prune_margin]
 
     def smoothed(self, frames: int) -> list[ekf.FilterState | None]:
-        """Per frame position (0..frames-1), the RTS-smoothed state of its segment's winning track
-        (None where no track covered the frame). Call after the sequence's last frame."""
+        """Per frame position (0..frames-1), the RTS-smoothed state of the track that explains it
+        best: its segment's winner (the cheapest track open at the segment's end), and, for frames
+        before a reopened winner began, the tracks that lived longest (None where no track covered
+        the frame). Call after the sequence's last frame."""
         out: list[ekf.FilterState | None] = [None] * frames
-        for segment in self.closed + ([self.tracks] if self.tracks else []):
-            winner = min(segment, key=lambda track: track.cost)
-            for position, state in zip(winner.positions, ekf.smooth(winner.filtered, winner.predicted, winner.dts)):
-                out[position] = state
+        segments = self.closed + ([(self.tracks, self.opened)] if self.tracks else [])
+        for alive, opened in segments:
+            winner = min(alive, key=lambda track: track.cost)
+            others = sorted((t for t in opened if t is not winner), key=lambda t: t.positions[-1], reverse=True)
+            for track in [winner] + others:
+                states = None
+                for position, index in zip(track.positions, range(len(track.positions))):
+                    if out[position] is None:
+                        states = states or ekf.smooth(track.filtered, track.predicted, track.dts)
+                        out[position] = states[index]
         return out

@@ -1,0 +1,131 @@
+"""Tracking against per-frame poses on long sequences (issue #18's targets).
+
+    python benchmarks/tracking.py --out runs/tracking --checkpoint zoo:cpu-single-frame \
+        --checkpoint runs/windows/seed0/paper/best.pt
+
+Data (generated once into OUT): 10 held-out sequences x 150 frames with the demo's generator
+settings (256x192, tumbling at 6-20 deg/s, mixed backgrounds and lighting, seed 5), and a
+cross-dataset set the models never saw the like of (320x240, a 40 deg field of view, Earth
+backgrounds, hard lighting, tumbling at 10-30 deg/s, seed 6).
+
+Per checkpoint and data set, the same model:
+- per-frame, annotated crops (the paper's protocol), then the tracker replayed over those per-frame
+  poses, online and smoothed;
+- crops from the track (no labels: `spacepose track`'s path), per-frame and tracked;
+and, for the crop target, PCK@10 and median E_q of per-frame poses on annotated against tracked
+crops. The filter's cost per frame is timed on a replay (the trackers alone, one thread).
+Prints the markdown recorded in benchmarks/results/tracking.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from spacepose import metrics
+from spacepose.checkpoint import load_model
+from spacepose.data import load_dataset
+from spacepose.inference import predict_split
+from spacepose.inference.track import track_lookalikes, track_split
+from spacepose.pose import PoseEstimate
+from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
+from spacepose.tracking.tracker import SequenceTracker
+
+SETS = {
+    "demo-long": dict(sequences=10, frames=150, width=256, height=192, seed=5, background="mixed", lighting="mixed",
+                      rotation_rate_deg_s=(6.0, 20.0)),
+    "cross-long": dict(sequences=10, frames=150, width=320, height=240, seed=6, background="earth", lighting="hard",
+                       rotation_rate_deg_s=(10.0, 30.0), horizontal_fov_deg=40.0),
+}
+KEYS = ("e_t", "e_q_deg", "e_q_deg_median", "e_pose", "far_pct", "jitter_deg")
+
+
+def dataset_for(out: Path, name: str):
+    root = out / name
+    if not (root / "dataset.json").exists():
+        options = GeneratorOptions(splits=(0.0, 0.0, 100.0), overwrite=True, **SETS[name])
+        generate_dataset(root, options, progress=False)
+    return load_dataset(root)
+
+
+def replay(predictions, dataset, cfg) -> tuple[dict, dict, float]:
+    """The tracker over stored per-frame results: online and smoothed (q, t), and ms per frame."""
+    lookalikes = track_lookalikes(cfg, dataset.keypoints_3d)
+    online = {"q": np.full((len(predictions), 4), np.nan), "t": np.full((len(predictions), 3), np.nan)}
+    smooth = {"q": online["q"].copy(), "t": online["t"].copy()}
+    poses, seconds = predictions.poses, 0.0
+    for s in np.unique(predictions.sequence_index):
+        rows = np.flatnonzero(predictions.sequence_index == s)
+        frames = dataset.split("test")[s].frames
+        tracker = SequenceTracker(lookalikes, dataset.keypoints_3d, dataset.camera, cfg.track)
+        t0 = time.perf_counter()
+        for r in rows:
+            estimate = PoseEstimate(poses.q[r], poses.t[r], bool(poses.success[r]), poses.inliers[r], poses.reasons[r],
+                                    float(poses.reprojection_px[r]))
+            out = tracker.step(float(frames[predictions.frame_index[r]].timestamp), estimate,
+                               predictions.keypoints[r], predictions.confidence[r])
+            online["q"][r], online["t"][r] = out.q, out.t
+        states = tracker.smoothed(len(rows))
+        seconds += time.perf_counter() - t0
+        for r, state in zip(rows, states):
+            if state is not None:
+                smooth["q"][r], smooth["t"][r] = state.q, state.t
+    return online, smooth, 1000.0 * seconds / max(1, len(predictions))
+
+
+def summary(predictions, q: np.ndarray, t: np.ndarray) -> dict:
+    p = predictions
+    return metrics.track_summary(q, t, p.q_gt, p.t_gt, p.sequence)
+
+
+def row(label: str, m: dict) -> str:
+    return (f"| {label} | {m['e_t']:.3f} | {m['e_q_deg']:.2f} | {m['e_q_deg_median']:.2f} | {m['e_pose']:.4f} "
+            f"| {m['far_pct']:.2f} | {m['jitter_deg']:.3f} |")
+
+
+def evaluate_one(checkpoint: str, dataset) -> list[str]:
+    """The table rows and crop figures of one checkpoint on one data set."""
+    model, cfg = load_model(checkpoint)
+    device = torch.device("cpu")
+    annotated, _ = predict_split(model, cfg, dataset, "test", device, crop="annotated", progress=False)
+    online, smooth, ms = replay(annotated, dataset, cfg)
+    tracked_run = track_split(model, cfg, dataset, "test", device, smooth=True, progress=False)
+    tracked = tracked_run.predictions
+    lines = [row("per-frame, annotated crops", summary(annotated, annotated.poses.q, annotated.poses.t)),
+             row("+ tracking (online)", summary(annotated, online["q"], online["t"])),
+             row("+ tracking (smoothed)", summary(annotated, smooth["q"], smooth["t"])),
+             row("per-frame, crops from the track", summary(tracked, tracked.poses.q, tracked.poses.t)),
+             row("+ tracking (online)", summary(tracked, tracked_run.online.q, tracked_run.online.t)),
+             row("+ tracking (smoothed)", summary(tracked, tracked_run.smoothed.q, tracked_run.smoothed.t))]
+    crops = []
+    for label, p in (("annotated", annotated), ("from the track", tracked)):
+        fm = metrics.summarize(p.frame_metrics())
+        crops.append(f"{label}: PCK@10 {fm['pck10_pred']:.2f} %, median E_q {fm['e_q_deg_median']:.2f} deg")
+    lines.append(f"\nCrops: {'; '.join(crops)}. Filter and hypotheses: {ms:.3f} ms per frame (replay, one thread); "
+                 f"look-alikes tried: {len(tracked_run.lookalikes)}.")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--checkpoint", action="append", required=True)
+    parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    header = ("| poses | E_t (m) | E_q mean (deg) | E_q median (deg) | E_P | > 90 deg off (%) | jitter (deg) |\n"
+              "|---|---|---|---|---|---|---|")
+    for name in args.sets:
+        dataset = dataset_for(args.out, name)
+        for checkpoint in args.checkpoint:
+            print(f"\n### {checkpoint} on {name} ({sum(len(s) for s in dataset.split('test'))} frames)\n\n{header}", flush=True)
+            print("\n".join(evaluate_one(checkpoint, dataset)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
