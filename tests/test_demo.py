@@ -67,7 +67,8 @@ def test_minutes_cut_steps_down_never_up_and_say_so():
 
 
 def test_a_reduced_plan_gives_the_same_metrics_with_one_and_two_threads(tmp_path):
-    plan = DemoPlan(sequences=6, frames=12, width=128, height=96, val_sequences=1, test_sequences=2, steps=4, seed=3)
+    plan = DemoPlan(sequences=6, frames=12, width=128, height=96, val_sequences=1, test_sequences=2, steps=4, seed=3,
+                    long_sequences=2, long_frames=10)
     one = run_demo(tmp_path / "one", dataclasses.replace(plan, threads=1), progress=False)
     (tmp_path / "two").mkdir()
     shutil.copytree(tmp_path / "one" / "data", tmp_path / "two" / "data")  # the generator's bytes are seeded
@@ -77,3 +78,6 @@ def test_a_reduced_plan_gives_the_same_metrics_with_one_and_two_threads(tmp_path
         for key, tolerance in REPRODUCIBILITY_TOLERANCE.items():
             assert abs(one["results"][arm][key] - two["results"][arm][key]) <= tolerance, (arm, key)
     assert (tmp_path / "one" / "comparison.md").read_text().count("optimiser steps") == 2
+    assert "MA + tracking (smoothed)" in (tmp_path / "one" / "comparison.md").read_text()
+    assert set(one["tracking"]) == {"per-frame", "tracked (online)", "tracked (smoothed)"}
+    assert (tmp_path / "one" / "track-ma" / "poses.csv").exists()

@@ -72,6 +72,10 @@ class DemoPlan:
     # From one zoo checkpoint, 800 steps: MA - N-MA PCK@5 +2.3 encoder-only, +1.2 whole (zoo.md).
     encoder_only: bool = True
     threads: int = 0  # torch threads (0: the preset's, capped by the usable cores)
+    # Held-out long sequences (test only, their own seed) on which MA is tracked against per frame
+    # (spacepose track); 0 leaves them out.
+    long_sequences: int = 10
+    long_frames: int = 150
 
     def __post_init__(self) -> None:
         if self.sequences < self.val_sequences + self.test_sequences + 1 or min(self.val_sequences, self.test_sequences) < 1:
@@ -145,6 +149,42 @@ def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
     if _same_generator_options(data / "dataset.json", options):
         return data
     return generate_dataset(data, options, progress=progress)
+
+
+def generate_long_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
+    """The demo's held-out long sequences at ``out / "data-long"`` (a test split only; seed plan.seed
+    + 500, so no training sequence repeats), same camera, scenes and tumbling as the demo's data."""
+    from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
+
+    data = out / "data-long"
+    options = GeneratorOptions(
+        sequences=plan.long_sequences, frames=plan.long_frames, width=plan.width, height=plan.height,
+        seed=plan.seed + 500, splits=(0.0, 0.0, 100.0), background="mixed", lighting="mixed", overwrite=True,
+        rotation_rate_deg_s=plan.rotation_rate_deg_s,
+    )
+    if _same_generator_options(data / "dataset.json", options):
+        return data
+    return generate_dataset(data, options, progress=progress)
+
+
+def track_long_sequences(out: Path, plan: DemoPlan, progress: bool) -> dict | None:
+    """MA tracked over the long sequences (crops from the track, online and smoothed) against its
+    per-frame poses on annotated crops; writes ``out / "track-ma"`` and returns its comparison."""
+    import argparse as _argparse
+
+    from spacepose import track
+
+    if plan.long_sequences < 1:
+        return None
+    data = generate_long_data(out, plan, progress)
+    print(f"[demo] tracking MA over {plan.long_sequences} held-out sequences x {plan.long_frames} frames", flush=True)
+    args = _argparse.Namespace(checkpoint=out / "ma" / "best.pt", data=data, images=None, video=None, split="test",
+                               format="auto", camera=None, points=None, fps=None, out=out / "track-ma", smooth=True,
+                               device="cpu", test_rotations=None)
+    model, cfg, dataset, split, device = track.load_inputs(args)
+    run = track.track_split(model, cfg, dataset, split, device, smooth=True, progress=progress)
+    result = track.write_outputs(args.out, run, cfg, dataset, split, {"checkpoint": str(args.checkpoint), "setup": "MA"})
+    return result["comparison"]
 
 
 def _same_generator_options(path: Path, options) -> bool:
@@ -255,6 +295,8 @@ def reserve_minutes(plan: DemoPlan, costs: list[StageCost]) -> float:
         total += (train_frames + held_out) * cost.sample_s / (3 if cost.stage.motion_aware else 1)
         if cost.stage.folder in ("ma", "n-ma"):
             total += test_frames * (cost.sample_s + 4 * cost.step_s / 32 / 3)
+        if cost.stage.folder == "ma":  # tracking the long sequences: ~1.5 passes a frame, in small batches
+            total += plan.long_sequences * plan.long_frames * 1.5 * (cost.sample_s + 4 * cost.step_s / 8 / 3)
     return total / 60
 
 
@@ -330,8 +372,11 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True, minu
     t0 = time.monotonic()
     results = evaluate_arms(out, dataset, progress)
     timings["evaluate_min"] = _elapsed_minutes(t0)
+    t0 = time.monotonic()
+    tracking = track_long_sequences(out, plan, progress)
+    timings["track_min"] = _elapsed_minutes(t0)
     timings["total_min"] = _elapsed_minutes(started)
-    return _write_summary(out, plan, results, record, timings, costs)
+    return _write_summary(out, plan, results, record, timings, costs, tracking)
 
 
 def _print_expected(costs: list[StageCost], reserve: float) -> None:
@@ -345,17 +390,34 @@ def _print_expected(costs: list[StageCost], reserve: float) -> None:
 def _clear_products(out: Path, stages: list[Stage]) -> None:
     """Remove an earlier demo's run and report folders: its logs (log.jsonl appends) and checkpoints
     would mix with this run's."""
-    for folder in [s.folder for s in stages] + ["single-frame", "eval-ma", "eval-n-ma"]:
+    for folder in [s.folder for s in stages] + ["single-frame", "eval-ma", "eval-n-ma", "track-ma"]:
         if (out / folder).exists():
             shutil.rmtree(out / folder)
 
 
-def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timings: dict, costs) -> dict:
+def tracking_table(tracking: dict) -> str:
+    """The "MA + tracking" rows: per-frame and tracked poses on the long sequences."""
+    from spacepose.report import markdown_table
+
+    keys = ("e_t", "e_q_deg", "e_q_deg_median", "e_pose", "far_pct", "jitter_deg")
+    headers = ["MA on the long sequences", "E_t (m)", "E_q mean (deg)", "E_q median (deg)", "E_P", "> 90 deg (%)",
+               "jitter (deg)"]
+    labels = {"per-frame": "MA, per frame (crops from the track)", "tracked (online)": "MA + tracking (online)",
+              "tracked (smoothed)": "MA + tracking (smoothed)"}
+    rows = [[labels.get(name, name)] + [m[k] for k in keys] for name, m in tracking.items()]
+    return markdown_table(headers, rows, digits=[0, 4, 2, 2, 4, 2, 3])
+
+
+def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timings: dict, costs,
+                   tracking: dict | None = None) -> dict:
     """comparison.md and summary.json; prints the table and each arm's cost."""
     from spacepose.atomic import atomic_write_text
     from spacepose.compare import collect, comparison_table
 
     table = comparison_table(collect([out / "eval-ma", out / "eval-n-ma"], names=["MA", "N-MA"]))
+    if tracking:
+        table += ("\n\nOn the held-out long sequences (crops from the track, no labels; "
+                  f"`{out / 'track-ma' / 'report.md'}`):\n\n" + tracking_table(tracking))
     cost_lines = [f"- {r['label']}: {r['steps']} optimiser steps, {r['minutes']:.1f} min, {r['samples_per_s']:.0f} samples/s"
                   for r in record.values()]
     atomic_write_text(out / "comparison.md", "# MA vs N-MA on the synthetic test sequences\n\n" + table
@@ -366,6 +428,7 @@ def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timin
         "test_frames": int(results["MA"]["metrics"]["frames"]),
         "results": {label: {k: m["metrics"].get(k) for k in SUMMARY_KEYS} for label, m in results.items()},
         "stages": record,
+        "tracking": tracking,
         "expected_step_s": {c.stage.folder: c.step_s for c in costs},
         "timings": timings,
     }
