@@ -28,7 +28,14 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) xyzw quaternions (normalised here) -> (..., 3, 3) rotation matrices."""
-    x, y, z, w = np.moveaxis(quat_normalize(q), -1, 0)
+    q = quat_normalize(q)
+    if q.ndim == 1:  # one quaternion (the tracker's many small calls): the same arithmetic on floats
+        x, y, z, w = (float(v) for v in q)
+        xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
+        return np.array([[1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)],
+                         [2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)],
+                         [2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)]])
+    x, y, z, w = np.moveaxis(q, -1, 0)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
     wx, wy, wz = w * x, w * y, w * z
@@ -75,6 +82,11 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b of xyzw quaternions: R(a ⊗ b) = R(a) @ R(b)."""
     a, b = _as_float(a), _as_float(b)
+    if a.ndim == 1 and b.ndim == 1:  # one product: the same arithmetic on floats, without array overhead
+        ax, ay, az, aw = (float(v) for v in a)
+        bx, by, bz, bw = (float(v) for v in b)
+        return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                         aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
     return np.stack(
