@@ -286,8 +286,12 @@ class TrackConfig:
     # made early is undone as soon as the evidence turns.
     prune_margin: float = 500.0
     reopen_after: int = 10
-    # The crop of the next frame: the box of the keypoints projected with the predicted pose.
+    # The crop of the next frame: the box of the last frame's keypoints moved along the track's
+    # prediction. A frame whose keypoints' mean confidence is below redetect_confidence (a crop
+    # that lost the spacecraft: 0.4 against 0.9 on the demo's sequences) makes the next frame
+    # start again from a whole-image detection.
     crop_from_track: bool = True
+    redetect_confidence: float = 0.6
 
 
 @dataclass

@@ -17,6 +17,19 @@ from spacepose.pose import PoseEstimate
 DETECTION_ENLARGE = 1.25  # the detected keypoints' box is enlarged by this before the second pass
 
 
+def at_least(box: np.ndarray, side: float) -> np.ndarray:
+    """``box`` grown about its centre to sides of at least ``side`` image px."""
+    centre, half = (box[:2] + box[2:]) / 2, np.maximum((box[2:] - box[:2]) / 2, side / 2)
+    return np.concatenate([centre - half, centre + half])
+
+
+def min_box_side(input_size: tuple[int, int]) -> float:
+    """The smallest box (image px) a crop is cut around when no label gives it: half the network's
+    input side. A smaller crop is upsampled more than 2x and shows the network no more than a blob,
+    on which it can be confident and wrong (measured on the demo's long sequences)."""
+    return min(input_size) / 2.0
+
+
 def crop_box(affine: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:
     """The image-px region (xmin, ymin, xmax, ymax) a crop of ``input_size`` (H, W) covers, from its
     (2, 3) image -> crop affine."""

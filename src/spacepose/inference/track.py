@@ -19,7 +19,7 @@ import torch
 
 from spacepose.config import Config
 from spacepose.data.records import Dataset, Frame
-from spacepose.inference.crops import CropTracker, keypoint_box, plausible_box, pose_box
+from spacepose.inference.crops import CropTracker, at_least, keypoint_box, min_box_side, plausible_box, pose_box
 from spacepose.inference.predictions import Predictions
 from spacepose.inference.tracked import predict_tracked
 from spacepose.pose import PoseEstimate
@@ -80,7 +80,7 @@ class TrackCrops:
         box, _, q_seen, t_seen = self.last_box[sequence_index]
         before = pose_box(q_seen, t_seen, self.dataset.keypoints_3d, self.dataset.camera)
         after = pose_box(*predicted, self.dataset.keypoints_3d, self.dataset.camera)
-        moved = _moved_box(box, before, after)
+        moved = at_least(_moved_box(box, before, after), min_box_side(self.cfg.data.input_size))
         if not plausible_box(moved, self.dataset.camera):
             return self.fallback.full_image_box.copy(), True
         return moved, False
@@ -95,10 +95,11 @@ class TrackCrops:
         # Every keypoint (the spacecraft's whole extent), with headroom: a crop smaller than the
         # spacecraft pulls its keypoints inside it, which would shrink the next crop again.
         box = keypoint_box(keypoints, confidence, 0.0, TRACK_BOX_ENLARGE)
-        if box is not None and tracked.used and np.all(np.isfinite(tracked.q)):
+        lost = float(np.nan_to_num(confidence).mean()) < self.cfg.track.redetect_confidence
+        if lost or not np.all(np.isfinite(tracked.q)):
+            self.last_box.pop(sequence_index, None)  # the next frame detects on the whole image
+        elif box is not None and tracked.used:
             self.last_box[sequence_index] = (box, float(frame.timestamp), tracked.q, tracked.t)
-        elif not np.all(np.isfinite(tracked.q)):
-            self.last_box.pop(sequence_index, None)
 
 
 def _moved_box(box: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:

@@ -25,7 +25,15 @@ from spacepose.data.crop import crop_to_image
 from spacepose.data.records import Dataset
 from spacepose.data.samples import TripletDataset
 from spacepose.heatmaps import HeatmapCodec, build_codecs
-from spacepose.inference.crops import DETECTION_ENLARGE, CropTracker, batch_to_image, crop_box, keypoint_box
+from spacepose.inference.crops import (
+    DETECTION_ENLARGE,
+    CropTracker,
+    at_least,
+    batch_to_image,
+    crop_box,
+    keypoint_box,
+    min_box_side,
+)
 from spacepose.inference.options import inference_config, needs_oracle_flow
 from spacepose.inference.predictions import Predictions, box_diagonals, frame_fields
 from spacepose.inference.views import infer_keypoints
@@ -95,13 +103,14 @@ class _TrackedRun:
         best: dict[int, tuple[float, np.ndarray | None]] = {i: (-1.0, None) for i in indices}
         for scale in DETECTION_SCALES:
             for i in indices:
-                self.crop_boxes[self.key(i)] = _scaled_box(first[i], scale)
+                self.crop_boxes[self.key(i)] = at_least(_scaled_box(first[i], scale), min_box_side(self.cfg.data.input_size))
             for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
                 score = float(np.nan_to_num(confidence).mean())
                 if score > best[i][0]:
                     best[i] = (score, keypoint_box(keypoints, confidence, 0.0, DETECTION_REFINE_ENLARGE))
+        smallest = min_box_side(self.cfg.data.input_size)
         for i in indices:
-            self.crop_boxes[self.key(i)] = best[i][1] if best[i][1] is not None else first[i]
+            self.crop_boxes[self.key(i)] = at_least(best[i][1] if best[i][1] is not None else first[i], smallest)
 
     def pose_frames(self, indices: list[int]) -> list[dict[str, Any]]:
         """The real pass on each frame's crop, its PnP pose, and the tracker told of it."""

@@ -98,9 +98,11 @@ def candidates_of(estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.
     and confidences (none when PnP failed)."""
     if not estimate.success:
         return []
-    covariance = measurement_covariance(estimate.q, estimate.t, keypoints_3d, estimate.inliers, camera,
-                                        estimate.reprojection_px, cfg.min_keypoint_sigma_px)
-    sigma = max(cfg.min_keypoint_sigma_px, float(np.nan_to_num(estimate.reprojection_px)))
+    # A frame whose keypoints the network is unsure of (mean confidence c) counts as keypoint noise
+    # 1 / c times larger: a lost crop's pose then weighs little against the track.
+    doubt = 1.0 / max(float(np.nan_to_num(confidence).mean()), 0.1)
+    sigma = max(cfg.min_keypoint_sigma_px, float(np.nan_to_num(estimate.reprojection_px))) * doubt
+    covariance = measurement_covariance(estimate.q, estimate.t, keypoints_3d, estimate.inliers, camera, sigma, 0.0)
     poses = [(estimate.q, estimate.t, "pnp")]
     poses += [(*lookalike_pose(estimate.q, estimate.t, lookalike, keypoints_3d), f"lookalike {k}")
               for k, lookalike in enumerate(lookalikes)]
