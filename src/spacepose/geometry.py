@@ -9,6 +9,8 @@ All functions are vectorised over any leading batch dimensions (``...``) and use
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -20,6 +22,12 @@ def _as_float(x: np.ndarray) -> np.ndarray:
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """(..., 4) -> unit quaternions. Raises ValueError on a zero or non-finite quaternion."""
     q = _as_float(q)
+    if q.shape == (4,):  # one quaternion: the same sum of squares, in the same order, on floats
+        x, y, z, w = (float(v) for v in q)
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        if not math.isfinite(n) or n < 1e-12:
+            raise ValueError("quaternion with zero or non-finite norm cannot be normalised")
+        return np.array([x / n, y / n, z / n, w / n])
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if not np.all(np.isfinite(norm)) or np.any(norm < 1e-12):
         raise ValueError("quaternion with zero or non-finite norm cannot be normalised")
@@ -123,6 +131,11 @@ def quat_from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     """(..., 4) xyzw -> (..., 3) rotation vectors (axis * angle, radians), as cv2.Rodrigues takes."""
     q = quat_normalize(q)
+    if q.shape == (4,):  # one quaternion: the same formulas on floats
+        x, y, z, w = (float(v) for v in (-q if q[3] < 0 else q))
+        sin_half = math.sqrt(x * x + y * y + z * z)
+        scale = 2.0 * math.atan2(sin_half, w) / sin_half if sin_half > 1e-12 else 2.0
+        return np.array([x * scale, y * scale, z * scale])
     q = np.where(q[..., 3:] < 0, -q, q)
     vec = q[..., :3]
     sin_half = np.linalg.norm(vec, axis=-1, keepdims=True)
@@ -136,6 +149,11 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
 def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
     """(..., 3) rotation vectors (radians) -> (..., 4) xyzw quaternions."""
     rotvec = _as_float(rotvec)
+    if rotvec.shape == (3,):  # one rotation: the same formulas on floats
+        x, y, z = (float(v) for v in rotvec)
+        angle = math.sqrt(x * x + y * y + z * z)
+        scale = math.sin(0.5 * angle) / angle if angle > 1e-12 else 0.5
+        return np.array([x * scale, y * scale, z * scale, math.cos(0.5 * angle)])
     angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
     half = 0.5 * angle
     safe = np.where(angle > 1e-12, angle, 1.0)
