@@ -44,6 +44,9 @@ from spacepose.progress import progress_bar
 # scale's keypoints, their box enlarged by DETECTION_REFINE_ENLARGE, give the real pass's crop.
 DETECTION_SCALES = (1.0, 1.6, 2.5, 4.0)
 DETECTION_REFINE_ENLARGE = 1.1
+# Below this mean keypoint confidence the scale search has not found the spacecraft: search tiles.
+DETECTION_CONFIDENCE = 0.75
+TILE_FRACTIONS = (0.5, 0.33)  # tile sides as fractions of the image's shorter side, half-overlapping
 
 
 @dataclass
@@ -94,23 +97,43 @@ class _TrackedRun:
         spacecraft is a few px of the input, so only its most confident keypoints place it, and
         their box is smaller than the spacecraft; a crop of the right centre gives the spacecraft's
         extent at 0.85-1.5x the right size but clips it below, and the network's confidence peaks
-        near the right size (measured on the demo's frames), hence scales from 1x up."""
+        near the right size (measured on the demo's frames), hence scales from 1x up. A frame whose
+        best scale stays under ``DETECTION_CONFIDENCE`` is searched again over overlapping tiles of
+        the image (``_search_tiles``), which see the spacecraft at 2-4x the whole image's resolution."""
         for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
             box = _confident_box(keypoints, confidence)
             if box is not None:
                 self.crop_boxes[self.key(i)] = box
         first = {i: self.crop_boxes[self.key(i)].copy() for i in indices}
-        best: dict[int, tuple[float, np.ndarray | None]] = {i: (-1.0, None) for i in indices}
-        for scale in DETECTION_SCALES:
-            for i in indices:
-                self.crop_boxes[self.key(i)] = at_least(_scaled_box(first[i], scale), min_box_side(self.cfg.data.input_size))
-            for i, (keypoints, confidence, _) in zip(indices, self.infer(indices)):
-                score = float(np.nan_to_num(confidence).mean())
-                if score > best[i][0]:
-                    best[i] = (score, keypoint_box(keypoints, confidence, 0.0, DETECTION_REFINE_ENLARGE))
+        best = self._best_of(indices, {i: [_scaled_box(first[i], s) for s in DETECTION_SCALES] for i in indices})
+        unsure = [i for i in indices if best[i][0] < DETECTION_CONFIDENCE]
+        if unsure:
+            tiles = _tiles(self.dataset.camera.width, self.dataset.camera.height, self.cfg.data.crop_margin)
+            found = self._best_of(unsure, {i: tiles for i in unsure})
+            refined = self._best_of(unsure, {i: [_scaled_box(found[i][1], s) for s in (1.0, 1.3)]
+                                             for i in unsure if found[i][1] is not None})
+            for i in unsure:
+                for candidate in (found[i], refined.get(i, (-1.0, None))):
+                    if candidate[1] is not None and candidate[0] > best[i][0]:
+                        best[i] = candidate
         smallest = min_box_side(self.cfg.data.input_size)
         for i in indices:
             self.crop_boxes[self.key(i)] = at_least(best[i][1] if best[i][1] is not None else first[i], smallest)
+
+    def _best_of(self, indices: list[int], boxes: dict[int, list[np.ndarray]]) -> dict[int, tuple[float, np.ndarray | None]]:
+        """For each frame, the crop among its candidate boxes whose keypoints are the most confident:
+        (mean confidence, the box of those keypoints enlarged by DETECTION_REFINE_ENLARGE)."""
+        best: dict[int, tuple[float, np.ndarray | None]] = {i: (-1.0, None) for i in indices}
+        smallest = min_box_side(self.cfg.data.input_size)
+        for k in range(max((len(boxes.get(i, [])) for i in indices), default=0)):
+            batch = [i for i in indices if k < len(boxes.get(i, []))]
+            for i in batch:
+                self.crop_boxes[self.key(i)] = at_least(boxes[i][k], smallest)
+            for i, (keypoints, confidence, _) in zip(batch, self.infer(batch)):
+                score = float(np.nan_to_num(confidence).mean())
+                if score > best[i][0]:
+                    best[i] = (score, keypoint_box(keypoints, confidence, 0.0, DETECTION_REFINE_ENLARGE))
+        return best
 
     def pose_frames(self, indices: list[int]) -> list[dict[str, Any]]:
         """The real pass on each frame's crop, its PnP pose, and the tracker told of it."""
@@ -140,6 +163,19 @@ def _confident_box(keypoints: np.ndarray, confidence: np.ndarray) -> np.ndarray 
     mask = np.zeros(len(keypoints), bool)
     mask[keep] = True
     return keypoint_box(keypoints, np.where(mask, 1.0, 0.0), 0.5, DETECTION_ENLARGE)
+
+
+def _tiles(width: int, height: int, margin: float) -> list[np.ndarray]:
+    """Boxes whose crops (margin x box side) are half-overlapping square tiles of the image, of
+    sides ``TILE_FRACTIONS`` of its shorter side."""
+    boxes = []
+    for fraction in TILE_FRACTIONS:
+        side = fraction * min(width, height)
+        for y in np.arange(0.0, max(height - side, 0.0) + 1e-9, side / 2):
+            for x in np.arange(0.0, max(width - side, 0.0) + 1e-9, side / 2):
+                centre, half = np.array([x + side / 2, y + side / 2]), side / (2 * margin)
+                boxes.append(np.concatenate([centre - half, centre + half]))
+    return boxes
 
 
 def _scaled_box(box: np.ndarray, scale: float) -> np.ndarray:
