@@ -2,6 +2,7 @@
 
     python benchmarks/window_study.py --out runs/windows            # the recorded study
     python benchmarks/window_study.py --out runs/w --steps 20 --seeds 0 --sequences 30   # a smoke run
+    python benchmarks/window_study.py --out runs/windows --costs-only   # step and inference costs, in turns
 
 Arms, each fine-tuned for the same optimiser steps from one shared single-frame start (the zoo's
 `zoo:cpu-single-frame` encoder, as the demo's arms are), on the demo's generator settings:
@@ -96,6 +97,19 @@ def run_arm(plan: DemoPlan, name: str, steps: int, dataset, out: Path) -> dict:
             **{k: metrics[k] for k in METRICS}}
 
 
+def measured_costs(plan: DemoPlan, dataset, arms: list[str], repeats: int = 3) -> dict[str, dict[str, float]]:
+    """Step and inference cost of each arm, measured in turns (arm after arm, ``repeats`` rounds) so
+    that a machine's load changes hit every arm alike; the median of the rounds."""
+    rounds: dict[str, list[tuple[float, float]]] = {name: [] for name in arms}
+    for _ in range(repeats):
+        for name in arms:
+            cfg = arm_config(plan, name, 1)
+            rounds[name].append((measure_step_seconds(cfg, dataset)[0], inference_seconds(cfg, dataset)))
+    return {name: {"step_s": statistics.median(r[0] for r in values),
+                   "inference_ms_per_frame": 1000 * statistics.median(r[1] for r in values)}
+            for name, values in rounds.items()}
+
+
 def table(records: list[dict]) -> str:
     """Markdown: one row per arm, each metric as seed values and their mean."""
     lines = ["| arm | offsets | look-ahead (frames) | PCK@10 | PCK@5 | E_q mean (deg) | E_q median (deg) | E_P "
@@ -125,6 +139,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--costs-only", action="store_true",
+                        help="only measure each arm's step and inference cost, in turns (no training)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     held_out = max(2, round(args.sequences * 0.2))
@@ -134,6 +150,13 @@ def main() -> None:
     from spacepose.data import load_dataset
 
     dataset = load_dataset(dataset_root)
+    if args.costs_only:
+        costs = measured_costs(base, dataset, args.arms)
+        paper = costs.get("paper", {}).get("step_s")
+        for name, cost in costs.items():
+            ratio = f", {cost['step_s'] / paper:.2f}x the paper window's step" if paper else ""
+            print(f"{name}: step {cost['step_s']:.3f} s (batch 32){ratio}; inference {cost['inference_ms_per_frame']:.2f} ms/frame")
+        return
     records = []
     for seed in args.seeds:
         plan = dataclasses.replace(base, seed=seed)
