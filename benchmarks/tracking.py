@@ -30,7 +30,7 @@ from spacepose import metrics
 from spacepose.checkpoint import load_model
 from spacepose.data import load_dataset
 from spacepose.inference import predict_split
-from spacepose.inference.track import track_lookalikes, track_split
+from spacepose.inference.track import online_lag, track_lookalikes, track_split
 from spacepose.pose import PoseEstimate
 from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
 from spacepose.tracking.tracker import SequenceTracker
@@ -53,7 +53,8 @@ def dataset_for(out: Path, name: str):
 
 
 def replay(predictions, dataset, cfg) -> tuple[dict, dict, float]:
-    """The tracker over stored per-frame results: online and smoothed (q, t), and ms per frame."""
+    """The tracker over stored per-frame results: online (over the model's look-ahead, as
+    ``spacepose track``) and smoothed (q, t), and ms per frame of the trackers."""
     lookalikes = track_lookalikes(cfg, dataset.keypoints_3d)
     online = {"q": np.full((len(predictions), 4), np.nan), "t": np.full((len(predictions), 3), np.nan)}
     smooth = {"q": online["q"].copy(), "t": online["t"].copy()}
@@ -69,6 +70,11 @@ def replay(predictions, dataset, cfg) -> tuple[dict, dict, float]:
             out = tracker.step(float(frames[predictions.frame_index[r]].timestamp), estimate,
                                predictions.keypoints[r], predictions.confidence[r])
             online["q"][r], online["t"][r] = out.q, out.t
+        lag = online_lag(cfg)
+        if lag > 0:  # as spacepose track: smoothed over the model's look-ahead
+            for r, state in zip(rows, tracker.lagged(len(rows), lag)):
+                if state is not None:
+                    online["q"][r], online["t"][r] = state.q, state.t
         states = tracker.smoothed(len(rows))
         seconds += time.perf_counter() - t0
         for r, state in zip(rows, states):

@@ -98,3 +98,39 @@ def test_the_tracker_resolves_half_turned_stretches_and_smooths() -> None:
     assert all(error(smoothed[k].q, k) < 5.0 for k in range(120))  # the start too, once the evidence is in
     with pytest.raises(ValueError, match="out of order"):
         tracker.step(5.0, estimate, keypoints, np.ones(8))
+
+
+def test_fixed_lag_smoothing_uses_no_frame_after_the_lag() -> None:
+    """lagged(lag=0) is the online filter; a lag past the end is the full smoother; a frame's
+    lagged state does not change when frames beyond its lag are added."""
+    from spacepose.config import TrackConfig
+    from spacepose.data.records import Camera
+    from spacepose.geometry import project_points
+    from spacepose.pose import PoseEstimate
+    from spacepose.tracking.lookalikes import lookalikes_from_config
+    from spacepose.tracking.tracker import SequenceTracker
+
+    camera = Camera(np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), 640, 480)
+    cfg = TrackConfig()
+    lookalikes = lookalikes_from_config([list(r) for r in cfg.lookalikes], PROBA2_LIKE)
+    rng = np.random.default_rng(2)
+    measurements = []
+    for k in range(40):
+        q, t = truth(k)
+        noisy = quat_multiply(quat_from_axis_angle(rng.normal(size=3), np.radians(1.0) * abs(rng.normal())), q)
+        keypoints = project_points(q, t, PROBA2_LIKE, camera.K) + rng.normal(scale=0.5, size=(8, 2))
+        measurements.append((0.1 * k, PoseEstimate(noisy, t, True, np.ones(8, bool), "", 0.7), keypoints))
+
+    def run(frames: int) -> SequenceTracker:
+        tracker = SequenceTracker(lookalikes, PROBA2_LIKE, camera, cfg)
+        online.clear()
+        for time_s, estimate, keypoints in measurements[:frames]:
+            online.append(tracker.step(time_s, estimate, keypoints, np.ones(8)))
+        return tracker
+
+    online: list = []
+    full = run(40)
+    np.testing.assert_allclose([s.q for s in full.lagged(40, 0)], [p.q for p in online])
+    np.testing.assert_allclose([s.q for s in full.lagged(40, 100)], [s.q for s in full.smoothed(40)], atol=1e-12)
+    short = run(27)
+    np.testing.assert_allclose(short.lagged(27, 7)[19].q, full.lagged(40, 7)[19].q, atol=1e-12)

@@ -23,7 +23,7 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     """(..., 4) -> unit quaternions. Raises ValueError on a zero or non-finite quaternion."""
     q = _as_float(q)
     if q.shape == (4,):  # one quaternion: the same sum of squares, in the same order, on floats
-        x, y, z, w = (float(v) for v in q)
+        x, y, z, w = q.tolist()
         n = math.sqrt(x * x + y * y + z * z + w * w)
         if not math.isfinite(n) or n < 1e-12:
             raise ValueError("quaternion with zero or non-finite norm cannot be normalised")
@@ -38,7 +38,7 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) xyzw quaternions (normalised here) -> (..., 3, 3) rotation matrices."""
     q = quat_normalize(q)
     if q.ndim == 1:  # one quaternion (the tracker's many small calls): the same arithmetic on floats
-        x, y, z, w = (float(v) for v in q)
+        x, y, z, w = q.tolist()
         xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
         return np.array([[1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)],
                          [2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)],
@@ -91,8 +91,8 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b of xyzw quaternions: R(a ⊗ b) = R(a) @ R(b)."""
     a, b = _as_float(a), _as_float(b)
     if a.ndim == 1 and b.ndim == 1:  # one product: the same arithmetic on floats, without array overhead
-        ax, ay, az, aw = (float(v) for v in a)
-        bx, by, bz, bw = (float(v) for v in b)
+        ax, ay, az, aw = a.tolist()
+        bx, by, bz, bw = b.tolist()
         return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
                          aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
@@ -132,7 +132,7 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     """(..., 4) xyzw -> (..., 3) rotation vectors (axis * angle, radians), as cv2.Rodrigues takes."""
     q = quat_normalize(q)
     if q.shape == (4,):  # one quaternion: the same formulas on floats
-        x, y, z, w = (float(v) for v in (-q if q[3] < 0 else q))
+        x, y, z, w = (-q if q[3] < 0 else q).tolist()
         sin_half = math.sqrt(x * x + y * y + z * z)
         scale = 2.0 * math.atan2(sin_half, w) / sin_half if sin_half > 1e-12 else 2.0
         return np.array([x * scale, y * scale, z * scale])
@@ -150,7 +150,7 @@ def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
     """(..., 3) rotation vectors (radians) -> (..., 4) xyzw quaternions."""
     rotvec = _as_float(rotvec)
     if rotvec.shape == (3,):  # one rotation: the same formulas on floats
-        x, y, z = (float(v) for v in rotvec)
+        x, y, z = rotvec.tolist()
         angle = math.sqrt(x * x + y * y + z * z)
         scale = math.sin(0.5 * angle) / angle if angle > 1e-12 else 0.5
         return np.array([x * scale, y * scale, z * scale, math.cos(0.5 * angle)])

@@ -7,8 +7,9 @@
 Frames are processed in time order (``spacepose.inference.track``): each frame is cropped where the
 track predicts the spacecraft (a whole-image pass when there is no track), posed by PnP, and the
 pose, with its look-alikes, goes to the sequence's filter (``spacepose.tracking``). Online by
-default: frame t's tracked pose uses no frame after t + the model's look-ahead (printed);
-``--smooth`` adds an offline forward-backward (RTS) pass.
+default: frame t's tracked pose uses no frame after t + the model's look-ahead (printed), over
+which it is smoothed (a fixed lag: the network waits for those frames anyway); ``--smooth`` adds
+an offline forward-backward (RTS) pass over whole sequences.
 
 Writes to OUT: ``poses.csv`` (the SPARK submission schema plus the filtered angular velocity
 wx, wy, wz in deg/s, camera axes, and velocity vx, vy, vz in m/s; the smoothed track with

@@ -5,8 +5,10 @@ spacecraft, posed per frame, and filtered into a track (``spacepose.tracking``).
 read, its crop is the box of the keypoints projected with the best track's prediction at the
 frame's time (attitude, position and their rates), or, with no track (the first frame, or after a
 lost track), a whole-image detection pass. After the frame's PnP, the frame's pose, keypoints and
-confidences go to the sequence's ``SequenceTracker``. Online: the tracked pose of frame t uses
-frames up to t only (plus the network's own look-ahead, its window's future neighbours).
+confidences go to the sequence's ``SequenceTracker``. Online: the tracked pose of frame t uses no
+frame after t + the model's look-ahead (``online_lag``): the network has to wait for those frames
+before it can pose frame t, so the track is smoothed over them at no further latency (a fixed-lag
+smoother, ``SequenceTracker.lagged``); a causal window or the single-frame model tracks causally.
 """
 
 from __future__ import annotations
@@ -145,12 +147,29 @@ class TrackRun:
     filter_seconds: float
 
 
+def online_lag(cfg: Config) -> int:
+    """Frames the online track may look past frame t: the model's look-ahead (a motion-aware model
+    of the paper's window needs frame t + g before it can pose frame t; 0 for causal windows and
+    the single-frame model)."""
+    return cfg.data.look_ahead if cfg.model.motion_aware else 0
+
+
 def track_split(model: torch.nn.Module, cfg: Config, dataset: Dataset, split: str, device: torch.device,
                 smooth: bool = False, boxes: dict[str, np.ndarray] | None = None, progress: bool = True) -> TrackRun:
     """Track every sequence of a split (module docstring); ``smooth`` adds the offline RTS pass."""
     crops = TrackCrops(dataset, cfg, boxes)
     predictions = predict_tracked(model, cfg, dataset, split, device, boxes=boxes, progress=progress, crops=crops)
     online = [crops.results[s][int(n)] for s, n in zip(predictions.sequence_index, predictions.frame_number)]
+    lag = online_lag(cfg)
+    if lag > 0:  # a window model's pose of frame t exists at t + lag: smooth over those frames
+        t0 = time.perf_counter()
+        per_sequence = {s: tracker.lagged(len(crops.results[s]), lag) for s, tracker in crops.trackers.items()}
+        crops.filter_seconds += time.perf_counter() - t0
+        for row, (s, f) in enumerate(zip(predictions.sequence_index, predictions.frame_index)):
+            state = per_sequence[int(s)][int(f)]
+            if state is not None:
+                p = online[row]
+                online[row] = TrackedPose(state.q, state.t, state.w, state.v, p.used, p.candidate, p.d2, p.tracks_open)
     smoothed = None
     if smooth:
         t0 = time.perf_counter()

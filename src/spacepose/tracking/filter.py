@@ -100,7 +100,7 @@ def smooth(filtered: list[FilterState], predicted: list[FilterState | None], dts
     for k in range(len(filtered) - 2, -1, -1):
         after, ahead = smoothed[0], predicted[k + 1]
         F = transition(filtered[k].w, dts[k + 1])
-        gain = filtered[k].P @ F.T @ np.linalg.inv(ahead.P)
+        gain = np.linalg.solve(ahead.P, F @ filtered[k].P).T  # P_f F^T P_p^-1 (both symmetric)
         P = filtered[k].P + gain @ (after.P - ahead.P) @ gain.T
         smoothed.insert(0, compose(filtered[k], gain @ difference(after, ahead), 0.5 * (P + P.T)))
     return smoothed

@@ -121,6 +121,7 @@ class SequenceTracker:
         self.closed: list[tuple[list[Track], list[Track]]] = []  # (open at its end, all) per finished segment
         self.time: float | None = None
         self.position = -1
+        self.best_at: list[tuple[Track, int] | None] = []  # per frame: the best track and its history length
 
     def predicted_pose(self, time: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The best track's pose predicted at ``time`` (for the next frame's crop), or None."""
@@ -152,8 +153,10 @@ class SequenceTracker:
             self.tracks = [self._open(candidate) for candidate in found]
             self.opened = list(self.tracks)
         if not self.tracks:
+            self.best_at.append(None)
             return TrackedPose.missing()
         best = min(self.tracks, key=lambda track: track.cost)
+        self.best_at.append((best, len(best.filtered)))
         used, label, d2 = best.last
         return TrackedPose(best.state.q, best.state.t, best.state.w, best.state.v, used, label, d2, len(self.tracks))
 
@@ -203,6 +206,28 @@ class SequenceTracker:
     def _prune(self) -> None:
         best = min(track.cost for track in self.tracks)
         self.tracks = [track for track in self.tracks if track.cost <= best + self.cfg.prune_margin]
+
+    def lagged(self, frames: int, lag: int) -> list[ekf.FilterState | None]:
+        """Per frame position t, the fixed-lag smoothed state: RTS over frames t..t + lag of the
+        track that was best at frame t + lag (or at the last frame), using no later frame; lag 0 is
+        the online filter's own estimate. A pose of frame t from a window model is known only at
+        t + its look-ahead, so smoothing over that lag costs no further latency."""
+        out: list[ekf.FilterState | None] = [None] * frames
+        for t in range(frames):
+            record = self.best_at[min(t + lag, len(self.best_at) - 1)] if self.best_at else None
+            if record is None:
+                continue
+            track, length = record
+            start = t - track.positions[0]  # a track has one entry per frame from its first
+            if not 0 <= start < length:
+                continue
+            if start == length - 1:
+                out[t] = track.filtered[start]
+                continue
+            states = ekf.smooth(track.filtered[start:length], [None] + track.predicted[start + 1:length],
+                                track.dts[start:length])
+            out[t] = states[0]
+        return out
 
     def smoothed(self, frames: int) -> list[ekf.FilterState | None]:
         """Per frame position (0..frames-1), the RTS-smoothed state of the track that explains it
