@@ -262,7 +262,8 @@ class TrackConfig:
     initial_rate_deg_s: float = 30.0
     initial_speed_m_s: float = 0.5
     # A measured pose's covariance is sigma^2 (J^T J)^-1, J the Jacobian of its inlier keypoints'
-    # projections (image px) in attitude and position; sigma = max(this, the PnP reprojection error).
+    # projections (image px) in attitude and position; sigma = max(this, the PnP reprojection
+    # error) / the keypoints' mean confidence (an unsure frame weighs less).
     min_keypoint_sigma_px: float = 1.0
     # Innovation gate: the squared Mahalanobis distance (6 degrees of freedom) a measurement may have;
     # 22.46 is the 0.999 quantile. A track that rejects reinit_after frames in a row starts again.
