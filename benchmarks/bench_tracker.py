@@ -5,8 +5,9 @@
 Ten sequences of 150 frames of a constant-rate tumble (Proba-2's keypoint layout, 640x480 camera),
 per-frame poses with 0.5 deg noise and keypoints with 0.5 px noise, look-alike (half-turned,
 relabelled) answers on two stretches of each: what `spacepose track` does per frame after the
-network and PnP (candidates, covariance, gating and updates of every open hypothesis), and the
-smoothing pass at the end. Median of 5 repeats, one thread.
+network and PnP (candidates, covariance, gating and updates of every open hypothesis), the
+fixed-lag smoothing of the online track over the paper window's 7-frame look-ahead, and the
+offline RTS pass. Median of 5 repeats, one thread.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from spacepose.tracking.tracker import SequenceTracker
 
 POINTS = np.array([[0.015, 1.08, 0.375], [0.015, 1.08, -0.375], [0.015, -1.08, 0.375], [0.015, -1.08, -0.375],
                    [0.3, 0.35, -0.4], [-0.3, -0.35, -0.4], [0.12, -0.15, 0.68], [0.15, 0.2, -0.55]])
+LAG = 7  # the paper window's look-ahead, over which the online track is smoothed
 CAMERA = Camera(np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), 640, 480)
 
 
@@ -52,22 +54,26 @@ def main() -> None:
     lookalikes = lookalikes_from_config([list(r) for r in cfg.lookalikes], POINTS)
     data = [sequence(seed) for seed in range(10)]
     frames = sum(len(s) for s in data)
-    step_ms, smooth_ms = [], []
+    step_ms, lag_ms, smooth_ms = [], [], []
     for _ in range(5):
-        steps = smoothing = 0.0
+        steps = lagging = smoothing = 0.0
         for frames_of_sequence in data:
             tracker = SequenceTracker(lookalikes, POINTS, CAMERA, cfg)
             t0 = time.perf_counter()
             for time_s, estimate, keypoints in frames_of_sequence:
                 tracker.step(time_s, estimate, keypoints, np.ones(8))
             t1 = time.perf_counter()
+            tracker.lagged(len(frames_of_sequence), LAG)
+            t2 = time.perf_counter()
             tracker.smoothed(len(frames_of_sequence))
-            steps, smoothing = steps + t1 - t0, smoothing + time.perf_counter() - t1
+            steps, lagging, smoothing = steps + t1 - t0, lagging + t2 - t1, smoothing + time.perf_counter() - t2
         step_ms.append(1000 * steps / frames)
+        lag_ms.append(1000 * lagging / frames)
         smooth_ms.append(1000 * smoothing / frames)
-    print(f"{frames} frames, {len(lookalikes)} look-alikes: online {statistics.median(step_ms):.3f} ms/frame, "
-          f"smoothing {statistics.median(smooth_ms):.3f} ms/frame, "
-          f"total {statistics.median(step_ms) + statistics.median(smooth_ms):.3f} ms/frame")
+    step, lag, smooth = (statistics.median(v) for v in (step_ms, lag_ms, smooth_ms))
+    print(f"{frames} frames, {len(lookalikes)} look-alikes, ms per frame: filter and hypotheses {step:.3f}; "
+          f"+ smoothing over a {LAG}-frame look-ahead (online, paper window) {lag:.3f} = {step + lag:.3f}; "
+          f"offline RTS pass {smooth:.3f}")
 
 
 if __name__ == "__main__":
