@@ -95,3 +95,20 @@ def test_refusals_are_clear(tracked_data: tuple[Path, Path], tmp_path: Path) -> 
     (shuffled / "test.csv").write_text("\n".join([table[0]] + [",".join(r) for r in rows]) + "\n")
     with pytest.raises(DataError, match="not after the previous frame"):
         _run(["--checkpoint", str(checkpoint), "--data", str(shuffled), "--out", str(tmp_path / "s")])
+
+
+def test_a_causal_window_model_predicts_and_tracks_with_no_look_ahead(tracked_data: tuple[Path, Path], tmp_path: Path) -> None:
+    from spacepose import predict
+
+    data, _ = tracked_data
+    cfg = tiny_config()
+    cfg.data.offsets = (-2, -1)
+    checkpoint = save_tiny_checkpoint(tmp_path / "causal.pt", cfg)
+    assert _run(["--checkpoint", str(checkpoint), "--data", str(data), "--out", str(tmp_path / "t")]) == 0
+    result = json.loads((tmp_path / "t" / "metrics.json").read_text())
+    assert "look-ahead 0 frames" in result["window"] and "t-2, t-1, t" in result["window"]
+    parser = argparse.ArgumentParser()
+    predict.add_arguments(parser)
+    assert predict.run(parser.parse_args(["--checkpoint", str(checkpoint), "--images", str(data / "images"),
+                                          "--camera", str(data / "camera.json"), "--points", str(data / "points.json"),
+                                          "--out", str(tmp_path / "p.csv")])) == 0
