@@ -62,9 +62,10 @@ def matmul_peak_gflops(device: torch.device, dtype: torch.dtype, size: int = 204
 
 def stage_functions(model, cfg, images: torch.Tensor):
     """The model's forward split into stages that can be timed one by one (same maths as forward)."""
+    target = images[:, model.target_slot]
     if cfg.model.motion_aware:
         flow = model.compute_flow(images)
-        tokens, grid = model.encoder(images[:, 1])
+        tokens, grid = model.encoder(target)
 
         def heads():
             pos = model.encoder.position_embedding(grid)
@@ -72,11 +73,11 @@ def stage_functions(model, cfg, images: torch.Tensor):
             for index, decoder in enumerate(model.decoders):
                 fused = model.fusion[index % len(model.fusion)](tokens, flow[:, index].float(), pos)
                 maps.append(decoder(fused, grid))
-            return model.deformable_fusion(maps[0], maps[1])
+            return model.deformable_fusion(*maps)
 
-        return {"flow": lambda: model.compute_flow(images), "encoder": lambda: model.encoder(images[:, 1]), "heads": heads}
-    tokens, grid = model.encoder(images[:, 1])
-    return {"encoder": lambda: model.encoder(images[:, 1]), "heads": lambda: model.decoder(tokens, grid)}
+        return {"flow": lambda: model.compute_flow(images), "encoder": lambda: model.encoder(target), "heads": heads}
+    tokens, grid = model.encoder(target)
+    return {"encoder": lambda: model.encoder(target), "heads": lambda: model.decoder(tokens, grid)}
 
 
 def decode_and_pnp(cfg, heatmaps: torch.Tensor, keypoints_3d: np.ndarray, camera: Camera) -> None:
@@ -94,13 +95,17 @@ def bench(preset: str, motion_aware: bool, batch: int, device: torch.device, amp
     torch.manual_seed(0)
     model = build_model(cfg).to(device).eval()
     h, w = cfg.data.input_size
-    images = torch.randint(0, 256, (batch, 3, 3, h, w), dtype=torch.uint8, device=device)
+    images = torch.randint(0, 256, (batch, len(cfg.data.window), 3, h, w), dtype=torch.uint8, device=device)
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" and amp == "bf16"
                 else contextlib.nullcontext())
     rng = np.random.default_rng(0)
     keypoints_3d = rng.uniform(-0.5, 0.5, (cfg.num_keypoints, 3))
     camera = Camera(np.array([[300.0, 0, w / 2], [0, 300.0, h / 2], [0, 0, 1]]), np.zeros(0), w, h)
-    result = {"preset": preset, "model": "MA" if motion_aware else "N-MA", "batch": batch, "stages_ms_per_frame": {}}
+    look_ahead = cfg.data.look_ahead if motion_aware else 0
+    result = {"preset": preset, "model": "MA" if motion_aware else "N-MA", "batch": batch,
+              # the latency a pose of frame t also waits for: its window's future frames (at 10 Hz)
+              "look_ahead_frames": look_ahead, "look_ahead_s_at_10hz": look_ahead / 10.0,
+              "stages_ms_per_frame": {}}
     # FLOPs per frame from the model summary (batch 1, deformable convolutions counted by formula);
     # FlopCounterMode's module tracker does not run under inference_mode.
     flops = batch * sum(stage.flops or 0 for stage in model_summary(model, cfg).stages)
