@@ -73,6 +73,14 @@ from spacepose.models.onnx import (  # noqa: F401  (re-exported: the runtime sid
 )
 from spacepose.config import Config, config_to_dict
 
+# The runtime side of the file's contract lives in spacepose.models.onnx; these names are re-exported
+# so that one import gives the exporter and what reads its files.
+__all__ = [
+    "EXTRA_MESSAGE", "ExportError", "GraphSpec", "MissingExportExtra", "OnnxKeypointNet", "add_arguments",
+    "build_metadata", "example_inputs", "export_onnx", "graph_spec", "load_onnx_model", "read_onnx_metadata",
+    "run", "spec_of_metadata", "temporal_window", "verify_onnx",
+]
+
 # ----------------------------------------------------------------------------------------------
 # What the graph takes and gives
 
