@@ -217,10 +217,7 @@ def spacecraft_triplet(size: int = 64, seed: int = 0) -> torch.Tensor:
 
 
 def test_a_trained_zoo_model_keeps_its_keypoints(tmp_path) -> None:
-    try:
-        model, cfg = load_model("zoo:cpu-single-frame", torch.device("cpu"))
-    except CheckpointError as exc:  # a zoo file missing from this installation
-        pytest.skip(f"zoo model unavailable: {exc}")
+    model, cfg = load_model("zoo:cpu-single-frame", torch.device("cpu"))  # shipped in the package
     path = tmp_path / "zoo.onnx"
     export_onnx(model, cfg, path)
     net, net_cfg = load_onnx_model(path, threads=1)

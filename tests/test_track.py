@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
 import torch
 
@@ -62,8 +61,7 @@ def test_an_image_folder_and_a_video_are_tracked(tracked_data: tuple[Path, Path]
     first = cv2.imread(str(frames[0]))
     video = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, first.shape[1::-1])
-    if not writer.isOpened():
-        pytest.skip("this OpenCV cannot write MJPG video")
+    assert writer.isOpened(), "opencv-python-headless writes MJPG (its built-in encoder)"
     for frame in frames:
         writer.write(cv2.imread(str(frame)))
     writer.release()

@@ -102,7 +102,7 @@ class DataConfig:
     def window(self) -> tuple[int, ...]:
         """Every frame offset of a sample in time order, 0 (the target) included: the order of the
         frame axis of images, heatmaps and weights."""
-        return tuple(sorted(self.neighbour_offsets + (0,)))
+        return window_of(self.neighbour_offsets)
 
     @property
     def target_slot(self) -> int:
@@ -314,16 +314,27 @@ class Config:
         return h // s, w // s
 
 
+def window_of(offsets: tuple[int, ...]) -> tuple[int, ...]:
+    """Every frame offset of a window in time order, 0 (the target) included: (-7, 7) -> (-7, 0, 7).
+
+    ConfigError (a ValueError) unless ``offsets`` are non-empty, non-zero and increasing."""
+    offsets = tuple(int(o) for o in offsets)
+    if not offsets or 0 in offsets or list(offsets) != sorted(set(offsets)):
+        raise ConfigError(f"offsets must be non-zero and increasing, got {list(offsets)}")
+    return tuple(sorted(offsets + (0,)))
+
+
 def _check_offsets(offsets: tuple[int, ...] | None) -> None:
     """ConfigError unless ``data.offsets`` is null or a non-empty increasing list of non-zero frames."""
     if offsets is None:
         return
-    offsets = tuple(offsets)
-    if not offsets or 0 in offsets or list(offsets) != sorted(set(offsets)):
+    try:
+        window_of(offsets)
+    except ConfigError:
         raise ConfigError(
             f"data.offsets = {list(offsets)}; expected non-zero frame offsets in increasing order, e.g. "
             "[-7, 7] (the paper), [-14, -7] (causal) or [-14, -7, 7, 14] (long); null for [-gap, gap]"
-        )
+        ) from None
 
 
 def preset_names() -> list[str]:

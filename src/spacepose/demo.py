@@ -170,20 +170,15 @@ def generate_long_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
 def track_long_sequences(out: Path, plan: DemoPlan, progress: bool) -> dict | None:
     """MA tracked over the long sequences (crops from the track, online and smoothed) against its
     per-frame poses on annotated crops; writes ``out / "track-ma"`` and returns its comparison."""
-    import argparse as _argparse
-
-    from spacepose import track
+    from spacepose.data import load_dataset
+    from spacepose.track import track_dataset
 
     if plan.long_sequences < 1:
         return None
-    data = generate_long_data(out, plan, progress)
+    dataset = load_dataset(generate_long_data(out, plan, progress))
     print(f"[demo] tracking MA over {plan.long_sequences} held-out sequences x {plan.long_frames} frames", flush=True)
-    args = _argparse.Namespace(checkpoint=out / "ma" / "best.pt", data=data, images=None, video=None, split="test",
-                               format="auto", camera=None, points=None, fps=None, out=out / "track-ma", smooth=True,
-                               device="cpu", test_rotations=None)
-    model, cfg, dataset, split, device = track.load_inputs(args)
-    run = track.track_split(model, cfg, dataset, split, device, smooth=True, progress=progress)
-    result = track.write_outputs(args.out, run, cfg, dataset, split, {"checkpoint": str(args.checkpoint), "setup": "MA"})
+    result = track_dataset(out / "ma" / "best.pt", dataset, "test", out / "track-ma", smooth=True, device="cpu",
+                           setup="MA", progress=progress)
     return result["comparison"]
 
 

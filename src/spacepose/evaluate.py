@@ -121,6 +121,7 @@ class MetricTables:
     rows, Table 3's PCK-filtering rows, the range bins, and notes for the report."""
 
     summary: dict[str, Any] | None
+    errors: metrics.PoseErrors  # every frame's, labelled or not (NaN where unlabelled)
     sequence_rows: list[dict[str, Any]]
     filtering_rows: list[dict[str, Any]]
     distance_rows: list[dict[str, Any]]
@@ -133,7 +134,7 @@ def metric_tables(predictions: Predictions, dataset: Dataset, split: str,
     """Every table of the report over the labelled frames of ``predictions``."""
     fm_all = predictions.frame_metrics()
     labelled = fm_all.has_pose
-    tables = MetricTables(None, [], [], [], [], int(labelled.sum()))
+    tables = MetricTables(None, fm_all.errors, [], [], [], [], int(labelled.sum()))
     if not labelled.any():
         tables.notes.append(
             f"Split '{split}' of {dataset.root} has no pose labels: predictions.csv and keypoints.csv were "
@@ -258,7 +259,7 @@ def write_evaluation(
         _write_tables(out_dir, tables, setup, split)
     if info.get("crop") == "tracked":
         tables.notes.append("Crops were tracked from the model's own predictions, not taken from annotated boxes.")
-    overlay_files = write_overlays(out_dir, predictions, dataset, predictions.frame_metrics().errors, overlays)
+    overlay_files = write_overlays(out_dir, predictions, dataset, tables.errors, overlays)
     result = _metrics_record(predictions, tables, dataset, split, cfg, info, setup, distance_edges)
     report = evaluation_report_md(
         _report_header(result, dataset, cfg, info), tables.summary, result["failures"]["reasons"],

@@ -253,37 +253,42 @@ def _unlabelled_dataset(args: argparse.Namespace) -> tuple[Dataset, str]:
     return image_folder_dataset(images, camera, keypoints_3d, names, fps=fps), FOLDER_SPLIT
 
 
-def load_inputs(args: argparse.Namespace) -> tuple[torch.nn.Module, Config, Dataset, str, torch.device]:
-    """The model and the frames to track, checked: keypoint count, split, time order."""
+def track_dataset(checkpoint: Path | str, dataset: Dataset, split: str, out: Path, smooth: bool = False,
+                  device: str | None = None, test_rotations: int | None = None, setup: str | None = None,
+                  progress: bool = True) -> dict:
+    """Track a split of a loaded dataset with a checkpoint and write every output to ``out``
+    (checked first: keypoint count, split, time order); returns the metrics.json content."""
     from spacepose.checkpoint import CheckpointError, load_model
-    from spacepose.data import load_dataset
 
-    device = resolve_device(args.device)
+    torch_device = resolve_device(device)
     try:
-        model, cfg = load_model(args.checkpoint, device)
+        model, cfg = load_model(checkpoint, torch_device)
     except CheckpointError as exc:
         raise DataError(str(exc)) from None
-    cfg = with_test_rotations(cfg, args.test_rotations)
-    if args.data is not None:
-        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points)
-        split = args.split
-        if split not in dataset.splits:
-            raise DataError(f"--split {split}: {args.data} has splits {', '.join(dataset.splits)}")
-    else:
-        dataset, split = _unlabelled_dataset(args)
-    check_keypoint_count(dataset, cfg, args.checkpoint)
+    cfg = with_test_rotations(cfg, test_rotations)
+    if split not in dataset.splits:
+        raise DataError(f"--split {split}: {dataset.root} has splits {', '.join(dataset.splits)}")
+    check_keypoint_count(dataset, cfg, checkpoint)
     check_time_order(dataset, split)
-    return model, cfg, dataset, split, device
+    if cfg.train.threads > 0 and torch_device.type == "cpu":
+        torch.set_num_threads(capped_threads(cfg.train.threads))
+    if progress:
+        print(f"spacepose track: {window_description(cfg, dataset.fps)}; "
+              f"{'online + offline smoothing' if smooth else 'online'}", flush=True)
+    run_result = track_split(model, cfg, dataset, split, torch_device, smooth=smooth, progress=progress)
+    return write_outputs(out, run_result, cfg, dataset, split, {"checkpoint": str(checkpoint), "setup": setup})
 
 
 def run(args: argparse.Namespace) -> int:
-    model, cfg, dataset, split, device = load_inputs(args)
-    if cfg.train.threads > 0 and device.type == "cpu":
-        torch.set_num_threads(capped_threads(cfg.train.threads))
-    print(f"spacepose track: {window_description(cfg, dataset.fps)}; "
-          f"{'online + offline smoothing' if args.smooth else 'online'}", flush=True)
-    run_result = track_split(model, cfg, dataset, split, device, smooth=args.smooth)
-    result = write_outputs(args.out, run_result, cfg, dataset, split, {"checkpoint": str(args.checkpoint)})
+    from spacepose.data import load_dataset
+
+    if args.data is not None:
+        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points)
+        split = args.split
+    else:
+        dataset, split = _unlabelled_dataset(args)
+    result = track_dataset(args.checkpoint, dataset, split, args.out, smooth=args.smooth, device=args.device,
+                           test_rotations=args.test_rotations)
     for name, row in result["comparison"].items():
         print(f"  {name:20s} E_t {row['e_t']:.4f} m  E_q {row['e_q_deg']:.2f} / {row['e_q_deg_median']:.2f} deg "
               f"(mean / median)  > 90 deg {row['far_pct']:.2f} %  jitter {row['jitter_deg']:.3f} deg")

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from spacepose.config import window_of
 from spacepose.data.records import Sequence
 
 EDGE_POLICIES = ("skip", "clamp")
@@ -50,9 +51,7 @@ class Triplet:
         return self.frames[: self.target_slot] + self.frames[self.target_slot + 1 :]
 
 
-def _check(offsets: tuple[int, ...], edge_policy: str, target_stride: int) -> None:
-    if not offsets or 0 in offsets or list(offsets) != sorted(set(offsets)):
-        raise ValueError(f"offsets must be non-zero and increasing, got {list(offsets)}")
+def _check(edge_policy: str, target_stride: int) -> None:
     if target_stride < 1:
         raise ValueError(f"target_stride must be >= 1, got {target_stride}")
     if edge_policy not in EDGE_POLICIES:
@@ -68,9 +67,8 @@ def sequence_triplets(
     single_frame: bool = False,
 ) -> list[Triplet]:
     """The samples of one sequence of ``length`` frames (module docstring for the rules)."""
-    offsets = tuple(offsets)
-    _check(offsets, edge_policy, target_stride)
-    window = tuple(sorted(offsets + (0,)))
+    _check(edge_policy, target_stride)
+    window = window_of(offsets)  # ValueError for offsets that are not non-zero and increasing
     slot = window.index(0)
     if edge_policy == "skip":
         eligible = range(max(0, -window[0]), length - max(0, window[-1]))

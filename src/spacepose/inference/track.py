@@ -54,9 +54,10 @@ class TrackCrops:
         self.dataset, self.cfg = dataset, cfg
         self.trackers: dict[int, SequenceTracker] = {}
         self.results: dict[int, dict[int, TrackedPose]] = {}
-        # Per sequence: the box of the last frame's confident keypoints (image px) and the time and
-        # pose it was seen at, which the next crop moves along the track's predicted motion.
-        self.last_box: dict[int, tuple[np.ndarray, float, np.ndarray, np.ndarray]] = {}
+        # Per sequence: the box of the last frame's keypoints (image px) and the box of the keypoints
+        # projected with the pose it was seen at; the next crop moves the first as the predicted
+        # pose moves the second.
+        self.last_box: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.filter_seconds = 0.0
         self.use_track_for_crops = cfg.track.crop_from_track
 
@@ -79,8 +80,7 @@ class TrackCrops:
         predicted = self.tracker(sequence_index).predicted_pose(float(frame.timestamp))
         if predicted is None or sequence_index not in self.last_box:
             return self.fallback.full_image_box.copy(), True
-        box, _, q_seen, t_seen = self.last_box[sequence_index]
-        before = pose_box(q_seen, t_seen, self.dataset.keypoints_3d, self.dataset.camera)
+        box, before = self.last_box[sequence_index]
         after = pose_box(*predicted, self.dataset.keypoints_3d, self.dataset.camera)
         moved = at_least(_moved_box(box, before, after), min_box_side(self.cfg.data.input_size))
         if not plausible_box(moved, self.dataset.camera):
@@ -101,7 +101,8 @@ class TrackCrops:
         if lost or not np.all(np.isfinite(tracked.q)):
             self.last_box.pop(sequence_index, None)  # the next frame detects on the whole image
         elif box is not None and tracked.used:
-            self.last_box[sequence_index] = (box, float(frame.timestamp), tracked.q, tracked.t)
+            seen = pose_box(tracked.q, tracked.t, self.dataset.keypoints_3d, self.dataset.camera)
+            self.last_box[sequence_index] = (box, seen)
 
 
 def _moved_box(box: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.ndarray:

@@ -1,10 +1,11 @@
-"""Inference without annotated boxes: frames in time order, each crop chosen from the last pose.
+"""Inference without annotated boxes: frames in time order, each crop chosen from what came before.
 
 Frames are taken in order, all sequences in lockstep (one frame of each sequence per batch), since
-a frame's crop depends on the previous frame's pose. A frame's crop box comes from, in this order:
-the boxes file (``--boxes``); the previous frame's estimated pose (the box of the 3D keypoints
-projected with it); or a detection when there is neither (the first frame, or after a failed
-pose): the network runs on the whole image scaled into the square input (zero padded), the box of
+a frame's crop depends on the previous frames. A crop source gives each frame's box
+(``box(sequence_index, frame)``) and hears of its pose (``update(...)``): ``CropTracker`` (the
+default) takes the boxes file (``--boxes``), else the box of the 3D keypoints projected with the
+previous frame's pose; ``inference.track.TrackCrops`` the pose track's prediction. When a source
+has nothing (the first frame, or after a lost frame), the frame is detected: the network runs on the whole image scaled into the square input (zero padded), the box of
 its confident keypoints is enlarged by ``DETECTION_ENLARGE``, the network runs on that box at
 ``DETECTION_SCALES`` and the most confident scale's keypoints give the crop of the frame's real
 pass (``_TrackedRun.detect``).

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from spacepose.config import LossConfig
+from spacepose.config import LossConfig, window_of
 
 
 def weighted_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -32,7 +32,7 @@ def term_name(offset: int) -> str:
 
 def _terms(outputs: dict[str, torch.Tensor], offsets: tuple[int, ...], cfg: LossConfig) -> list[tuple[str, torch.Tensor, int, float]]:
     """(name, prediction, frame slot of its target, factor) of every term the outputs hold."""
-    window = tuple(sorted(tuple(offsets) + (0,)))
+    window = window_of(offsets)
     target_slot = window.index(0)
     terms = [("final", outputs["final"], target_slot, cfg.final)]
     if "motion" in outputs:

@@ -18,18 +18,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from spacepose.config import Config
+from spacepose.config import Config, window_of
 from spacepose.models.encoder import ViTEncoder, build_encoder
 from spacepose.models.flow import FlowEstimator, build_flow_estimator
 from spacepose.models.fusion import MotionFusion
 from spacepose.models.heads import DeformableHeatmapFusion, HeatmapDecoder
 
 PAPER_OFFSETS = (-7, 7)
-
-
-def window_of(offsets: tuple[int, ...]) -> tuple[int, ...]:
-    """The frame offsets of a sample in time order, 0 (the target) included."""
-    return tuple(sorted(tuple(offsets) + (0,)))
 
 
 def _check_images(images: torch.Tensor, patch_size: int, frames: int, allow_single: bool = False) -> None:
@@ -105,11 +100,8 @@ class MotionAwareKeypointNet(nn.Module):
         dilations: tuple[int, ...] = (3, 6, 9, 12, 15),
     ) -> None:
         super().__init__()
-        offsets = tuple(int(o) for o in offsets)
-        if not offsets or 0 in offsets or list(offsets) != sorted(set(offsets)):
-            raise ValueError(f"offsets must be non-zero and increasing, got {list(offsets)}")
-        self.offsets = offsets
-        self.window = window_of(offsets)
+        self.window = window_of(offsets)  # ValueError for offsets that are not non-zero and increasing
+        self.offsets = tuple(int(o) for o in offsets)
         self.target_slot = self.window.index(0)
         self.patch_size = encoder.patch_size
         self.flow = flow

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from spacepose.checkpoint import CheckpointError
-from spacepose.config import Config, ConfigError, config_from_dict
+from spacepose.config import Config, ConfigError, config_from_dict, window_of
 
 FORMAT_VERSION = 1
 METADATA_KEY = "spacepose"
@@ -46,12 +46,8 @@ def _optional(name: str) -> Any:
 
 
 def temporal_window(cfg: Config) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """(neighbour offsets, window) in frames: e.g. ((-7, 7), (-7, 0, 7)) for the paper's g = 7.
-
-    ``data.offsets`` where this spacepose's config has a general window, else (-gap, gap).
-    """
-    offsets = tuple(int(o) for o in getattr(cfg.data, "neighbour_offsets", (-cfg.data.gap, cfg.data.gap)))
-    return offsets, tuple(sorted(offsets + (0,)))
+    """(neighbour offsets, window) in frames: e.g. ((-7, 7), (-7, 0, 7)) for the paper's g = 7."""
+    return cfg.data.neighbour_offsets, cfg.data.window
 
 
 @dataclass(frozen=True)
@@ -70,7 +66,7 @@ class GraphSpec:
 
     @property
     def window(self) -> tuple[int, ...]:
-        return tuple(sorted(self.offsets + (0,)))
+        return window_of(self.offsets)
 
     @property
     def target_slot(self) -> int:

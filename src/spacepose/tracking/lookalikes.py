@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from spacepose.geometry import matrix_to_quat, quat_multiply, quat_to_matrix
+from spacepose.geometry import matrix_to_quat, quat_multiply, quat_to_matrix, rotvec_to_quat
 
 
 @dataclass(frozen=True)
@@ -109,13 +109,11 @@ def lookalike_pose(q: np.ndarray, t: np.ndarray, lookalike: Lookalike, keypoints
 def lookalikes_from_config(rotations_deg: list[list[float]], keypoints_3d: np.ndarray) -> list[Lookalike]:
     """Look-alikes given as body rotation vectors in degrees (``track.lookalikes``), each with the
     relabelling that matches best and its residual."""
-    from spacepose.geometry import quat_to_matrix as to_matrix, rotvec_to_quat
-
     points = np.asarray(keypoints_3d, dtype=np.float64)
     centred = points - points.mean(axis=0)
     result = []
     for rotvec in rotations_deg:
-        rotation = to_matrix(rotvec_to_quat(np.radians(np.asarray(rotvec, dtype=np.float64))))
+        rotation = quat_to_matrix(rotvec_to_quat(np.radians(np.asarray(rotvec, dtype=np.float64))))
         cost = np.linalg.norm((centred @ rotation.T)[:, None, :] - centred[None, :, :], axis=2)
         rows, permutation = linear_sum_assignment(cost)
         residual = float(np.sqrt((cost[rows, permutation] ** 2).mean()))
