@@ -14,6 +14,12 @@ Per checkpoint and data set, the same model:
 - crops from the track (no labels: `spacepose track`'s path), per-frame and tracked;
 and, for the crop target, PCK@10 and median E_q of per-frame poses on annotated against tracked
 crops. The filter's cost per frame is timed on a replay (the trackers alone, one thread).
+
+What filtering can remove: the per-frame attitude errors' autocorrelation over 1, 5 and 10 frames
+(body-frame rotation vectors, each sequence's mean taken out, frames within 30 deg of the truth),
+and the mean E_q left by an oracle that averages each frame's true error over a centred window of
+15 or 31 frames. A filter of per-frame poses averages over time, so where the errors stay
+correlated over many frames (a view's keypoint bias), no filter reaches far below that oracle.
 Prints the markdown recorded in benchmarks/results/tracking.md.
 """
 
@@ -28,6 +34,7 @@ import torch
 
 from spacepose import metrics
 from spacepose.checkpoint import load_model
+from spacepose.geometry import quat_inverse, quat_multiply, quat_normalize, quat_to_rotvec
 from spacepose.data import load_dataset
 from spacepose.inference import predict_split
 from spacepose.inference.track import online_lag, track_lookalikes, track_split
@@ -93,6 +100,36 @@ def row(label: str, m: dict) -> str:
             f"| {m['far_pct']:.2f} | {m['jitter_deg']:.3f} |")
 
 
+def error_structure(predictions) -> str:
+    """The per-frame attitude errors' autocorrelation and the centred-average oracle (module
+    docstring), as one line of text."""
+    p, posed = predictions, np.all(np.isfinite(predictions.poses.q), axis=1)
+    q = np.where(posed[:, None], p.poses.q, p.q_gt)
+    errors = np.array([quat_to_rotvec(quat_normalize(quat_multiply(quat_inverse(g), e))) for e, g in zip(q, p.q_gt)])
+    angles = np.degrees(np.linalg.norm(errors, axis=1))
+    near = posed & (angles < 30.0)  # flips and failures are the tracker's other business
+    correlations, oracle = {k: [] for k in (1, 5, 10)}, {w: [] for w in (15, 31)}
+    for s in np.unique(p.sequence_index):
+        rows = np.flatnonzero((p.sequence_index == s) & near)
+        centred = errors[rows] - errors[rows].mean(axis=0)
+        for k in correlations:
+            correlations[k].append((centred[:-k] * centred[k:]).sum(1).mean() / (centred * centred).sum(1).mean())
+        for w in oracle:  # the mean true error of the near frames in a centred window, for each near frame
+            window = np.ones(w)
+            kept = np.where(near[p.sequence_index == s][:, None], errors[p.sequence_index == s], 0.0)
+            count = np.convolve(near[p.sequence_index == s].astype(float), window, mode="same")
+            summed = np.stack([np.convolve(kept[:, i], window, mode="same") for i in range(3)], axis=1)
+            averaged = summed / np.maximum(count, 1.0)[:, None]
+            oracle[w].append(np.degrees(np.linalg.norm(averaged[near[p.sequence_index == s]], axis=1)))
+    mean = angles[posed].mean()
+    autocorr = ", ".join(f"{np.mean(v):.2f} at {k}" for k, v in correlations.items())
+    averaged = ", ".join(f"{np.concatenate(v).mean():.2f} deg ({np.concatenate(v).mean() / mean:.2f} x) over {w}"
+                         for w, v in oracle.items())
+    return (f"Per-frame attitude error (annotated crops, the {near.sum()} frames within 30 deg): autocorrelation "
+            f"{autocorr} frames; an oracle averaging their true errors over a centred window leaves {averaged} "
+            f"frames, against {mean:.2f} deg per frame (all frames, {angles[near].mean():.2f} deg within 30 deg).")
+
+
 def evaluate_one(checkpoint: str, dataset) -> list[str]:
     """The table rows and crop figures of one checkpoint on one data set."""
     model, cfg = load_model(checkpoint)
@@ -113,6 +150,7 @@ def evaluate_one(checkpoint: str, dataset) -> list[str]:
         crops.append(f"{label}: PCK@10 {fm['pck10_pred']:.2f} %, median E_q {fm['e_q_deg_median']:.2f} deg")
     lines.append(f"\nCrops: {'; '.join(crops)}. Filter and hypotheses: {ms:.3f} ms per frame (replay, one thread); "
                  f"look-alikes tried: {len(tracked_run.lookalikes)}.")
+    lines.append("\n" + error_structure(annotated))
     return lines
 
 

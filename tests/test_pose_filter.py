@@ -134,3 +134,41 @@ def test_fixed_lag_smoothing_uses_no_frame_after_the_lag() -> None:
     np.testing.assert_allclose([s.q for s in full.lagged(40, 100)], [s.q for s in full.smoothed(40)], atol=1e-12)
     short = run(27)
     np.testing.assert_allclose(short.lagged(27, 7)[19].q, full.lagged(40, 7)[19].q, atol=1e-12)
+
+
+@pytest.mark.parametrize("confidence, reinitialised", [(0.65, False), (0.95, True)])
+def test_unsure_frames_that_disagree_are_coasted_through(confidence: float, reinitialised: bool) -> None:
+    """A tumble whose network answers a 20-frame stretch with a pose 144 deg off (no look-alike),
+    self-consistent keypoints included: at low confidence the track coasts through it and takes
+    up the right answers after it; at high confidence it re-initialises on the new pose after
+    reinit_after frames, as a lost track must."""
+    from spacepose.config import TrackConfig
+    from spacepose.data.records import Camera
+    from spacepose.geometry import project_points
+    from spacepose.pose import PoseEstimate
+    from spacepose.tracking.tracker import SequenceTracker
+
+    camera = Camera(np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), 640, 480)
+    cfg = TrackConfig()
+    tracker = SequenceTracker([], PROBA2_LIKE, camera, cfg)
+    wrong_turn = quat_from_axis_angle(np.array([0.6, -0.3, 0.74]), np.radians(144.0))
+    rng = np.random.default_rng(3)
+    online = []
+    for k in range(90):
+        q, t = truth(k)
+        if 40 <= k < 60:
+            q = quat_multiply(q, wrong_turn)
+        keypoints = project_points(q, t, PROBA2_LIKE, camera.K) + rng.normal(scale=0.5, size=(8, 2))
+        unsure = 40 <= k < 60
+        estimate = PoseEstimate(q, t, True, np.ones(8, bool), "", 0.7)
+        online.append(tracker.step(0.1 * k, estimate, keypoints, np.full(8, confidence if unsure else 0.97)))
+
+    def error(k: int) -> float:
+        return float(np.degrees(rotation_error(online[k].q[None], truth(k)[0][None])[0]))
+
+    if reinitialised:
+        assert all(error(k) > 90.0 for k in range(40 + cfg.reinit_after, 60))
+    else:
+        assert all(error(k) < 5.0 for k in range(10, 60))
+        assert not any(online[k].used for k in range(40, 60))
+    assert all(error(k) < 5.0 for k in range(60 + cfg.reinit_after, 90))  # back on the truth either way

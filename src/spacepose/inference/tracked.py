@@ -8,7 +8,8 @@ previous frame's pose; ``inference.track.TrackCrops`` the pose track's predictio
 has nothing (the first frame, or after a lost frame), the frame is detected: the network runs on the whole image scaled into the square input (zero padded), the box of
 its confident keypoints is enlarged by ``DETECTION_ENLARGE``, the network runs on that box at
 ``DETECTION_SCALES`` and the most confident scale's keypoints give the crop of the frame's real
-pass (``_TrackedRun.detect``).
+pass (``_TrackedRun.detect``). A frame whose keypoints on a crop from the previous frames are unsure
+is tried again at other scales (``_TrackedRun.rescale_unsure``).
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ DETECTION_SCALES = (1.0, 1.6, 2.5, 4.0)
 DETECTION_REFINE_ENLARGE = 1.1
 # Below this mean keypoint confidence the scale search has not found the spacecraft: search tiles.
 DETECTION_CONFIDENCE = 0.75
+# A crop from the previous frames whose keypoints stay below DETECTION_CONFIDENCE may be of the wrong
+# scale (a detection that locked onto part of the spacecraft): it is tried again at these scales.
+RESCALES = (0.7, 1.6)
 TILE_FRACTIONS = (0.5, 0.33)  # tile sides as fractions of the image's shorter side, half-overlapping
 
 
@@ -67,6 +71,8 @@ class _TrackedRun:
 
     def infer(self, indices: list[int]) -> list[tuple[np.ndarray, np.ndarray, dict[str, torch.Tensor]]]:
         """Samples ``indices`` -> per sample (keypoints (N, 2) image px, confidence (N,), sample)."""
+        if not indices:
+            return []
         with ThreadPoolExecutor(max(1, self.cfg.data.workers)) as pool:  # OpenCV decodes and warps without the GIL
             items = list(pool.map(self.samples.sample, indices))
         images = torch.stack([item["images"] for item in items])
@@ -136,10 +142,39 @@ class _TrackedRun:
                     best[i] = (score, keypoint_box(keypoints, confidence, 0.0, DETECTION_REFINE_ENLARGE))
         return best
 
-    def pose_frames(self, indices: list[int]) -> list[dict[str, Any]]:
-        """The real pass on each frame's crop, its PnP pose, and the tracker told of it."""
+    def rescale_unsure(self, indices: list[int], inferred: dict[int, tuple]) -> None:
+        """Frames whose keypoints on a crop from the previous frames are unsure (mean confidence
+        below DETECTION_CONFIDENCE) tried again at ``RESCALES``: where a scale is more confident, the
+        real pass is redone on the box of that scale's keypoints and kept if it is more confident
+        than the first (``inferred`` and the crop boxes updated in place). A detection that locked
+        onto part of the spacecraft otherwise stays on that part, its keypoints unsure but
+        self-consistent, frame after frame (measured: 30 frames at 0.6-0.67 on a 66 px crop of a
+        123 px spacecraft)."""
+        def score(i: int) -> float:
+            return float(np.nan_to_num(inferred[i][1]).mean())
+
+        unsure = [i for i in indices if score(i) < DETECTION_CONFIDENCE]
+        if not unsure:
+            return
+        first = {i: (self.crop_boxes[self.key(i)].copy(), inferred[i]) for i in unsure}
+        best = self._best_of(unsure, {i: [_scaled_box(first[i][0], s) for s in RESCALES] for i in unsure})
+        better = [i for i in unsure if best[i][1] is not None and best[i][0] > score(i)]
+        smallest = min_box_side(self.cfg.data.input_size)
+        for i in unsure:
+            self.crop_boxes[self.key(i)] = at_least(best[i][1], smallest) if i in better else first[i][0]
+        for i, result in zip(better, self.infer(better)):
+            inferred[i] = result
+            if score(i) <= float(np.nan_to_num(first[i][1][1]).mean()):
+                self.crop_boxes[self.key(i)], inferred[i] = first[i]
+
+    def pose_frames(self, indices: list[int], detected: list[int]) -> list[dict[str, Any]]:
+        """The real pass on each frame's crop (``rescale_unsure`` for those not ``detected`` on the
+        whole image this step), its PnP pose, and the tracker told of it."""
+        inferred = dict(zip(indices, self.infer(indices)))
+        self.rescale_unsure([i for i in indices if i not in detected], inferred)
         results = []
-        for i, (keypoints, confidence, item) in zip(indices, self.infer(indices)):
+        for i in indices:
+            keypoints, confidence, item = inferred[i]
             key = self.key(i)
             crop_diagonal = box_diagonals(crop_box(item["affine"].numpy(), self.cfg.data.input_size))[0]
             estimate: PoseEstimate = solve_pose(
@@ -224,7 +259,7 @@ def predict_tracked(
         detect = run.choose_crops(indices)
         if detect:
             run.detect(detect)
-        for i, result in zip(indices, run.pose_frames(indices)):
+        for i, result in zip(indices, run.pose_frames(indices, detect)):
             results[i] = result
         bar.update(len(indices))
     bar.close()

@@ -10,8 +10,9 @@ orbit, so every hypothesis finds a candidate: over time the right one pays the f
 network answered with a look-alike, the others wherever it did not. With no track yet (the first frame with a pose, or after a
 re-initialisation), one track opens per candidate: the hypotheses stay open until their costs part
 by ``prune_margin``. The best track (lowest cost) gives each frame's online estimate; when it has
-gone ``reinit_after`` frames in a row without a usable measurement, the tracks close and new ones
-open at the next pose. ``smoothed`` runs an RTS pass over each segment's winning track.
+rejected ``reinit_after`` confident frames in a row (keypoints' mean confidence >= ``reinit_confidence``),
+or gone ``max_coast`` frames in a row without a usable measurement, the tracks close and new ones
+open at the next pose: a run of unsure frames that disagree is coasted through, not believed. ``smoothed`` runs an RTS pass over each segment's winning track.
 """
 
 from __future__ import annotations
@@ -63,12 +64,13 @@ class TrackedPose:
 
 @dataclass
 class Track:
-    """One hypothesis: its filter state, summed cost, frames in a row without a usable measurement,
-    and its history (filtered and predicted states, time steps, frame positions) for smoothing."""
+    """One hypothesis: its filter state, summed cost, frames in a row it could not use (confident
+    ones, and all), and its history (filtered and predicted states, time steps, frame positions) for smoothing."""
 
     state: ekf.FilterState
     cost: float = 0.0
-    unsupported: int = 0
+    unsupported: int = 0  # confident frames in a row it rejected
+    coasted: int = 0  # frames in a row without a usable measurement, unsure ones included
     filtered: list[ekf.FilterState] = field(default_factory=list)
     predicted: list[ekf.FilterState | None] = field(default_factory=list)
     dts: list[float] = field(default_factory=list)
@@ -139,12 +141,13 @@ class SequenceTracker:
         dt = 0.0 if self.time is None else time - self.time
         self.time, self.position = time, self.position + 1
         found = candidates_of(estimate, keypoints, confidence, self.lookalikes, self.keypoints_3d, self.camera, self.cfg)
+        confident = float(np.nan_to_num(confidence).mean()) >= self.cfg.reinit_confidence
         if self.tracks:
             for track in self.tracks:
-                self._advance(track, dt, found)
+                self._advance(track, dt, found, confident)
             self._prune()
             best = min(self.tracks, key=lambda track: track.cost)
-            if best.unsupported >= self.cfg.reinit_after:
+            if best.unsupported >= self.cfg.reinit_after or best.coasted >= self.cfg.max_coast:
                 self.closed.append((self.tracks, self.opened))
                 self.tracks, self.opened = [], []
             elif best.against_network >= self.cfg.reopen_after and found:
@@ -169,8 +172,9 @@ class SequenceTracker:
         return Track(state, cost=candidate.fit, filtered=[state], predicted=[None], dts=[0.0],
                      positions=[self.position], last=(True, candidate.label, 0.0))
 
-    def _advance(self, track: Track, dt: float, found: list[Candidate]) -> None:
-        """Predict ``track`` into this frame and update it with its cheapest gated candidate."""
+    def _advance(self, track: Track, dt: float, found: list[Candidate], confident: bool) -> None:
+        """Predict ``track`` into this frame and update it with its cheapest gated candidate;
+        ``confident``: whether the frame's rejection counts toward re-initialisation."""
         predicted = self._predict(track.state, dt)
         distances = list(ekf.mahalanobis_many(predicted, np.array([c.q for c in found]), np.array([c.t for c in found]),
                                               found[0].covariance)) if found else []
@@ -180,13 +184,14 @@ class SequenceTracker:
             candidate = found[chosen]
             track.state = ekf.update(predicted, candidate.q, candidate.t, candidate.covariance)
             track.cost += distances[chosen] + candidate.fit
-            track.unsupported = 0
+            track.unsupported = track.coasted = 0
             track.against_network = 0 if candidate.label == "pnp" else track.against_network + 1
             track.last = (True, candidate.label, distances[chosen])
         else:
             track.state = predicted
             track.cost += (self.cfg.gate_chi2 + max(c.fit for c in found)) if found else 0.0
-            track.unsupported += 1
+            track.unsupported = track.unsupported + 1 if confident else track.unsupported
+            track.coasted += 1
             track.last = (False, "", min(distances) if distances else float("nan"))
         track.filtered.append(track.state)
         track.predicted.append(predicted)
