@@ -172,3 +172,36 @@ def test_unsure_frames_that_disagree_are_coasted_through(confidence: float, rein
         assert all(error(k) < 5.0 for k in range(10, 60))
         assert not any(online[k].used for k in range(40, 60))
     assert all(error(k) < 5.0 for k in range(60 + cfg.reinit_after, 90))  # back on the truth either way
+
+
+def test_a_fooled_unsure_start_is_bridged_from_the_sure_frames_when_smoothing() -> None:
+    """The network answers the first 25 frames unsure and 150 deg off (no look-alike), then sure
+    and right: online the track starts wrong and re-initialises on the reinit_after_unsure-th sure
+    frame (no sure frame ever supported it); smoothed, the start is carried back from the sure frames at the
+    tracked rates."""
+    from spacepose.config import TrackConfig
+    from spacepose.data.records import Camera
+    from spacepose.geometry import project_points
+    from spacepose.pose import PoseEstimate
+    from spacepose.tracking.tracker import SequenceTracker
+
+    camera = Camera(np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), 640, 480)
+    cfg = TrackConfig()
+    tracker = SequenceTracker([], PROBA2_LIKE, camera, cfg)
+    wrong_turn = quat_from_axis_angle(np.array([0.2, 0.9, -0.4]), np.radians(150.0))
+    rng = np.random.default_rng(4)
+    online = []
+    for k in range(100):
+        q, t = truth(k)
+        q = quat_multiply(q, wrong_turn) if k < 25 else q
+        keypoints = project_points(q, t, PROBA2_LIKE, camera.K) + rng.normal(scale=0.5, size=(8, 2))
+        estimate = PoseEstimate(q, t, True, np.ones(8, bool), "", 0.7)
+        online.append(tracker.step(0.1 * k, estimate, keypoints, np.full(8, 0.62 if k < 25 else 0.95)))
+
+    def error(q: np.ndarray, k: int) -> float:
+        return float(np.degrees(rotation_error(q[None], truth(k)[0][None])[0]))
+
+    assert all(error(online[k].q, k) > 90.0 for k in range(25))
+    assert all(error(online[k].q, k) < 5.0 for k in range(24 + cfg.reinit_after_unsure, 100))
+    smoothed = tracker.smoothed(100)
+    assert all(error(smoothed[k].q, k) < 3.0 for k in range(100))

@@ -266,15 +266,18 @@ class TrackConfig:
     # error) / the keypoints' mean confidence (an unsure frame weighs less).
     min_keypoint_sigma_px: float = 1.0
     # Innovation gate: the squared Mahalanobis distance (6 degrees of freedom) a measurement may have;
-    # 22.46 is the 0.999 quantile. A track that rejects reinit_after confident frames in a row
-    # (keypoints' mean confidence >= reinit_confidence) starts again. An unsure frame it rejects is
-    # coasted through: the network's confidence is what tells a wrong pose from a lost track (on the
-    # demo's long sequences, 42 of 52 frames below 0.7 are posed > 90 deg off, none of 1377 above
-    # 0.9). A track also starts again after max_coast frames in a row without a usable measurement,
-    # whatever their confidence.
+    # 22.46 is the 0.999 quantile. A frame is sure when its keypoints' mean confidence is at least
+    # sure_confidence: a track that rejects reinit_after sure frames in a row (reinit_after_unsure,
+    # if no sure frame ever supported it) starts again, while an unsure frame it rejects is coasted
+    # through. The network's confidence is what tells a wrong pose from a lost track (on the demo's
+    # long sequences, 42 of 52 frames below 0.7 are posed > 90 deg off, none of 1377 above 0.9). A
+    # track also starts again after max_coast frames in a row without a usable measurement, whatever
+    # their confidence; the offline pass bridges a track no sure frame supported from its sure
+    # neighbours within max_coast frames.
     gate_chi2: float = 22.46
     reinit_after: int = 5
-    reinit_confidence: float = 0.8
+    reinit_after_unsure: int = 2
+    sure_confidence: float = 0.8
     max_coast: int = 60
     # Look-alike attitudes (body rotation vectors, deg) tried beside each measured pose: the three
     # body half-turns of a box-like spacecraft (Proba-2's, whose wings look alike under each), plus

@@ -86,7 +86,8 @@ class CropTracker:
     frame's estimated pose, else a detection on the whole image.
 
     The crop source of ``predict_tracked``: ``box(sequence_index, frame)`` before a frame is read,
-    ``update(sequence_index, frame, estimate, keypoints, confidence)`` once it is posed.
+    ``given(frame)`` whether that box came from the boxes file, ``update(sequence_index, frame,
+    estimate, keypoints, confidence)`` once it is posed.
     """
 
     def __init__(self, dataset: Dataset, margin: float, boxes: dict[str, np.ndarray] | None = None):
@@ -103,6 +104,10 @@ class CropTracker:
         if sequence_index in self.last_pose:
             return self.pose_box_or_detection(*self.last_pose[sequence_index])
         return self.full_image_box.copy(), True
+
+    def given(self, frame: Frame) -> bool:
+        """Whether the boxes file gives this frame's box (a box the user chose: never rescaled)."""
+        return frame.filename in self.boxes
 
     def pose_box_or_detection(self, q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, bool]:
         """The box of the keypoints under a pose, or the whole image when that box is implausible."""

@@ -4,7 +4,8 @@ spacecraft, posed per frame, and filtered into a track (``spacepose.tracking``).
 ``track_split`` runs ``predict_tracked`` with ``TrackCrops`` as its crop source: before a frame is
 read, its crop is the box of the keypoints projected with the best track's prediction at the
 frame's time (attitude, position and their rates), or, with no track (the first frame, or after a
-lost track), a whole-image detection pass. After the frame's PnP, the frame's pose, keypoints and
+lost track or a frame whose keypoints' mean confidence is below ``track.redetect_confidence``), a
+whole-image detection pass. After the frame's PnP, the frame's pose, keypoints and
 confidences go to the sequence's ``SequenceTracker``. Online: the tracked pose of frame t uses no
 frame after t + the model's look-ahead (``online_lag``): the network has to wait for those frames
 before it can pose frame t, so the track is smoothed over them at no further latency (a fixed-lag
@@ -68,6 +69,9 @@ class TrackCrops:
             self.results[sequence_index] = {}
         return self.trackers[sequence_index]
 
+    def given(self, frame: Frame) -> bool:
+        return self.fallback.given(frame)
+
     def box(self, sequence_index: int, frame: Frame) -> tuple[np.ndarray, bool]:
         """The boxes file's box; else the last frame's keypoint box moved (and scaled) as the
         track's prediction moves the projected keypoints; else a whole-image detection.
@@ -75,7 +79,7 @@ class TrackCrops:
         The keypoints' own box rather than the box of the predicted pose's projection: the
         network's 2D keypoints fix the spacecraft's extent in the image far better than PnP fixes
         its depth, and a crop of the wrong scale feeds back into worse keypoints."""
-        if frame.filename in self.fallback.boxes or not self.use_track_for_crops:
+        if self.given(frame) or not self.use_track_for_crops:
             return self.fallback.box(sequence_index, frame)
         predicted = self.tracker(sequence_index).predicted_pose(float(frame.timestamp))
         if predicted is None or sequence_index not in self.last_box:

@@ -86,16 +86,20 @@ class _TrackedRun:
         triplet = self.samples.triplets[index]
         return triplet.sequence_index, triplet.target
 
-    def choose_crops(self, indices: list[int]) -> list[int]:
-        """Set the crop box of each frame; returns the frames that need a whole-image detection."""
-        detect = []
+    def choose_crops(self, indices: list[int]) -> tuple[list[int], list[int]]:
+        """Set the crop box of each frame; returns the frames that need a whole-image detection and
+        those whose crop the previous frames chose (not the boxes file): those ``rescale_unsure`` may try."""
+        detect, rescalable = [], []
         sequences = self.dataset.split(self.samples.split)
         for i in indices:
             key = self.key(i)
-            self.crop_boxes[key], whole_image = self.crops.box(key[0], sequences[key[0]].frames[key[1]])
+            frame = sequences[key[0]].frames[key[1]]
+            self.crop_boxes[key], whole_image = self.crops.box(key[0], frame)
             if whole_image:
                 detect.append(i)
-        return detect
+            elif not self.crops.given(frame):
+                rescalable.append(i)
+        return detect, rescalable
 
     def detect(self, indices: list[int]) -> None:
         """Each frame's crop from the whole image: the box of the whole-image pass's more confident
@@ -167,11 +171,11 @@ class _TrackedRun:
             if score(i) <= float(np.nan_to_num(first[i][1][1]).mean()):
                 self.crop_boxes[self.key(i)], inferred[i] = first[i]
 
-    def pose_frames(self, indices: list[int], detected: list[int]) -> list[dict[str, Any]]:
-        """The real pass on each frame's crop (``rescale_unsure`` for those not ``detected`` on the
-        whole image this step), its PnP pose, and the tracker told of it."""
+    def pose_frames(self, indices: list[int], rescalable: list[int]) -> list[dict[str, Any]]:
+        """The real pass on each frame's crop (``rescale_unsure`` for the ``rescalable`` ones), its
+        PnP pose, and the tracker told of it."""
         inferred = dict(zip(indices, self.infer(indices)))
-        self.rescale_unsure([i for i in indices if i not in detected], inferred)
+        self.rescale_unsure(rescalable, inferred)
         results = []
         for i in indices:
             keypoints, confidence, item = inferred[i]
@@ -256,10 +260,10 @@ def predict_tracked(
     results: list[dict[str, Any] | None] = [None] * len(samples)
     bar = progress_bar(total=len(samples), desc=f"predict {split}", unit="frame", enabled=progress)
     for indices in _frames_in_lockstep(samples, len(dataset.split(split))):
-        detect = run.choose_crops(indices)
+        detect, rescalable = run.choose_crops(indices)
         if detect:
             run.detect(detect)
-        for i, result in zip(indices, run.pose_frames(indices, detect)):
+        for i, result in zip(indices, run.pose_frames(indices, rescalable)):
             results[i] = result
         bar.update(len(indices))
     bar.close()

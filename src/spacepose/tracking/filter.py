@@ -80,6 +80,14 @@ def predict(state: FilterState, dt: float, angular_accel: float, linear_accel: f
                        state.v.copy(), F @ state.P @ F.T + Q)
 
 
+def extrapolate(state: FilterState, dt: float) -> FilterState:
+    """The mean state carried ``dt`` seconds (either way) at its constant rates; the covariance is
+    kept as it is (a stand-in where no measurement supports the frame, not a filter estimate)."""
+    turn = rotvec_to_quat(state.w * dt)
+    return FilterState(quat_normalize(quat_multiply(turn, state.q)), state.w.copy(), state.t + state.v * dt,
+                       state.v.copy(), state.P.copy())
+
+
 def difference(a: FilterState, b: FilterState) -> np.ndarray:
     """(12,) the error state that takes ``b`` to ``a``: (Log(R_a R_b^T), w_a - w_b, t_a - t_b, v_a - v_b)."""
     rotation = quat_to_rotvec(quat_normalize(quat_multiply(a.q, quat_inverse(b.q))))

@@ -7,12 +7,16 @@ state) takes, among the candidates inside its gate (squared Mahalanobis distance
 the one of least d2 + fit, and otherwise coasts on its prediction; its cost sums d2 + fit, or the
 gate plus the worst fit for a frame it could not use. The look-alike candidates of a frame form one
 orbit, so every hypothesis finds a candidate: over time the right one pays the fit only where the
-network answered with a look-alike, the others wherever it did not. With no track yet (the first frame with a pose, or after a
-re-initialisation), one track opens per candidate: the hypotheses stay open until their costs part
-by ``prune_margin``. The best track (lowest cost) gives each frame's online estimate; when it has
-rejected ``reinit_after`` confident frames in a row (keypoints' mean confidence >= ``reinit_confidence``),
-or gone ``max_coast`` frames in a row without a usable measurement, the tracks close and new ones
-open at the next pose: a run of unsure frames that disagree is coasted through, not believed. ``smoothed`` runs an RTS pass over each segment's winning track.
+network answered with a look-alike, the others wherever it did not. With no track yet (the first
+frame with a pose, or after a re-initialisation), one track opens per candidate: the hypotheses
+stay open until their costs part by ``prune_margin``. The best track (lowest cost) gives each
+frame's online estimate; when it has rejected ``reinit_after`` sure frames in a row (keypoints'
+mean confidence >= ``sure_confidence``; ``reinit_after_unsure`` for a track no sure frame ever
+supported), or gone ``max_coast`` frames in a row without a usable measurement, the tracks close
+and new ones open at the next pose: a run of unsure frames that disagree is coasted through, not
+believed. ``smoothed`` runs an RTS pass over each segment's winning track; a segment whose winner
+never took a sure frame (a network fooled from a sequence's start, say) gives way, within
+``max_coast`` frames, to the motion of its sure neighbours carried into it (``_bridge_unsure``).
 """
 
 from __future__ import annotations
@@ -69,7 +73,8 @@ class Track:
 
     state: ekf.FilterState
     cost: float = 0.0
-    unsupported: int = 0  # confident frames in a row it rejected
+    unsupported: int = 0  # sure frames in a row it rejected
+    sure_used: int = 0  # sure frames whose measurement it took
     coasted: int = 0  # frames in a row without a usable measurement, unsure ones included
     filtered: list[ekf.FilterState] = field(default_factory=list)
     predicted: list[ekf.FilterState | None] = field(default_factory=list)
@@ -124,6 +129,7 @@ class SequenceTracker:
         self.time: float | None = None
         self.position = -1
         self.best_at: list[tuple[Track, int] | None] = []  # per frame: the best track and its history length
+        self.times: list[float] = []  # per frame position, seconds
 
     def predicted_pose(self, time: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The best track's pose predicted at ``time`` (for the next frame's crop), or None."""
@@ -140,20 +146,23 @@ class SequenceTracker:
             raise ValueError(f"frames out of order: time {time} s after {self.time} s")
         dt = 0.0 if self.time is None else time - self.time
         self.time, self.position = time, self.position + 1
+        self.times.append(time)
         found = candidates_of(estimate, keypoints, confidence, self.lookalikes, self.keypoints_3d, self.camera, self.cfg)
-        confident = float(np.nan_to_num(confidence).mean()) >= self.cfg.reinit_confidence
+        confident = float(np.nan_to_num(confidence).mean()) >= self.cfg.sure_confidence
         if self.tracks:
             for track in self.tracks:
                 self._advance(track, dt, found, confident)
             self._prune()
             best = min(self.tracks, key=lambda track: track.cost)
-            if best.unsupported >= self.cfg.reinit_after or best.coasted >= self.cfg.max_coast:
+            # A track no sure frame ever supported yields sooner to sure frames that disagree.
+            patience = self.cfg.reinit_after if best.sure_used else self.cfg.reinit_after_unsure
+            if best.unsupported >= patience or best.coasted >= self.cfg.max_coast:
                 self.closed.append((self.tracks, self.opened))
                 self.tracks, self.opened = [], []
             elif best.against_network >= self.cfg.reopen_after and found:
-                self._reopen(best, found)
+                self._reopen(best, found, confident)
         if not self.tracks and found:
-            self.tracks = [self._open(candidate) for candidate in found]
+            self.tracks = [self._open(candidate, confident) for candidate in found]
             self.opened = list(self.tracks)
         if not self.tracks:
             self.best_at.append(None)
@@ -166,11 +175,11 @@ class SequenceTracker:
     def _predict(self, state: ekf.FilterState, dt: float) -> ekf.FilterState:
         return ekf.predict(state, dt, np.radians(self.cfg.angular_accel_deg) ** 2, self.cfg.linear_accel_m**2)
 
-    def _open(self, candidate: Candidate) -> Track:
+    def _open(self, candidate: Candidate, confident: bool) -> Track:
         state = ekf.initial_state(candidate.q, candidate.t, candidate.covariance,
                                   np.radians(self.cfg.initial_rate_deg_s), self.cfg.initial_speed_m_s)
-        return Track(state, cost=candidate.fit, filtered=[state], predicted=[None], dts=[0.0],
-                     positions=[self.position], last=(True, candidate.label, 0.0))
+        return Track(state, cost=candidate.fit, sure_used=int(confident), filtered=[state], predicted=[None],
+                     dts=[0.0], positions=[self.position], last=(True, candidate.label, 0.0))
 
     def _advance(self, track: Track, dt: float, found: list[Candidate], confident: bool) -> None:
         """Predict ``track`` into this frame and update it with its cheapest gated candidate;
@@ -185,6 +194,7 @@ class SequenceTracker:
             track.state = ekf.update(predicted, candidate.q, candidate.t, candidate.covariance)
             track.cost += distances[chosen] + candidate.fit
             track.unsupported = track.coasted = 0
+            track.sure_used += int(confident)
             track.against_network = 0 if candidate.label == "pnp" else track.against_network + 1
             track.last = (True, candidate.label, distances[chosen])
         else:
@@ -198,11 +208,11 @@ class SequenceTracker:
         track.dts.append(dt)
         track.positions.append(self.position)
 
-    def _reopen(self, best: Track, found: list[Candidate]) -> None:
+    def _reopen(self, best: Track, found: list[Candidate], confident: bool) -> None:
         """Open the frame's candidates as hypotheses beside ``best``, at its cost; their history
         starts here, so smoothing uses a reopened track's frames only (``smoothed``)."""
         for candidate in found:
-            track = self._open(candidate)
+            track = self._open(candidate, confident)
             track.cost += best.cost
             self.tracks.append(track)
             self.opened.append(track)
@@ -238,8 +248,10 @@ class SequenceTracker:
         """Per frame position (0..frames-1), the RTS-smoothed state of the track that explains it
         best: its segment's winner (the cheapest track open at the segment's end), and, for frames
         before a reopened winner began, the tracks that lived longest (None where no track covered
-        the frame). Call after the sequence's last frame."""
+        the frame); frames of tracks that never took a sure frame bridged from their sure
+        neighbours (``_bridge_unsure``). Call after the sequence's last frame."""
         out: list[ekf.FilterState | None] = [None] * frames
+        sure = np.zeros(frames, bool)  # whether the frame's state comes from a track with sure support
         segments = self.closed + ([(self.tracks, self.opened)] if self.tracks else [])
         for alive, opened in segments:
             winner = min(alive, key=lambda track: track.cost)
@@ -249,5 +261,19 @@ class SequenceTracker:
                 for position, index in zip(track.positions, range(len(track.positions))):
                     if out[position] is None:
                         states = states or ekf.smooth(track.filtered, track.predicted, track.dts)
-                        out[position] = states[index]
-        return out
+                        out[position], sure[position] = states[index], track.sure_used > 0
+        return self._bridge_unsure(out, sure)
+
+    def _bridge_unsure(self, out: list[ekf.FilterState | None], sure: np.ndarray) -> list[ekf.FilterState | None]:
+        """Each run of frames whose states no sure frame supports, next to frames that are: each
+        frame takes the nearer sure neighbour's state carried to its time at constant rates
+        (``filter.extrapolate``), if that neighbour is at most ``max_coast`` frames away."""
+        anchors = np.flatnonzero(sure)
+        if len(anchors) == 0:
+            return out
+        bridged = list(out)
+        for position in np.flatnonzero(~sure & np.array([state is not None for state in out])):
+            nearest = int(anchors[np.argmin(np.abs(anchors - position))])
+            if abs(nearest - position) <= self.cfg.max_coast:
+                bridged[position] = ekf.extrapolate(out[nearest], self.times[position] - self.times[nearest])
+        return bridged
