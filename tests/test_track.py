@@ -52,6 +52,22 @@ def test_a_labelled_split_gives_every_output(tracked_data: tuple[Path, Path], tm
         capture.release()
 
 
+def test_tracker_settings_are_set_on_the_command_line(tracked_data: tuple[Path, Path], tmp_path: Path) -> None:
+    from spacepose.config import ConfigError
+
+    data, checkpoint = tracked_data
+    common = ["--checkpoint", str(checkpoint), "--data", str(data), "--out", str(tmp_path / "out")]
+    assert _run(common + ["track.sure_confidence=0.0", "track.reinit_after=3"]) == 0
+    result = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert result["config"]["track"]["sure_confidence"] == 0.0 and result["config"]["track"]["reinit_after"] == 3
+    assert result["sure_frames_pct"] == 100.0  # every frame reaches a threshold of 0
+    assert "Sure frames" in (tmp_path / "out" / "report.md").read_text()
+    with pytest.raises(ConfigError, match="only track.* keys"):
+        _run(common + ["model.num_flow_updates=2"])
+    with pytest.raises(ConfigError, match="unknown key 'track.sure'"):
+        _run(common + ["track.sure=0.5"])
+
+
 def test_an_image_folder_and_a_video_are_tracked(tracked_data: tuple[Path, Path], tmp_path: Path) -> None:
     data, checkpoint = tracked_data
     common = ["--checkpoint", str(checkpoint), "--camera", str(data / "camera.json"), "--points", str(data / "points.json")]

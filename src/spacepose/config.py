@@ -10,6 +10,7 @@ Unknown keys are errors that list the valid keys, so a typo never silently falls
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -492,6 +493,20 @@ def load_config(preset_or_file: str = "cpu", overrides: list[str] | None = None)
         _apply(cfg, data, "", str(path))
     for text in overrides or []:
         key, value = parse_override(text)
+        _apply(cfg, _nest(key, value), "", f"override '{text}'")
+    validate_config(cfg)
+    return cfg
+
+
+def with_track_overrides(cfg: Config, overrides: list[str]) -> Config:
+    """A copy of ``cfg`` with dotted ``track.key=value`` overrides applied (the tracker's settings
+    only: a checkpoint's model, data and evaluation settings are what it was trained with)."""
+    cfg = copy.deepcopy(cfg)
+    for text in overrides:
+        key, value = parse_override(text)
+        if not key.startswith("track."):
+            raise ConfigError(f"override '{text}': only track.* keys can be set here (the model's own "
+                              f"settings are the checkpoint's); e.g. track.sure_confidence=0.6")
         _apply(cfg, _nest(key, value), "", f"override '{text}'")
     validate_config(cfg)
     return cfg

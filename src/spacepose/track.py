@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from spacepose import __version__, metrics
-from spacepose.config import Config, config_to_dict
+from spacepose.config import Config, config_to_dict, with_track_overrides
 from spacepose.data.records import DataError, Dataset
 from spacepose.inference import check_keypoint_count, resolve_device, window_description, with_test_rotations
 from spacepose.inference.track import TrackedPoses, TrackRun, track_split
@@ -91,7 +91,9 @@ def report_md(result: dict[str, Any]) -> str:
     lines = [f"# spacepose track: {result['setup']} on {result['dataset']} / {result['split']}", "",
              f"- Window: {result['window']}", f"- Mode: {result['mode']}",
              f"- Look-alike rotations tried: {len(result['lookalikes'])} ({tried})",
-             f"- Filter and hypotheses: {result['filter_ms_per_frame']:.3f} ms per frame", ""]
+             f"- Filter and hypotheses: {result['filter_ms_per_frame']:.3f} ms per frame",
+             f"- Sure frames (keypoints' mean confidence >= track.sure_confidence "
+             f"{result['config']['track']['sure_confidence']}): {result['sure_frames_pct']:.1f} %", ""]
     if rows:
         lines += ["Jitter: RMS of the angle between the estimated and the true frame-to-frame rotation.", "",
                   markdown_table(headers, rows, digits=[0, 0, 4, 2, 2, 4, 2, 3, 2]), ""]
@@ -119,6 +121,7 @@ def write_outputs(out: Path, run: TrackRun, cfg: Config, dataset: Dataset, split
         "lookalikes": [{"rotvec_deg": np.degrees(_rotvec(l.rotation)).round(3).tolist(), "angle_deg": l.angle_deg,
                         "residual_m": l.residual_m} for l in run.lookalikes],
         "filter_ms_per_frame": 1000.0 * run.filter_seconds / max(1, frames),
+        "sure_frames_pct": sure_frames_pct(run, cfg),
         "comparison": comparison(run) if run.predictions.labelled.any() else {},
         "config": {"track": config_to_dict(cfg)["track"]},
     }
@@ -129,6 +132,13 @@ def write_outputs(out: Path, run: TrackRun, cfg: Config, dataset: Dataset, split
     atomic_write_text(out / "report.md", report_md(result))
     write_json(out / "metrics.json", result)  # last: its presence marks a complete folder
     return result
+
+
+def sure_frames_pct(run: TrackRun, cfg: Config) -> float:
+    """The share (%) of frames whose keypoints' mean confidence reaches ``track.sure_confidence``:
+    only those re-initialise a track (config.TrackConfig)."""
+    confidence = np.nan_to_num(run.predictions.confidence).mean(axis=1) if len(run.predictions) else np.zeros(0)
+    return 100.0 * float((confidence >= cfg.track.sure_confidence).mean()) if len(confidence) else 0.0
 
 
 def _rotvec(rotation: np.ndarray) -> np.ndarray:
@@ -233,6 +243,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
                         help="test-time quarter turns (default: the config's eval.test_rotations)")
+    parser.add_argument("overrides", nargs="*", metavar="track.KEY=VALUE",
+                        help="tracker settings (config.TrackConfig), e.g. track.sure_confidence=0.6")
 
 
 def _unlabelled_dataset(args: argparse.Namespace) -> tuple[Dataset, str]:
@@ -255,9 +267,10 @@ def _unlabelled_dataset(args: argparse.Namespace) -> tuple[Dataset, str]:
 
 def track_dataset(checkpoint: Path | str, dataset: Dataset, split: str, out: Path, smooth: bool = False,
                   device: str | None = None, test_rotations: int | None = None, setup: str | None = None,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, overrides: list[str] | None = None) -> dict:
     """Track a split of a loaded dataset with a checkpoint and write every output to ``out``
-    (checked first: keypoint count, split, time order); returns the metrics.json content."""
+    (checked first: keypoint count, split, time order); ``overrides``: ``track.key=value`` settings
+    over the checkpoint's. Returns the metrics.json content."""
     from spacepose.checkpoint import CheckpointError, load_model
 
     torch_device = resolve_device(device)
@@ -265,7 +278,7 @@ def track_dataset(checkpoint: Path | str, dataset: Dataset, split: str, out: Pat
         model, cfg = load_model(checkpoint, torch_device)
     except CheckpointError as exc:
         raise DataError(str(exc)) from None
-    cfg = with_test_rotations(cfg, test_rotations)
+    cfg = with_track_overrides(with_test_rotations(cfg, test_rotations), overrides or [])
     if split not in dataset.splits:
         raise DataError(f"--split {split}: {dataset.root} has splits {', '.join(dataset.splits)}")
     check_keypoint_count(dataset, cfg, checkpoint)
@@ -288,10 +301,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         dataset, split = _unlabelled_dataset(args)
     result = track_dataset(args.checkpoint, dataset, split, args.out, smooth=args.smooth, device=args.device,
-                           test_rotations=args.test_rotations)
+                           test_rotations=args.test_rotations, overrides=args.overrides)
     for name, row in result["comparison"].items():
         print(f"  {name:20s} E_t {row['e_t']:.4f} m  E_q {row['e_q_deg']:.2f} / {row['e_q_deg_median']:.2f} deg "
               f"(mean / median)  > 90 deg {row['far_pct']:.2f} %  jitter {row['jitter_deg']:.3f} deg")
     print(f"spacepose track: {result['frames']} frames; filter {result['filter_ms_per_frame']:.3f} ms/frame; "
           f"report {args.out / 'report.md'}")
+    sure = result["config"]["track"]["sure_confidence"]
+    if result["frames"] and result["sure_frames_pct"] < 50.0:
+        print(f"note: only {result['sure_frames_pct']:.0f} % of frames reach track.sure_confidence {sure}; an "
+              f"unsure frame never re-initialises a track (it waits track.max_coast frames): for a model this "
+              f"unsure, consider track.sure_confidence below {sure}")
     return 0
