@@ -152,8 +152,9 @@ class _TrackedRun:
         real pass is redone on the box of that scale's keypoints and kept if it is more confident
         than the first (``inferred`` and the crop boxes updated in place). A detection that locked
         onto part of the spacecraft otherwise stays on that part, its keypoints unsure but
-        self-consistent, frame after frame (measured: 30 frames at 0.6-0.67 on a 66 px crop of a
-        123 px spacecraft)."""
+        self-consistent, frame after frame (with against without, crops from the track on the
+        cross-dataset long sequences: per-frame E_q 4.47 against 5.41 deg, E_t 0.194 against
+        0.284 m; benchmarks/results/tracking.md)."""
         def score(i: int) -> float:
             return float(np.nan_to_num(inferred[i][1]).mean())
 
