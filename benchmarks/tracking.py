@@ -13,7 +13,7 @@ Per checkpoint and data set, the same model:
   poses, online and smoothed;
 - crops from the track (no labels: `spacepose track`'s path), per-frame and tracked;
 and, for the crop target, PCK@10 and median E_q of per-frame poses on annotated against tracked
-crops. The filter's cost per frame is timed on a replay (the trackers alone, one thread).
+crops, and how the online track's ``supported`` flag separates the frames to trust. The filter's cost per frame is timed on a replay (the trackers alone, one thread).
 
 What filtering can remove: the per-frame attitude errors' autocorrelation over 1, 5 and 10 frames
 (body-frame rotation vectors, each sequence's mean taken out, frames within 30 deg of the truth),
@@ -151,7 +151,19 @@ def evaluate_one(checkpoint: str, dataset) -> list[str]:
     lines.append(f"\nCrops: {'; '.join(crops)}. Filter and hypotheses: {ms:.3f} ms per frame (replay, one thread); "
                  f"look-alikes tried: {len(tracked_run.lookalikes)}.")
     lines.append("\n" + error_structure(annotated))
+    lines.append("\n" + support_line(tracked, tracked_run.online))
     return lines
+
+
+def support_line(predictions, online) -> str:
+    """How well the online ``supported`` flag (a sure frame supports the track) separates the
+    frames to trust, with crops from the track."""
+    errors = np.degrees(metrics.rotation_error(online.q, predictions.q_gt))
+    supported = online.supported
+    far = np.nan_to_num(errors, nan=180.0) > 90.0
+    others = f"{100.0 * far[~supported].mean():.1f} %" if (~supported).any() else "none"
+    return (f"Online flag `supported` (crops from the track): {100.0 * supported.mean():.1f} % of frames; > 90 deg off "
+            f"{100.0 * far[supported].mean():.2f} % of them, {others} of the others.")
 
 
 def main() -> None:

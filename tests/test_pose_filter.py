@@ -203,5 +203,6 @@ def test_a_fooled_unsure_start_is_bridged_from_the_sure_frames_when_smoothing() 
 
     assert all(error(online[k].q, k) > 90.0 for k in range(25))
     assert all(error(online[k].q, k) < 5.0 for k in range(24 + cfg.reinit_after_unsure, 100))
-    smoothed = tracker.smoothed(100)
-    assert all(error(smoothed[k].q, k) < 3.0 for k in range(100))
+    assert not any(p.supported for p in online[:25]) and all(p.supported for p in online[26:])  # the flag to trust
+    smoothed, supported = tracker.smoothed_with_support(100)
+    assert all(error(smoothed[k].q, k) < 3.0 for k in range(100)) and supported.all()

@@ -38,7 +38,8 @@ def test_a_labelled_split_gives_every_output(tracked_data: tuple[Path, Path], tm
     out = tmp_path / "out"
     with open(out / "poses.csv") as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) == 12 and {"wx_deg_s", "vz", "Qw", "Tz"} <= set(rows[0])
+    assert len(rows) == 12 and {"wx_deg_s", "vz", "Qw", "Tz", "supported"} <= set(rows[0])
+    assert {row["supported"] for row in rows} <= {"0", "1"}
     result = json.loads((out / "metrics.json").read_text())
     assert set(result["comparison"]) == {"per-frame", "tracked (online)", "tracked (smoothed)"}
     assert {"e_q_deg_median", "far_pct", "jitter_deg"} <= set(result["comparison"]["per-frame"])

@@ -47,14 +47,15 @@ from spacepose.report import (
 )
 from spacepose.resources import capped_threads
 
-TRACK_COLUMNS = PREDICTION_COLUMNS + ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx", "vy", "vz")
+TRACK_COLUMNS = PREDICTION_COLUMNS + ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx", "vy", "vz", "supported")
 
 
 def write_track_csv(path: Path, run: TrackRun, poses: TrackedPoses) -> None:
-    """The SPARK schema plus filtered rates, one row per frame ("nan" where no track)."""
+    """The SPARK schema plus filtered rates, one row per frame ("nan" where no track), and
+    ``supported`` (1 where a sure frame supports the estimate's track, 0 where only unsure ones do)."""
     p = run.predictions
-    rows = ([p.filename[i], p.sequence[i], *poses.t[i], *poses.q[i], *np.degrees(poses.w[i]), *poses.v[i]]
-            for i in range(len(p)))
+    rows = ([p.filename[i], p.sequence[i], *poses.t[i], *poses.q[i], *np.degrees(poses.w[i]), *poses.v[i],
+             int(poses.supported[i])] for i in range(len(p)))
     write_csv(path, TRACK_COLUMNS, rows, digits=10)
 
 

@@ -122,7 +122,8 @@ def _moved_box(box: np.ndarray, before: np.ndarray, after: np.ndarray) -> np.nda
 class TrackedPoses:
     """Per frame of a ``Predictions`` (same order): q (F, 4), t (F, 3), w (F, 3) rad/s and v (F, 3)
     m/s, NaN where no track covered the frame; used (F,) whether the frame's measurement was taken;
-    candidate (F,) which one ("pnp", "lookalike k" or "")."""
+    candidate (F,) which one ("pnp", "lookalike k" or ""); supported (F,) whether a sure frame
+    supports the estimate (``TrackedPose.supported``)."""
 
     q: np.ndarray
     t: np.ndarray
@@ -130,14 +131,14 @@ class TrackedPoses:
     v: np.ndarray
     used: np.ndarray
     candidate: np.ndarray
+    supported: np.ndarray
 
 
-def _stack(poses: list) -> TrackedPoses:
-    nan3 = np.full(3, np.nan)
-    rows = [(p.q, p.t, p.w, p.v, p.used, p.candidate) if p is not None else (np.full(4, np.nan), nan3, nan3, nan3, False, "")
-            for p in poses]
-    return TrackedPoses(*(np.array([r[i] for r in rows]) for i in range(4)),
-                        np.array([r[4] for r in rows], dtype=bool), np.array([r[5] for r in rows], dtype=object))
+def _stack(poses: list[TrackedPose | None]) -> TrackedPoses:
+    poses = [p if p is not None else TrackedPose.missing() for p in poses]
+    return TrackedPoses(*(np.array([getattr(p, name) for p in poses]) for name in ("q", "t", "w", "v")),
+                        np.array([p.used for p in poses], dtype=bool), np.array([p.candidate for p in poses], dtype=object),
+                        np.array([p.supported for p in poses], dtype=bool))
 
 
 @dataclass
@@ -174,12 +175,15 @@ def track_split(model: torch.nn.Module, cfg: Config, dataset: Dataset, split: st
             state = per_sequence[int(s)][int(f)]
             if state is not None:
                 p = online[row]
-                online[row] = TrackedPose(state.q, state.t, state.w, state.v, p.used, p.candidate, p.d2, p.tracks_open)
+                online[row] = TrackedPose(state.q, state.t, state.w, state.v, p.used, p.candidate, p.d2, p.tracks_open,
+                                          p.supported)
     smoothed = None
     if smooth:
         t0 = time.perf_counter()
-        per_sequence = {s: tracker.smoothed(len(crops.results[s])) for s, tracker in crops.trackers.items()}
+        per_sequence = {s: tracker.smoothed_with_support(len(crops.results[s])) for s, tracker in crops.trackers.items()}
         crops.filter_seconds += time.perf_counter() - t0
-        states = [per_sequence[int(s)][int(f)] for s, f in zip(predictions.sequence_index, predictions.frame_index)]
-        smoothed = _stack([None if st is None else TrackedPose(st.q, st.t, st.w, st.v, True, "", 0.0, 1) for st in states])
+        rows = [(per_sequence[int(s)][0][int(f)], bool(per_sequence[int(s)][1][int(f)]))
+                for s, f in zip(predictions.sequence_index, predictions.frame_index)]
+        smoothed = _stack([None if st is None else TrackedPose(st.q, st.t, st.w, st.v, True, "", 0.0, 1, supported)
+                           for st, supported in rows])
     return TrackRun(predictions, _stack(online), smoothed, crops.lookalikes, crops.filter_seconds)

@@ -49,7 +49,9 @@ class Candidate:
 @dataclass
 class TrackedPose:
     """One frame's tracked estimate: q, t, angular velocity w (rad/s, camera axes), velocity v (m/s);
-    whether the frame's measurement was used, which candidate (or ""), its d2, the tracks open."""
+    whether the frame's measurement was used, which candidate (or ""), its d2, the tracks open, and
+    whether a sure frame supports the estimate's track (``supported``: a pose to trust; False while
+    only unsure frames have)."""
 
     q: np.ndarray
     t: np.ndarray
@@ -59,11 +61,12 @@ class TrackedPose:
     candidate: str
     d2: float
     tracks_open: int
+    supported: bool
 
     @classmethod
     def missing(cls) -> "TrackedPose":
         nan3 = np.full(3, np.nan)
-        return cls(np.full(4, np.nan), nan3, nan3.copy(), nan3.copy(), False, "", float("nan"), 0)
+        return cls(np.full(4, np.nan), nan3, nan3.copy(), nan3.copy(), False, "", float("nan"), 0, False)
 
 
 @dataclass
@@ -170,7 +173,8 @@ class SequenceTracker:
         best = min(self.tracks, key=lambda track: track.cost)
         self.best_at.append((best, len(best.filtered)))
         used, label, d2 = best.last
-        return TrackedPose(best.state.q, best.state.t, best.state.w, best.state.v, used, label, d2, len(self.tracks))
+        return TrackedPose(best.state.q, best.state.t, best.state.w, best.state.v, used, label, d2, len(self.tracks),
+                           best.sure_used > 0)
 
     def _predict(self, state: ekf.FilterState, dt: float) -> ekf.FilterState:
         return ekf.predict(state, dt, np.radians(self.cfg.angular_accel_deg) ** 2, self.cfg.linear_accel_m**2)
@@ -245,11 +249,17 @@ class SequenceTracker:
         return out
 
     def smoothed(self, frames: int) -> list[ekf.FilterState | None]:
+        """Per frame position (0..frames-1), the RTS-smoothed state (``smoothed_with_support``)."""
+        return self.smoothed_with_support(frames)[0]
+
+    def smoothed_with_support(self, frames: int) -> tuple[list[ekf.FilterState | None], np.ndarray]:
         """Per frame position (0..frames-1), the RTS-smoothed state of the track that explains it
         best: its segment's winner (the cheapest track open at the segment's end), and, for frames
         before a reopened winner began, the tracks that lived longest (None where no track covered
         the frame); frames of tracks that never took a sure frame bridged from their sure
-        neighbours (``_bridge_unsure``). Call after the sequence's last frame."""
+        neighbours (``_bridge_unsure``). Also (frames,) bool: whether a sure frame supports each
+        frame's state (its track's, or the neighbour's it was bridged from). Call after the
+        sequence's last frame."""
         out: list[ekf.FilterState | None] = [None] * frames
         sure = np.zeros(frames, bool)  # whether the frame's state comes from a track with sure support
         segments = self.closed + ([(self.tracks, self.opened)] if self.tracks else [])
@@ -264,16 +274,19 @@ class SequenceTracker:
                         out[position], sure[position] = states[index], track.sure_used > 0
         return self._bridge_unsure(out, sure)
 
-    def _bridge_unsure(self, out: list[ekf.FilterState | None], sure: np.ndarray) -> list[ekf.FilterState | None]:
+    def _bridge_unsure(self, out: list[ekf.FilterState | None],
+                       sure: np.ndarray) -> tuple[list[ekf.FilterState | None], np.ndarray]:
         """Each run of frames whose states no sure frame supports, next to frames that are: each
         frame takes the nearer sure neighbour's state carried to its time at constant rates
-        (``filter.extrapolate``), if that neighbour is at most ``max_coast`` frames away."""
+        (``filter.extrapolate``), if that neighbour is at most ``max_coast`` frames away. Returns
+        the states and which frames a sure frame now supports."""
         anchors = np.flatnonzero(sure)
+        bridged, supported = list(out), sure.copy()
         if len(anchors) == 0:
-            return out
-        bridged = list(out)
+            return bridged, supported
         for position in np.flatnonzero(~sure & np.array([state is not None for state in out])):
             nearest = int(anchors[np.argmin(np.abs(anchors - position))])
             if abs(nearest - position) <= self.cfg.max_coast:
                 bridged[position] = ekf.extrapolate(out[nearest], self.times[position] - self.times[nearest])
-        return bridged
+                supported[position] = True
+        return bridged, supported
