@@ -67,6 +67,10 @@ def test_tracker_settings_are_set_on_the_command_line(tracked_data: tuple[Path, 
         _run(common + ["model.num_flow_updates=2"])
     with pytest.raises(ConfigError, match="unknown key 'track.sure'"):
         _run(common + ["track.sure=0.5"])
+    with pytest.raises(ConfigError, match=r"track.sure_confidence = 1.5; expected a mean keypoint confidence in \[0, 1\]"):
+        _run(common + ["track.sure_confidence=1.5"])
+    with pytest.raises(ConfigError, match="track.max_coast = 0; expected a number of frames"):
+        _run(common + ["track.max_coast=0"])
 
 
 def test_an_image_folder_and_a_video_are_tracked(tracked_data: tuple[Path, Path], tmp_path: Path) -> None:

@@ -561,8 +561,23 @@ def check_test_rotations(cfg: Config, rotations: int, key: str) -> None:
         )
 
 
+def _check_track(track: TrackConfig) -> None:
+    """The tracker's settings in their ranges: counts of frames >= 1, confidences in [0, 1], the
+    gate and the noise levels positive."""
+    for name in ("reinit_after", "reinit_after_unsure", "max_coast", "reopen_after"):
+        if getattr(track, name) < 1:
+            raise ConfigError(f"track.{name} = {getattr(track, name)}; expected a number of frames >= 1")
+    for name in ("sure_confidence", "redetect_confidence"):
+        if not 0.0 <= getattr(track, name) <= 1.0:
+            raise ConfigError(f"track.{name} = {getattr(track, name)}; expected a mean keypoint confidence in [0, 1]")
+    for name in ("gate_chi2", "min_keypoint_sigma_px", "fit_clip", "prune_margin", "angular_accel_deg", "linear_accel_m"):
+        if not getattr(track, name) > 0.0:
+            raise ConfigError(f"track.{name} = {getattr(track, name)}; expected > 0")
+
+
 def validate_config(cfg: Config) -> None:
     """Cross-field checks that the types alone cannot express."""
+    _check_track(cfg.track)
     _check_choice(cfg.data.edge_policy, ("skip", "clamp"), "data.edge_policy")
     _check_choice(cfg.data.heatmap.neighbour_target, ("motion_aware", "neighbour"), "data.heatmap.neighbour_target")
     _check_choice(cfg.data.heatmap.decode, ("argmax", "dark"), "data.heatmap.decode")
