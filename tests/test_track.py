@@ -53,7 +53,8 @@ def test_a_labelled_split_gives_every_output(tracked_data: tuple[Path, Path], tm
         capture.release()
 
 
-def test_tracker_settings_are_set_on_the_command_line(tracked_data: tuple[Path, Path], tmp_path: Path) -> None:
+def test_tracker_settings_are_set_on_the_command_line(tracked_data: tuple[Path, Path], tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
     from spacepose.config import ConfigError
 
     data, checkpoint = tracked_data
@@ -63,6 +64,9 @@ def test_tracker_settings_are_set_on_the_command_line(tracked_data: tuple[Path, 
     assert result["config"]["track"]["sure_confidence"] == 0.0 and result["config"]["track"]["reinit_after"] == 3
     assert result["sure_frames_pct"] == 100.0  # every frame reaches a threshold of 0
     assert "Sure frames" in (tmp_path / "out" / "report.md").read_text()
+    assert "note: only" not in capsys.readouterr().out
+    assert _run(common + ["track.sure_confidence=1.0"]) == 0  # no frame is that sure: the command says so
+    assert "note: only 0 % of frames reach track.sure_confidence 1.0" in capsys.readouterr().out
     with pytest.raises(ConfigError, match="only track.* keys"):
         _run(common + ["model.num_flow_updates=2"])
     with pytest.raises(ConfigError, match="unknown key 'track.sure'"):
