@@ -110,17 +110,17 @@ def error_structure(predictions) -> str:
     near = posed & (angles < 30.0)  # flips and failures are the tracker's other business
     correlations, oracle = {k: [] for k in (1, 5, 10)}, {w: [] for w in (15, 31)}
     for s in np.unique(p.sequence_index):
-        rows = np.flatnonzero((p.sequence_index == s) & near)
-        centred = errors[rows] - errors[rows].mean(axis=0)
+        sequence_errors, sequence_near = errors[p.sequence_index == s], near[p.sequence_index == s]
+        centred = sequence_errors[sequence_near] - sequence_errors[sequence_near].mean(axis=0)
         for k in correlations:
             correlations[k].append((centred[:-k] * centred[k:]).sum(1).mean() / (centred * centred).sum(1).mean())
+        kept = np.where(sequence_near[:, None], sequence_errors, 0.0)
         for w in oracle:  # the mean true error of the near frames in a centred window, for each near frame
             window = np.ones(w)
-            kept = np.where(near[p.sequence_index == s][:, None], errors[p.sequence_index == s], 0.0)
-            count = np.convolve(near[p.sequence_index == s].astype(float), window, mode="same")
+            count = np.convolve(sequence_near.astype(float), window, mode="same")
             summed = np.stack([np.convolve(kept[:, i], window, mode="same") for i in range(3)], axis=1)
             averaged = summed / np.maximum(count, 1.0)[:, None]
-            oracle[w].append(np.degrees(np.linalg.norm(averaged[near[p.sequence_index == s]], axis=1)))
+            oracle[w].append(np.degrees(np.linalg.norm(averaged[sequence_near], axis=1)))
     mean = angles[posed].mean()
     autocorr = ", ".join(f"{np.mean(v):.2f} at {k}" for k, v in correlations.items())
     averaged = ", ".join(f"{np.concatenate(v).mean():.2f} deg ({np.concatenate(v).mean() / mean:.2f} x) over {w}"

@@ -492,10 +492,18 @@ def load_config(preset_or_file: str = "cpu", overrides: list[str] | None = None)
     for path, data in _layers(_resolve_source(preset_or_file)):
         _apply(cfg, data, "", str(path))
     for text in overrides or []:
-        key, value = parse_override(text)
-        _apply(cfg, _nest(key, value), "", f"override '{text}'")
+        _apply_override(cfg, text)
     validate_config(cfg)
     return cfg
+
+
+def _apply_override(cfg: Config, text: str, prefix: str = "") -> None:
+    """Apply one dotted ``key=value`` override to ``cfg``; with ``prefix``, only keys under it."""
+    key, value = parse_override(text)
+    if not key.startswith(prefix):
+        raise ConfigError(f"override '{text}': only {prefix}* keys can be set here (the model's own "
+                          f"settings are the checkpoint's); e.g. track.sure_confidence=0.6")
+    _apply(cfg, _nest(key, value), "", f"override '{text}'")
 
 
 def with_track_overrides(cfg: Config, overrides: list[str]) -> Config:
@@ -503,11 +511,7 @@ def with_track_overrides(cfg: Config, overrides: list[str]) -> Config:
     only: a checkpoint's model, data and evaluation settings are what it was trained with)."""
     cfg = copy.deepcopy(cfg)
     for text in overrides:
-        key, value = parse_override(text)
-        if not key.startswith("track."):
-            raise ConfigError(f"override '{text}': only track.* keys can be set here (the model's own "
-                              f"settings are the checkpoint's); e.g. track.sure_confidence=0.6")
-        _apply(cfg, _nest(key, value), "", f"override '{text}'")
+        _apply_override(cfg, text, prefix="track.")
     validate_config(cfg)
     return cfg
 

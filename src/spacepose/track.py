@@ -46,6 +46,7 @@ from spacepose.report import (
     write_predictions,
 )
 from spacepose.resources import capped_threads
+from spacepose.tracking.tracker import sure_frames
 
 TRACK_COLUMNS = PREDICTION_COLUMNS + ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx", "vy", "vz", "supported")
 
@@ -136,10 +137,10 @@ def write_outputs(out: Path, run: TrackRun, cfg: Config, dataset: Dataset, split
 
 
 def sure_frames_pct(run: TrackRun, cfg: Config) -> float:
-    """The share (%) of frames whose keypoints' mean confidence reaches ``track.sure_confidence``:
-    only those re-initialise a track (config.TrackConfig)."""
-    confidence = np.nan_to_num(run.predictions.confidence).mean(axis=1) if len(run.predictions) else np.zeros(0)
-    return 100.0 * float((confidence >= cfg.track.sure_confidence).mean()) if len(confidence) else 0.0
+    """The share (%) of sure frames (``tracking.tracker.sure_frames``): only those re-initialise a track."""
+    if not len(run.predictions):
+        return 0.0
+    return 100.0 * float(sure_frames(run.predictions.confidence, cfg.track).mean())
 
 
 def _rotvec(rotation: np.ndarray) -> np.ndarray:

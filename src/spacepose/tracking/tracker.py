@@ -71,8 +71,9 @@ class TrackedPose:
 
 @dataclass
 class Track:
-    """One hypothesis: its filter state, summed cost, frames in a row it could not use (confident
-    ones, and all), and its history (filtered and predicted states, time steps, frame positions) for smoothing."""
+    """One hypothesis: its filter state, summed cost, frames in a row it could not use (sure ones,
+    and all), and its history (filtered and predicted states, time steps, frame positions) for
+    smoothing."""
 
     state: ekf.FilterState
     cost: float = 0.0
@@ -85,6 +86,12 @@ class Track:
     positions: list[int] = field(default_factory=list)
     last: tuple[bool, str, float] = (True, "pnp", 0.0)
     against_network: int = 0  # frames in a row it took a look-alike over the network's own pose
+
+
+def sure_frames(confidence: np.ndarray, cfg: TrackConfig) -> np.ndarray:
+    """(F,) bool: frames whose keypoints' mean confidence (F, N) reaches ``cfg.sure_confidence``
+    (NaN counts as 0); only those re-initialise a track."""
+    return np.nan_to_num(np.asarray(confidence, dtype=np.float64)).mean(axis=-1) >= cfg.sure_confidence
 
 
 def candidate_fits(q: np.ndarray, t: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,
@@ -151,10 +158,10 @@ class SequenceTracker:
         self.time, self.position = time, self.position + 1
         self.times.append(time)
         found = candidates_of(estimate, keypoints, confidence, self.lookalikes, self.keypoints_3d, self.camera, self.cfg)
-        confident = float(np.nan_to_num(confidence).mean()) >= self.cfg.sure_confidence
+        sure = bool(sure_frames(np.asarray(confidence)[None], self.cfg)[0])
         if self.tracks:
             for track in self.tracks:
-                self._advance(track, dt, found, confident)
+                self._advance(track, dt, found, sure)
             self._prune()
             best = min(self.tracks, key=lambda track: track.cost)
             # A track no sure frame ever supported yields sooner to sure frames that disagree.
@@ -163,9 +170,9 @@ class SequenceTracker:
                 self.closed.append((self.tracks, self.opened))
                 self.tracks, self.opened = [], []
             elif best.against_network >= self.cfg.reopen_after and found:
-                self._reopen(best, found, confident)
+                self._reopen(best, found, sure)
         if not self.tracks and found:
-            self.tracks = [self._open(candidate, confident) for candidate in found]
+            self.tracks = [self._open(candidate, sure) for candidate in found]
             self.opened = list(self.tracks)
         if not self.tracks:
             self.best_at.append(None)
@@ -179,15 +186,15 @@ class SequenceTracker:
     def _predict(self, state: ekf.FilterState, dt: float) -> ekf.FilterState:
         return ekf.predict(state, dt, np.radians(self.cfg.angular_accel_deg) ** 2, self.cfg.linear_accel_m**2)
 
-    def _open(self, candidate: Candidate, confident: bool) -> Track:
+    def _open(self, candidate: Candidate, sure: bool) -> Track:
         state = ekf.initial_state(candidate.q, candidate.t, candidate.covariance,
                                   np.radians(self.cfg.initial_rate_deg_s), self.cfg.initial_speed_m_s)
-        return Track(state, cost=candidate.fit, sure_used=int(confident), filtered=[state], predicted=[None],
+        return Track(state, cost=candidate.fit, sure_used=int(sure), filtered=[state], predicted=[None],
                      dts=[0.0], positions=[self.position], last=(True, candidate.label, 0.0))
 
-    def _advance(self, track: Track, dt: float, found: list[Candidate], confident: bool) -> None:
+    def _advance(self, track: Track, dt: float, found: list[Candidate], sure: bool) -> None:
         """Predict ``track`` into this frame and update it with its cheapest gated candidate;
-        ``confident``: whether the frame's rejection counts toward re-initialisation."""
+        ``sure``: whether the frame's rejection counts toward re-initialisation."""
         predicted = self._predict(track.state, dt)
         distances = list(ekf.mahalanobis_many(predicted, np.array([c.q for c in found]), np.array([c.t for c in found]),
                                               found[0].covariance)) if found else []
@@ -198,13 +205,13 @@ class SequenceTracker:
             track.state = ekf.update(predicted, candidate.q, candidate.t, candidate.covariance)
             track.cost += distances[chosen] + candidate.fit
             track.unsupported = track.coasted = 0
-            track.sure_used += int(confident)
+            track.sure_used += int(sure)
             track.against_network = 0 if candidate.label == "pnp" else track.against_network + 1
             track.last = (True, candidate.label, distances[chosen])
         else:
             track.state = predicted
             track.cost += (self.cfg.gate_chi2 + max(c.fit for c in found)) if found else 0.0
-            track.unsupported = track.unsupported + 1 if confident else track.unsupported
+            track.unsupported = track.unsupported + 1 if sure else track.unsupported
             track.coasted += 1
             track.last = (False, "", min(distances) if distances else float("nan"))
         track.filtered.append(track.state)
@@ -212,11 +219,11 @@ class SequenceTracker:
         track.dts.append(dt)
         track.positions.append(self.position)
 
-    def _reopen(self, best: Track, found: list[Candidate], confident: bool) -> None:
+    def _reopen(self, best: Track, found: list[Candidate], sure: bool) -> None:
         """Open the frame's candidates as hypotheses beside ``best``, at its cost; their history
         starts here, so smoothing uses a reopened track's frames only (``smoothed``)."""
         for candidate in found:
-            track = self._open(candidate, confident)
+            track = self._open(candidate, sure)
             track.cost += best.cost
             self.tracks.append(track)
             self.opened.append(track)
