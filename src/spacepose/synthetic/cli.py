@@ -9,9 +9,11 @@ Example::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
+from spacepose.synthetic.appearance import APPEARANCES, AppearanceRanges
 from spacepose.synthetic.renderer import RenderingUnavailable
 from spacepose.synthetic.writer import BACKGROUND_CHOICES, EXTRAS, LIGHTING_CHOICES, GeneratorOptions, generate_dataset
 
@@ -58,6 +60,24 @@ def parse_extras(text: str) -> tuple[str, ...]:
     return names
 
 
+def parse_appearance_range(text: str) -> tuple[str, tuple[float, float] | float]:
+    """'exposure=0.5,2' -> ('exposure', (0.5, 2.0)); 'lab_probability=0.3' -> ('lab_probability', 0.3)."""
+    names = [f.name for f in dataclasses.fields(AppearanceRanges)]
+    key, _, raw = text.partition("=")
+    key = key.strip()
+    if key not in names:
+        raise argparse.ArgumentTypeError(f"appearance range {key!r}: expected one of {', '.join(names)}")
+    try:
+        values = tuple(float(v) for v in raw.split(","))
+    except ValueError:
+        values = ()
+    is_pair = isinstance(getattr(AppearanceRanges(), key), tuple)
+    if len(values) != (2 if is_pair else 1):
+        expected = "LOW,HIGH" if is_pair else "a single number"
+        raise argparse.ArgumentTypeError(f"appearance range {key}={raw!r}: expected {key}={expected}")
+    return key, values if is_pair else values[0]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = _DEFAULTS
     parser.add_argument("--out", type=Path, required=True, help="output folder (must be empty or new)")
@@ -84,6 +104,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="tumbling rate range, degrees per second (default %s,%s)" % d.rotation_rate_deg_s)
     parser.add_argument("--png-compression", type=int, default=d.png_compression, metavar="0..9",
                         help="deflate level of the PNGs (default 1); 0 stores them: fastest to write and read, largest")
+    parser.add_argument("--appearance", choices=APPEARANCES, default=d.appearance,
+                        help="default: the generator's own look; randomized: materials, lighting, background "
+                             "and camera drawn per sequence (domain randomisation), same poses as default")
+    parser.add_argument("--appearance-range", type=parse_appearance_range, action="append", default=[],
+                        metavar="KEY=LOW,HIGH", help="change one range of the randomized look (repeatable), "
+                        "e.g. exposure=0.5,2 or lab_probability=0.3; see spacepose.synthetic.appearance")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -109,11 +135,16 @@ def options_from_args(args: argparse.Namespace) -> GeneratorOptions:
         workers=args.workers,
         overwrite=args.overwrite,
         png_compression=args.png_compression,
+        appearance=args.appearance,
+        appearance_ranges=dataclasses.replace(AppearanceRanges(), **dict(args.appearance_range)),
     )
 
 
 def run(args: argparse.Namespace) -> int:
     options = options_from_args(args)
+    if args.appearance_range and options.appearance != "randomized":
+        print("spacepose generate: error: --appearance-range needs --appearance randomized", file=sys.stderr)
+        return 2
     try:
         out = generate_dataset(args.out, options, progress=not args.no_progress)
     except RenderingUnavailable as exc:

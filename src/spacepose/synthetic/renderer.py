@@ -37,8 +37,9 @@ import numpy as np
 from spacepose import geometry
 from spacepose.data.records import Camera
 from spacepose.synthetic import shaders
+from spacepose.synthetic.appearance import SpotLight
 from spacepose.synthetic.scene import Scene, SceneTextures, make_textures
-from spacepose.synthetic.spacecraft import SpacecraftModel
+from spacepose.synthetic.spacecraft import Material, SpacecraftModel
 
 NEAR_M = 0.25
 FAR_M = 100.0
@@ -221,6 +222,7 @@ class Renderer:
         lo, hi = model.mesh.positions.min(axis=0), model.mesh.positions.max(axis=0)
         self._corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         self._scene: Scene | None = None
+        self._spot: SpotLight | None = None
         self._noise = False
         self._noise_seed = 0
         self._dirty: tuple[int, int, int, int] | None = None
@@ -258,19 +260,7 @@ class Renderer:
         _write(self._star_prog, "u_proj", _mat_bytes(self._proj))
         _write(self._background_prog, "u_K_inv", _mat_bytes(np.linalg.inv(self.K)))
         _set(self._background_prog, "u_atmosphere", 60.0 / 6371.0)
-        albedo = np.zeros((MAX_PARTS, 3), dtype=np.float32)
-        specular = np.zeros((MAX_PARTS, 3), dtype=np.float32)
-        shininess = np.ones(MAX_PARTS, dtype=np.float32)
-        pattern = np.zeros(MAX_PARTS, dtype=np.int32)
-        for pid, part in self.model.parts.items():
-            albedo[pid] = part.material.albedo
-            specular[pid] = part.material.specular
-            shininess[pid] = part.material.shininess
-            pattern[pid] = part.material.pattern
-        _write(self._model_prog, "u_albedo", albedo.tobytes())
-        _write(self._model_prog, "u_specular", specular.tobytes())
-        _write(self._model_prog, "u_shininess", shininess.tobytes())
-        _write(self._model_prog, "u_pattern", pattern.tobytes())
+        self.set_materials(None)
         # Texture units: 0 shadow map, 1 detail noise, 2 Earth base, 3 source layer, 4 background,
         # 5 MLI crinkles, 6 image to add noise to.
         _set(self._model_prog, "u_shadow_map", 0)
@@ -344,6 +334,25 @@ class Renderer:
 
     # ----------------------------------------------------------------- per sequence
 
+    def set_materials(self, materials: dict[int, Material] | None, pattern_strength: float = 1.0) -> None:
+        """Materials by part id for the frames that follow (None: the model's own; a part missing
+        from ``materials`` keeps its own); ``pattern_strength`` scales the MLI crinkles (1 = as made)."""
+        albedo = np.zeros((MAX_PARTS, 3), dtype=np.float32)
+        specular = np.zeros((MAX_PARTS, 3), dtype=np.float32)
+        shininess = np.ones(MAX_PARTS, dtype=np.float32)
+        pattern = np.zeros(MAX_PARTS, dtype=np.int32)
+        for pid, part in self.model.parts.items():
+            material = part.material if materials is None else materials.get(pid, part.material)
+            albedo[pid] = material.albedo
+            specular[pid] = material.specular
+            shininess[pid] = material.shininess
+            pattern[pid] = material.pattern
+        _write(self._model_prog, "u_albedo", albedo.tobytes())
+        _write(self._model_prog, "u_specular", specular.tobytes())
+        _write(self._model_prog, "u_shininess", shininess.tobytes())
+        _write(self._model_prog, "u_pattern", pattern.tobytes())
+        _set(self._model_prog, "u_pattern_strength", float(pattern_strength))
+
     def set_scene(self, scene: Scene | None) -> None:
         """Lighting, background and stars for the frames that follow (None: a neutral test scene:
         Sun behind the camera, black space, no stars, no noise). Renders the background layer."""
@@ -357,6 +366,8 @@ class Renderer:
         model, background = self._model_prog, self._background_prog
         _set(model, "u_sun_dir", sun)
         _set(model, "u_sun_intensity", intensity)
+        _set(model, "u_sun_colour", (1.0, 1.0, 1.0) if scene is None else tuple(float(c) for c in scene.sun_colour))
+        self._set_spot(None if scene is None else scene.spot)
         _set(model, "u_ambient", 0.05 if scene is None else scene.ambient)
         _set(model, "u_specular_scale", 1.0 if scene is None else scene.specular_scale)
         _set(model, "u_shadows", int(self.shadows))
@@ -364,7 +375,7 @@ class Renderer:
         # Earthshine grows with the fraction of the Earth's visible disc that is sunlit.
         lit_fraction = 0.0 if earth is None else 0.5 + 0.5 * float(np.dot(-earth.centre_dir, self._sun))
         _set(model, "u_earth_dir", (0.0, 0.0, 1.0) if earth is None else tuple(earth.centre_dir))
-        _set(model, "u_earthshine", 0.12 * lit_fraction)
+        _set(model, "u_earthshine", (0.12 if scene is None else scene.earthshine) * lit_fraction)
         for prog in (model, self._composite_prog):
             _set(prog, "u_exposure", exposure)
         _set(self._noise_prog, "u_read_noise", 0.0 if scene is None else scene.read_noise)
@@ -379,12 +390,30 @@ class Renderer:
             _write(background, "u_earth_R", _mat_bytes(earth.rotation))
         self._render_background(scene)
 
+    def _set_spot(self, spot: SpotLight | None) -> None:
+        self._spot = spot
+        model = self._model_prog
+        _set(model, "u_spot", int(spot is not None))
+        if spot is not None:
+            _set(model, "u_spot_pos", tuple(spot.position))
+            _set(model, "u_spot_dir", tuple(spot.direction))
+            _set(model, "u_spot_cos_outer", float(np.cos(np.radians(spot.cone_deg))))
+            _set(model, "u_spot_cos_inner", float(np.cos(np.radians(0.8 * spot.cone_deg))))
+            _set(model, "u_spot_reference", float(spot.reference_distance))
+
     def _render_background(self, scene: Scene | None) -> None:
-        """The linear background layer (Earth, stars) and its finished, noise-free display copy."""
+        """The linear background layer (Earth, stars, or the scene's own image) and its finished,
+        noise-free display copy."""
         mgl, ctx = self._mgl, self.ctx
         self._bg_linear_fbo.use()
         self._bg_linear_fbo.clear(0.0, 0.0, 0.0, 0.0)
         ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE | mgl.BLEND)
+        if scene is not None and scene.background_image is not None:
+            image = np.asarray(scene.background_image, dtype=np.float32)
+            if image.shape != (self.height, self.width, 3):
+                raise ValueError(f"background image {image.shape}; expected ({self.height}, {self.width}, 3)")
+            rgba = np.concatenate([image, np.zeros(image.shape[:2] + (1,), np.float32)], axis=2)
+            self._bg_linear_tex.write(rgba.astype(np.float16).tobytes())
         if scene is not None and scene.earth is not None:
             self._detail_tex.use(1)
             self._base_tex.use(2)
@@ -410,7 +439,11 @@ class Renderer:
         for prog in (self._model_prog, self._shadow_prog):
             _write(prog, "u_R", rot)
             _set(prog, "u_t", tuple(t))
-        ndc, tex = light_matrices(self._sun, t, self._radius)
+        light = self._sun
+        if self._spot is not None:  # shadows cast away from the lamp, a parallel projection per frame
+            light = np.asarray(self._spot.position, dtype=np.float64) - t
+            light = light / np.linalg.norm(light)
+        ndc, tex = light_matrices(light, t, self._radius)
         texel = 2.0 * self._radius / self.shadow_map_size
         tex[2, 3] -= 1.0 * texel / (2.0 * self._radius)  # one texel of constant depth bias
         _write(self._shadow_prog, "u_light_ndc", _mat_bytes(ndc))

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spacepose import geometry
+from spacepose.synthetic.appearance import SpotLight
 
 EARTH_RADIUS_KM = 6371.0
 
@@ -99,6 +100,11 @@ class Scene:
     noise: bool = False
     read_noise: float = 0.01
     shot_noise: float = 0.001
+    # Domain randomisation (``appearance``); the defaults are the default look.
+    sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)  # RGB tint of the Sun (or the lamp)
+    earthshine: float = 0.12  # fill from a fully lit Earth, fraction of the Sun
+    spot: SpotLight | None = None  # a lab lamp instead of the Sun
+    background_image: np.ndarray | None = None  # (H, W, 3) float32 linear radiance, replaces Earth and stars
 
     def info(self) -> dict:
         """JSON-ready summary for dataset.json."""
@@ -109,6 +115,8 @@ class Scene:
             "sun_angle_deg": round(float(np.degrees(np.arccos(np.clip(-self.sun_dir[2], -1, 1)))), 3),
             "exposure": round(self.exposure, 6),
         }
+        if self.spot is not None:
+            out["lighting"] = "lab"
         if self.earth is not None:
             out["earth_centre_dir_camera"] = [round(float(x), 6) for x in self.earth.centre_dir]
             out["altitude_km"] = round(self.earth.altitude_km, 3)
@@ -266,3 +274,30 @@ def make_textures(seed: int, base_size: tuple[int, int] = (512, 256), detail_siz
         return out
 
     return SceneTextures(base=to_u8(base), detail=to_u8(detail), crinkle=to_u8(crinkle))
+
+
+def lab_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """(H, W, 3) float32 linear radiance of a dark lab room behind a mock-up: a back wall and a
+    floor meeting at a random horizon with soft gradients, and a few dim rectangles of clutter
+    (panels, racks, rails) in greys and muted colours. Dim on purpose (most values < 0.08): the
+    lamp lights the target, not the room."""
+    y, x = np.mgrid[0:height, 0:width].astype(np.float32)
+    horizon = rng.uniform(0.45, 0.9) * height
+    wall = rng.uniform(0.005, 0.04) * rng.uniform(0.8, 1.2, size=3)
+    floor = rng.uniform(0.01, 0.06) * rng.uniform(0.8, 1.2, size=3)
+    tilt = rng.uniform(-0.3, 0.3) * (x - 0.5 * width) / width * height
+    below = (y > horizon + tilt)[..., None]
+    gradient = (1.0 - 0.6 * np.abs(x - rng.uniform(0.2, 0.8) * width) / width)[..., None]
+    image = np.where(below, floor, wall) * gradient
+    for _ in range(int(rng.integers(3, 9))):
+        w, h = rng.uniform(0.05, 0.4) * width, rng.uniform(0.03, 0.35) * height
+        x0, y0 = rng.uniform(-0.1, 1.0) * width, rng.uniform(-0.1, 1.0) * height
+        inside = (x >= x0) & (x < x0 + w) & (y >= y0) & (y < y0 + h)
+        colour = rng.uniform(0.01, 0.12) * rng.uniform(0.6, 1.4, size=3)
+        image = np.where(inside[..., None], colour, image)
+    for _ in range(int(rng.integers(0, 4))):  # rails: long thin bright-ish lines
+        row = rng.uniform(0, height)
+        thick = rng.uniform(1.0, 0.02 * height + 1.0)
+        image = np.where((np.abs(y - row - 0.1 * (x - 0.5 * width) * rng.uniform(-1, 1)) < thick)[..., None],
+                         rng.uniform(0.05, 0.2), image)
+    return image.astype(np.float32)

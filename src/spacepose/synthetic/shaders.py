@@ -63,8 +63,16 @@ uniform float u_shininess[MAX_PARTS];
 uniform int u_pattern[MAX_PARTS];
 uniform vec3 u_sun_dir;
 uniform float u_sun_intensity;
+uniform vec3 u_sun_colour;
 uniform float u_ambient;
 uniform float u_specular_scale;
+uniform float u_pattern_strength;
+uniform int u_spot;
+uniform vec3 u_spot_pos;
+uniform vec3 u_spot_dir;
+uniform float u_spot_cos_outer;
+uniform float u_spot_cos_inner;
+uniform float u_spot_reference;
 uniform vec3 u_earth_dir;
 uniform float u_earthshine;
 uniform int u_shadows;
@@ -106,6 +114,9 @@ void main() {
         vec3 a = abs(v_body_normal);
         vec2 plane = a.x > a.y && a.x > a.z ? v_body.yz : (a.y > a.z ? v_body.zx : v_body.xy);
         vec4 crinkle = texture(u_crinkle, plane * 0.9);
+        if (u_pattern_strength != 1.0) {  // exactly the default foil at 1 (same bytes)
+            crinkle = 0.5 + u_pattern_strength * (crinkle - 0.5);
+        }
         n = normalize(n + 0.6 * (crinkle.xyz - 0.5));
         albedo *= 0.7 + 0.6 * crinkle.w;
     } else if (pattern == 2) {
@@ -114,6 +125,17 @@ void main() {
         spec = mix(spec, vec3(0.5), gap);
     }
     vec3 L = u_sun_dir;
+    vec3 sun = u_sun_intensity * u_sun_colour;
+    if (u_spot == 1) {
+        // A lab lamp at a finite distance: inverse-square falloff about u_spot_reference metres and
+        // a cone with a soft edge. (Its shadows come from a parallel projection along the lamp's
+        // direction to the body origin, set per frame: the body is small against that distance.)
+        vec3 to_lamp = u_spot_pos - v_cam;
+        float d = length(to_lamp);
+        L = to_lamp / d;
+        float cone = smoothstep(u_spot_cos_outer, u_spot_cos_inner, dot(-L, u_spot_dir));
+        sun *= cone * (u_spot_reference * u_spot_reference) / (d * d);
+    }
     vec3 V = normalize(-v_cam);
     // Faces turned away from the Sun get no direct light, whatever the perturbed normal says.
     float facing = smoothstep(0.0, 0.03, dot(geometric, L));
@@ -124,9 +146,9 @@ void main() {
     float ndl = max(dot(n, L), 0.0);
     vec3 H = normalize(L + V);
     float blinn = pow(max(dot(n, H), 0.0), shininess) * (shininess + 8.0) / 8.0;
-    vec3 radiance = albedo * (u_sun_intensity * ndl * lit + u_ambient
+    vec3 radiance = albedo * (sun * ndl * lit + u_ambient
                               + u_earthshine * max(dot(n, u_earth_dir), 0.0));
-    radiance += spec * u_specular_scale * u_sun_intensity * lit * ndl * blinn;
+    radiance += spec * u_specular_scale * sun * lit * ndl * blinn;
     out_color = finish(radiance);
     out_depth = v_cam.z;
     out_part = float(part) / 255.0;

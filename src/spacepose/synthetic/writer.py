@@ -44,8 +44,10 @@ from spacepose.data.png import encode_png
 from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
 from spacepose.resources import usable_cores
 from spacepose.synthetic import gtflow, labels, scene, trajectories
+from spacepose.synthetic.appearance import APPEARANCES, Appearance, AppearanceRanges, appearance_rng, sample_appearance
+from spacepose.synthetic.camera_effects import apply_camera
 from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
-from spacepose.synthetic.spacecraft import SpacecraftModel, proba2_model
+from spacepose.synthetic.spacecraft import Part, SpacecraftModel, proba2_model
 
 EXTRAS = ("depth", "mask", "flow")
 BACKGROUND_CHOICES = ("earth", "space", "mixed")
@@ -99,6 +101,10 @@ class GeneratorOptions:
     # restart points, ISA-L at 1-3). 0 stores the pixels (no row filter either): fastest to write
     # and read, files of the raw size.
     png_compression: int = 1
+    # "default": the generator's own look (above); "randomized": a look drawn per sequence within
+    # ``appearance_ranges`` (synthetic.appearance), the same poses as "default" for the same seed.
+    appearance: str = "default"
+    appearance_ranges: AppearanceRanges = field(default_factory=AppearanceRanges)
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad option."""
@@ -132,6 +138,9 @@ class GeneratorOptions:
         check(self.exposure_s >= 0, "exposure_s", ">= 0")
         check(self.blur_subframes >= 2, "blur_subframes", ">= 2")
         check(0 <= self.png_compression <= 9, "png_compression", "in 0..9")
+        check(self.appearance in APPEARANCES, "appearance", " or ".join(APPEARANCES))
+        if self.appearance == "randomized":
+            self.appearance_ranges.validate()
 
     def camera(self) -> Camera:
         """Square pixels, principal point at the image centre, no distortion."""
@@ -153,8 +162,12 @@ class GeneratorOptions:
     def to_json(self) -> dict:
         """The options that shape the files (not workers / overwrite), JSON-ready."""
         out = dataclasses.asdict(self)
-        for key in ("workers", "overwrite"):
+        for key in ("workers", "overwrite", "appearance_ranges"):
             out.pop(key)
+        if self.appearance == "default":
+            out.pop("appearance")  # a default dataset's record stays what it was before looks existed
+        else:
+            out["appearance_ranges"] = self.appearance_ranges.to_json()
         return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
 
@@ -224,6 +237,11 @@ def _encode_npz(**arrays: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
+def frame_rng(seed: int, sequence_index: int, frame_index: int) -> np.random.Generator:
+    """The random stream of one frame's camera effects (sensor noise)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, sequence_index, frame_index, 0xCA3E]))
+
+
 def sample_sequence_plan(
     index: int, options: GeneratorOptions
 ) -> tuple[np.random.Generator, trajectories.Trajectory, scene.Scene, str]:
@@ -243,6 +261,35 @@ def sample_sequence_plan(
     half_fov = np.arctan(0.5 * min(camera.width, camera.height) / camera.K[0, 0])
     sequence_scene = scene.sample_scene(rng, background, lighting, half_fov, noise=options.noise)
     return rng, trajectory, sequence_scene, bin_name
+
+
+def sample_sequence_appearance(
+    index: int, options: GeneratorOptions, trajectory: trajectories.Trajectory, sequence_scene: scene.Scene,
+    parts: dict[int, Part],
+) -> tuple[Appearance | None, scene.Scene]:
+    """The randomised look of sequence ``index`` and its scene with that look's lighting and
+    background, or (None, the scene unchanged) for the default look. Drawn from the appearance's
+    own stream, so the trajectory and the default draws are those of the default look."""
+    if options.appearance == "default":
+        return None, sequence_scene
+    rng = appearance_rng(options.seed, index)
+    times = np.arange(options.frames) / options.fps
+    target = np.median(trajectory.pose_at(times)[1], axis=0)
+    look = sample_appearance(rng, parts, target, options.appearance_ranges)
+    camera = options.camera()
+    half_fov = np.arctan(0.5 * min(camera.width, camera.height) / camera.K[0, 0])
+    earth = scene.sample_earth(rng, half_fov) if look.background == "earth" else None
+    no_stars = look.background in ("black", "lab")
+    image = scene.lab_background(rng, options.width, options.height) if look.background == "lab" else None
+    changed = dataclasses.replace(
+        sequence_scene, background=look.background, sun_intensity=look.sun_intensity, ambient=look.ambient,
+        exposure=look.exposure, earth=earth,
+        star_dirs=sequence_scene.star_dirs[:0] if no_stars else sequence_scene.star_dirs,
+        star_flux=sequence_scene.star_flux[:0] if no_stars else sequence_scene.star_flux,
+        noise=False,  # the look's camera adds its own sensor noise (camera_effects)
+        sun_colour=look.sun_colour, earthshine=look.earthshine, spot=look.spot, background_image=image,
+    )
+    return look, changed
 
 
 class SequenceWriter:
@@ -276,9 +323,14 @@ class SequenceWriter:
         opts = self.options
         rng, trajectory, sequence_scene, bin_name = sample_sequence_plan(job.index, opts)
         noise_base = int(rng.integers(0, 2**30))
+        look, sequence_scene = sample_sequence_appearance(job.index, opts, trajectory, sequence_scene, self.model.parts)
         times = np.arange(opts.frames) / opts.fps
         qs, ts = trajectory.pose_at(times)
         self.renderer.set_scene(sequence_scene)
+        self.renderer.set_materials(None if look is None else look.materials, 1.0 if look is None else look.pattern_strength)
+        exposure_s = opts.exposure_s if opts.motion_blur else 0.0
+        if look is not None:
+            exposure_s = look.blur_exposure_s
         K = self.camera.K
         flow_extras = "flow" in opts.extras and opts.frames > 1
         buffered: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # frame -> (depth, part id), for flow
@@ -286,8 +338,8 @@ class SequenceWriter:
         next_flow = 0
         for k in range(opts.frames):
             blur = None
-            if opts.motion_blur and opts.exposure_s > 0:
-                sub_times = times[k] + opts.exposure_s * (np.linspace(0.0, 1.0, opts.blur_subframes) - 0.5)
+            if exposure_s > 0:
+                sub_times = times[k] + exposure_s * (np.linspace(0.0, 1.0, opts.blur_subframes) - 0.5)
                 sub_q, sub_t = trajectory.pose_at(sub_times)
                 blur = [Pose(a, b) for a, b in zip(sub_q, sub_t)]
             out = self.renderer.render(qs[k], ts[k], noise_seed=noise_base + k, blur_poses=blur)
@@ -304,6 +356,8 @@ class SequenceWriter:
                 bbox=box,
             )
             rgb = cv2.cvtColor(out.rgba, cv2.COLOR_RGBA2RGB)
+            if look is not None:
+                rgb = apply_camera(rgb, look.camera, frame_rng(opts.seed, job.index, k))
             atomic_write_bytes(frame.image_path, encode_png(rgb, opts.png_compression, rgb=True), durable=False)
             self._write_extras(frame, out.depth, out.part_id)
             frames.append(frame)
@@ -329,6 +383,8 @@ class SequenceWriter:
             "keypoints_visible": float(np.mean([f.visibility.mean() for f in frames])),
             **sequence_scene.info(),
         }
+        if look is not None:
+            info["appearance"] = look.info()
         return SequenceResult(job.index, job.name, frames, info)
 
     def _write_extras(self, frame: Frame, depth: np.ndarray, part_id: np.ndarray) -> None:
