@@ -2,8 +2,9 @@
 predictions and training outcome (tests/regression/make_expected.py wrote them).
 
 Bit for bit where the recording's torch version and CPU kernels (``get_cpu_capability``) are this
-machine's; other builds and instruction sets round differently, so there the keypoints must agree
-to 1e-3 px and the poses to 1e-5 (and the training's weights are not compared).
+machine's; other builds and instruction sets round differently, so there the keypoints and the
+crop boxes made from them must agree to 1e-3 px and the poses to 1e-5, absolute or relative (and
+the training's weights are not compared).
 """
 
 from __future__ import annotations
@@ -35,7 +36,10 @@ def _assert_same(name: str, got: np.ndarray, expected: np.ndarray) -> None:
     if SAME_BUILD or got.dtype == bool:
         np.testing.assert_array_equal(got, expected, err_msg=name)
     else:
-        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-3 if "keypoints" in name else 1e-5, err_msg=name)
+        pixels = "keypoints" in name or "boxes" in name  # pixel quantities; the rest are poses
+        # Poses to 1e-5 absolute or relative (a translation of 9 m rounds at ~1e-6 of it).
+        np.testing.assert_allclose(got, expected, rtol=0 if pixels else 1e-5, atol=1e-3 if pixels else 1e-5,
+                                   err_msg=name)
 
 
 @pytest.mark.parametrize("case", list(make_expected.CASES))

@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     from spacepose import compare, demo, evaluate, export, predict, show_config, track, train, upgrade
     from spacepose.data import validate
     from spacepose.synthetic import cli as generate
+    from spacepose.synthetic import restyle
     from spacepose.zoo import cli as zoo
 
     parser = argparse.ArgumentParser(
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     commands = [
         ("config", "print a preset's resolved configuration, each value with its source", show_config),
         ("generate", "write a synthetic Proba-2-like sequence dataset", generate),
+        ("restyle", "redraw a dataset's images in a look the generator never draws (same scenes, same labels)", restyle),
         ("validate-data", "check a dataset folder and report its contents", validate),
         ("train", "train a keypoint network", train),
         ("evaluate", "evaluate a checkpoint on a labelled split and write a report", evaluate),

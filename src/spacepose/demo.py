@@ -76,6 +76,14 @@ class DemoPlan:
     # (spacepose track); 0 leaves them out.
     long_sequences: int = 10
     long_frames: int = 150
+    # The training data's look ("default" or "randomized", spacepose generate --appearance) and
+    # config overrides every arm trains with (e.g. data.augment.* keys); the test split keeps the
+    # data's look.
+    appearance: str = "default"
+    overrides: tuple[str, ...] = ()
+    # Looks of ``spacepose restyle`` in which the test split is drawn again (same scenes and labels)
+    # to evaluate both arms on imagery the generator never draws; () leaves them out.
+    shifted_looks: tuple[str, ...] = ("polygons", "camera")
 
     def __post_init__(self) -> None:
         if self.sequences < self.val_sequences + self.test_sequences + 1 or min(self.val_sequences, self.test_sequences) < 1:
@@ -129,7 +137,7 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
     if stage.init_from is not None:
         start = f"model.encoder.weights={stage.init_from}" if plan.encoder_only else f"train.init_from={stage.init_from}"
         overrides += [start, f"train.lr={preset.lr * preset.warm_start_lr_ratio}", "train.warmup_steps=20"]
-    return load_config("cpu", overrides)
+    return load_config("cpu", overrides + list(plan.overrides))
 
 
 def _elapsed_minutes(start: float) -> float:
@@ -144,7 +152,7 @@ def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
     options = GeneratorOptions(
         sequences=plan.sequences, frames=plan.frames, width=plan.width, height=plan.height, seed=plan.seed,
         splits=plan.splits, background="mixed", lighting="mixed", overwrite=True,
-        rotation_rate_deg_s=plan.rotation_rate_deg_s,
+        rotation_rate_deg_s=plan.rotation_rate_deg_s, appearance=plan.appearance,
     )
     if _same_generator_options(data / "dataset.json", options):
         return data
@@ -182,6 +190,38 @@ def track_long_sequences(out: Path, plan: DemoPlan, progress: bool) -> dict | No
     return result["comparison"]
 
 
+def shifted_data(out: Path, plan: DemoPlan, look: str, progress: bool) -> Path:
+    """The demo's test split redrawn in ``look`` at ``out / "data-LOOK"`` (made once per dataset)."""
+    from spacepose.synthetic.restyle import restyle_dataset
+
+    data, target = out / "data", out / f"data-{look}"
+    if (target / "dataset.json").exists():
+        recorded = json.loads((target / "dataset.json").read_text()).get("generator", {}).get("options")
+        if recorded == json.loads((data / "dataset.json").read_text())["generator"]["options"]:
+            return target
+    if target.exists():
+        shutil.rmtree(target)
+    return restyle_dataset(data, target, look, seed=plan.seed, splits=["test"], workers=1, progress=progress)
+
+
+def evaluate_shifted(out: Path, plan: DemoPlan, progress: bool) -> dict[str, dict[str, dict]]:
+    """MA and N-MA on the test split in each of ``plan.shifted_looks``: {look: {label: metrics.json}}."""
+    from spacepose.checkpoint import load_model
+    from spacepose.data import load_dataset
+    from spacepose.evaluate import evaluate_model
+
+    results: dict[str, dict[str, dict]] = {}
+    for look in plan.shifted_looks:
+        dataset = load_dataset(shifted_data(out, plan, look, progress))
+        results[look] = {}
+        for label, folder in (("MA", "ma"), ("N-MA", "n-ma")):
+            model, cfg = load_model(out / folder / "best.pt")
+            results[look][label] = evaluate_model(
+                model, cfg, dataset, "test", out / f"eval-{folder}-{look}", device=torch.device("cpu"), overlays=4,
+                info={"checkpoint": str(out / folder / "best.pt"), "setup": f"{label} ({look})"}, progress=progress)
+    return results
+
+
 def _same_generator_options(path: Path, options) -> bool:
     """Whether ``path`` (a dataset.json) records a complete dataset generated with ``options``."""
     if not path.exists():
@@ -192,7 +232,8 @@ def _same_generator_options(path: Path, options) -> bool:
         return False
     expected = json.loads(json.dumps(dataclasses.asdict(options)))
     keys = ("sequences", "frames", "width", "height", "seed", "splits", "rotation_rate_deg_s")
-    return all(recorded.get(key) == expected[key] for key in keys)
+    same_look = recorded.get("appearance", "default") == expected["appearance"]  # a default record omits it
+    return same_look and all(recorded.get(key) == expected[key] for key in keys)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -288,8 +329,8 @@ def reserve_minutes(plan: DemoPlan, costs: list[StageCost]) -> float:
     total = 0.0
     for cost in costs:
         total += (train_frames + held_out) * cost.sample_s / (3 if cost.stage.motion_aware else 1)
-        if cost.stage.folder in ("ma", "n-ma"):
-            total += test_frames * (cost.sample_s + 4 * cost.step_s / 32 / 3)
+        if cost.stage.folder in ("ma", "n-ma"):  # the test split in the data's look and in each shifted look
+            total += (1 + len(plan.shifted_looks)) * test_frames * (cost.sample_s + 4 * cost.step_s / 32 / 3)
         if cost.stage.folder == "ma":  # tracking the long sequences: ~1.5 passes a frame, in small batches
             total += plan.long_sequences * plan.long_frames * 1.5 * (cost.sample_s + 4 * cost.step_s / 8 / 3)
     return total / 60
@@ -368,10 +409,16 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True, minu
     results = evaluate_arms(out, dataset, progress)
     timings["evaluate_min"] = _elapsed_minutes(t0)
     t0 = time.monotonic()
+    if plan.shifted_looks:
+        print(f"[demo] evaluating MA and N-MA on the test sequences redrawn in other looks: "
+              f"{', '.join(plan.shifted_looks)}", flush=True)
+    shifted = evaluate_shifted(out, plan, progress)
+    timings["shifted_min"] = _elapsed_minutes(t0)
+    t0 = time.monotonic()
     tracking = track_long_sequences(out, plan, progress)
     timings["track_min"] = _elapsed_minutes(t0)
     timings["total_min"] = _elapsed_minutes(started)
-    return _write_summary(out, plan, results, record, timings, costs, tracking)
+    return _write_summary(out, plan, results, record, timings, costs, tracking, shifted)
 
 
 def _print_expected(costs: list[StageCost], reserve: float) -> None:
@@ -385,7 +432,8 @@ def _print_expected(costs: list[StageCost], reserve: float) -> None:
 def _clear_products(out: Path, stages: list[Stage]) -> None:
     """Remove an earlier demo's run and report folders: its logs (log.jsonl appends) and checkpoints
     would mix with this run's."""
-    for folder in [s.folder for s in stages] + ["single-frame", "eval-ma", "eval-n-ma", "track-ma"]:
+    shifted = [f"eval-{arm}-{p.name[len('data-'):]}" for p in out.glob("data-*") for arm in ("ma", "n-ma")]
+    for folder in [s.folder for s in stages] + ["single-frame", "eval-ma", "eval-n-ma", "track-ma"] + shifted:
         if (out / folder).exists():
             shutil.rmtree(out / folder)
 
@@ -404,12 +452,17 @@ def tracking_table(tracking: dict) -> str:
 
 
 def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timings: dict, costs,
-                   tracking: dict | None = None) -> dict:
+                   tracking: dict | None = None, shifted: dict | None = None) -> dict:
     """comparison.md and summary.json; prints the table and each arm's cost."""
     from spacepose.atomic import atomic_write_text
     from spacepose.compare import collect, comparison_table
 
     table = comparison_table(collect([out / "eval-ma", out / "eval-n-ma"], names=["MA", "N-MA"]))
+    if shifted:
+        folders = [out / f"eval-{arm}-{look}" for look in shifted for arm in ("ma", "n-ma")]
+        names = [f"{label} ({look})" for look in shifted for label in ("MA", "N-MA")]
+        table += ("\n\nThe same test scenes redrawn in looks the training data never shows (`spacepose restyle`):"
+                  "\n\n" + comparison_table(collect(folders, names=names)))
     if tracking:
         table += ("\n\nOn the held-out long sequences (crops from the track, no labels; "
                   f"`{out / 'track-ma' / 'report.md'}`):\n\n" + tracking_table(tracking))
@@ -424,6 +477,8 @@ def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timin
         "results": {label: {k: m["metrics"].get(k) for k in SUMMARY_KEYS} for label, m in results.items()},
         "stages": record,
         "tracking": tracking,
+        "shifted": {look: {label: {k: m["metrics"].get(k) for k in SUMMARY_KEYS} for label, m in arms.items()}
+                    for look, arms in (shifted or {}).items()},
         "expected_step_s": {c.stage.folder: c.step_s for c in costs},
         "timings": timings,
     }

@@ -14,6 +14,21 @@ the cpu preset then learned at half the speed: benchmarks/results/training.md). 
 curve are shared by the three frames (one camera, a second apart: the same exposure, which also
 keeps the brightness constancy the flow estimator relies on); the noise is drawn independently per frame, as sensor noise is. Frames that are the
 same image (clamped edges, single-frame mode) are augmented once, so they stay identical.
+
+Window ops (``apply_window_photometric``), for the gap between synthetic renders and real camera
+images (the SPEC2021 winners' and SPNv2's augmentations), all off by default: texture/style
+randomisation (a colour mixing matrix near identity and a smooth multiplicative shading field, a
+cheap stand-in for SPNv2's style transfer) and a colour cast (per-channel gain) for the scene; a
+sun flare (glare blob, halo, streaks) and vignetting for the optics; an optional per-frame gain
+jitter; then random erasing (Zhong et al.: one noise-filled rectangle, an occluder or a lost patch).
+They follow the tone curve and precede the sensor noise. One draw per window: every op but
+``frame_jitter`` applies the same parameters, pattern and, for erasing, the same rectangle in crop
+coordinates and the same fill to each frame, so frames that are the same image stay identical and
+the motion between frames stays what the flow estimator sees; ``frame_jitter`` deliberately breaks
+brightness constancy (a measured variant) but still gives a frame that is the target the target's
+gain. There is one implementation, in torch, shared by both paths; parameters come from a CPU
+``torch.Generator`` (the per-sample path seeds one from its numpy Generator), and nothing is drawn
+while every window op is off, so the other augmentations draw exactly what they drew before.
 """
 
 from __future__ import annotations
@@ -95,17 +110,38 @@ def add_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.nda
     return cv2.add(image, cv2.LUT(random_bytes, table), dtype=cv2.CV_8U)
 
 
-def apply_photometric(images: list[np.ndarray], params: Photometric, rng: np.random.Generator) -> list[np.ndarray]:
-    """Augment the distinct frames of one triplet: a list of uint8 (H, W, 3) crops -> new crops.
+def apply_photometric(
+    images: list[np.ndarray], params: Photometric, rng: np.random.Generator, cfg: AugmentConfig | None = None
+) -> list[np.ndarray]:
+    """Augment the distinct frames of one triplet: a list of uint8 (H, W, 3) BGR crops -> new crops.
 
-    Blur and tone curve are shared; noise is drawn per image from ``rng`` in list order.
+    Blur and tone curve are shared; then, with ``cfg`` and any of its window ops on, those ops
+    (``apply_window_photometric``, one seed drawn from ``rng``); noise is drawn per image from
+    ``rng`` in list order.
     """
     if params.blur_sigma >= 0.1:
         images = [cv2.GaussianBlur(image, (0, 0), params.blur_sigma) for image in images]
     mean = float(np.mean([cv2.mean(image)[:3] for image in images])) / 255.0
     lut = tone_curve(params, mean)
     images = [cv2.LUT(image, lut) for image in images]
+    if cfg is not None and window_photometric_enabled(cfg):
+        images = _window_photometric_uint8(images, cfg, rng)
     return [add_noise(image, params.noise_std, rng) for image in images]
+
+
+def _window_photometric_uint8(
+    images: list[np.ndarray], cfg: AugmentConfig, rng: np.random.Generator
+) -> list[np.ndarray]:
+    """``apply_window_photometric`` on the distinct uint8 (H, W, 3) BGR crops of one window; the
+    torch generator is seeded with one draw from ``rng``. Each crop is a distinct frame here, so
+    none is marked as the target (repeated frames reuse their crop and stay identical)."""
+    generator = torch.Generator().manual_seed(int(rng.integers(2**63)))
+    rgb = np.stack(images)[..., ::-1].transpose(0, 3, 1, 2)  # the window ops' tints are RGB
+    stack = torch.from_numpy(np.ascontiguousarray(rgb))[None].float() / 255.0
+    same = torch.zeros((1, len(images)), dtype=torch.bool)
+    out = apply_window_photometric(stack, same, cfg, generator)
+    out = (out[0] * 255.0).round_().clamp_(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
+    return [np.ascontiguousarray(frame[..., ::-1]) for frame in out]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -137,7 +173,8 @@ def apply_photometric_batch(
     target's noise, so they stay identical, as in the per-sample path. Blur (probability
     ``blur_prob``) and the tone curve are shared by a triplet's frames, noise is drawn per frame.
     One difference from ``apply_photometric``: the pivot ``m`` is the mean over all F frames, so a
-    repeated frame counts twice. Returns float (B, F, 3, H, W) in [0, 1] (not yet quantised).
+    repeated frame counts twice. The window ops (``apply_window_photometric``) follow the tone
+    curve, before the noise. Returns float (B, F, 3, H, W) in [0, 1] (not yet quantised).
     """
     batch, frames = images.shape[:2]
     device = images.device
@@ -162,6 +199,7 @@ def apply_photometric_batch(
     g = gamma.to(out.dtype).view(view)
     out = (out.clamp_min(0.0) ** g - pivot.to(out.dtype).view(view)) * contrast.to(out.dtype).view(view)
     out = (out + pivot.to(out.dtype).view(view)) * (1.0 + brightness).to(out.dtype).view(view)
+    out = apply_window_photometric(out, same_as_target, cfg, generator)
     noise = torch.randn(out.shape, generator=generator, dtype=out.dtype).to(device)
     target_noise = noise[:, frames // 2 : frames // 2 + 1].expand_as(noise)
     noise = torch.where(same_as_target.to(device).view(batch, frames, 1, 1, 1), target_noise, noise)
@@ -187,3 +225,209 @@ def _blur_batch(images: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
     flat = F.pad(flat, (0, 0, radius, radius), mode="reflect")
     flat = F.conv2d(flat, per_channel[:, None, :, None], groups=flat.shape[1])
     return flat.reshape(batch, frames, channels, height, width)
+
+
+# ----------------------------------------------------------------------------------------------
+# Window ops: synthetic-to-real photometry, one torch implementation for both paths
+
+_TEXTURE_CELLS = 4  # the shading field's grid: a few smooth blobs across the crop, no new edges
+
+
+def window_photometric_enabled(cfg: AugmentConfig) -> bool:
+    """Whether any window op (style, colour cast, flare, vignetting, frame jitter, erasing) is on."""
+    return (cfg.style_prob > 0 or cfg.color_cast > 0 or cfg.flare_prob > 0 or cfg.vignetting > 0
+            or cfg.frame_jitter > 0 or cfg.erase_prob > 0)
+
+
+class _Draws:
+    """Uniform draws from a CPU ``torch.Generator`` (in float64, as the tone curve's), moved to
+    the images' device and dtype: the same draws whatever the device."""
+
+    def __init__(self, generator: torch.Generator, device: torch.device, dtype: torch.dtype):
+        self.generator, self.device, self.dtype = generator, device, dtype
+
+    def uniform(self, shape: tuple[int, ...], low: float = 0.0, high: float = 1.0) -> torch.Tensor:
+        return (low + (high - low) * self.cpu(shape)).to(self.device, self.dtype)
+
+    def cpu(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """Uniform in [0, 1), float64 on the CPU (for integer geometry computed there)."""
+        return torch.rand(shape, generator=self.generator, dtype=torch.float64)
+
+
+def apply_window_photometric(
+    images: torch.Tensor, same_as_target: torch.Tensor, cfg: AugmentConfig, generator: torch.Generator
+) -> torch.Tensor:
+    """The window ops of ``cfg`` on a batch of windows, on the images' device.
+
+    images: (B, F, 3, H, W) float RGB, nominally in [0, 1] (F frames of a window, the target at
+    F // 2); same_as_target: (B, F) bool, frames that are the target itself: they get the target's
+    ``frame_jitter`` gain too (every other op is shared by the window). The result is
+    clamp((mix(x) * shading * cast + flare) * vignetting * jitter), then erased: style and colour
+    cast (scene), flare and vignetting (optics), frame jitter (exposure), erasing (an occluder in
+    front of it all). Draws from ``generator`` (CPU) only for the ops that are on. Returns
+    ``images`` itself when every op is off, else a new float (B, F, 3, H, W) in [0, 1].
+    """
+    if not window_photometric_enabled(cfg):
+        return images
+    batch = images.shape[0]
+    draw = _Draws(generator, images.device, images.dtype)
+    # Shading, cast, flare and vignetting are a gain and an added light per window, (B, 1, 3|1,
+    # H|1, W|1) at 1/F of the images' size: composed first and applied in one pass, a third of the
+    # cost of applying them one at a time. The per-frame jitter gain follows in place.
+    out, gain = images, torch.ones((), device=images.device, dtype=images.dtype)
+    light = torch.zeros_like(gain)
+    if cfg.style_prob > 0:
+        out, gain = _style(images, cfg.style_prob, draw)
+    if cfg.color_cast > 0:
+        gain = gain * draw.uniform((batch, 1, 3, 1, 1), 1.0 - cfg.color_cast, 1.0 + cfg.color_cast)
+    if cfg.flare_prob > 0:
+        light = _flare(images.shape, cfg.flare_prob, cfg.flare_strength, draw)
+    if cfg.vignetting > 0:
+        vignette = _vignette(images.shape, cfg.vignetting, draw)[:, None, None]
+        gain, light = gain * vignette, light * vignette
+    out = torch.addcmul(light, out, gain)  # a new tensor, even when gain and light are neutral
+    if cfg.frame_jitter > 0:
+        out.mul_(_frame_jitter(same_as_target, cfg.frame_jitter, draw))
+    out.clamp_(0.0, 1.0)
+    if cfg.erase_prob > 0:
+        out = _erase(out, cfg.erase_prob, cfg.erase_max_area, draw)
+    return out
+
+
+def _frame_jitter(same_as_target: torch.Tensor, spread: float, draw: _Draws) -> torch.Tensor:
+    """Per-frame gains (B, F, 1, 1, 1), each uniform in [1 - ``spread``, 1 + ``spread``]; a frame
+    that is the target (``same_as_target``) gets the target's (F // 2), so it stays identical."""
+    batch, frames = same_as_target.shape
+    jitter = draw.uniform((batch, frames), 1.0 - spread, 1.0 + spread)
+    target = jitter[:, frames // 2 : frames // 2 + 1].expand_as(jitter)
+    jitter = torch.where(same_as_target.to(draw.device), target, jitter)
+    return jitter.view(batch, frames, 1, 1, 1)
+
+
+def _chosen(batch: int, prob: float, draw: _Draws) -> torch.Tensor:
+    """(B,) bool on the images' device: the samples a probability-``prob`` op picks."""
+    return draw.uniform((batch,)) < prob
+
+
+def _gauss(x: torch.Tensor) -> torch.Tensor:
+    """exp(-x^2 / 2), arguments clamped at -50 so that no result is a denormal float (x86
+    computes on those ~100x slower; exp(-50) is far below an 8-bit step anyway)."""
+    return torch.exp((-0.5 * x * x).clamp_min(-50.0))
+
+
+def _style(images: torch.Tensor, prob: float, draw: _Draws) -> tuple[torch.Tensor, torch.Tensor]:
+    """Texture/style randomisation with probability ``prob`` per window: a colour mixing matrix
+    (identity plus off-diagonals uniform in [-0.3, 0.3], rows summed to 1 so a grey stays the same
+    grey) and a multiplicative shading field 1 + a n (a uniform in [0, 0.3], n bicubic-smooth noise
+    in [-1, 1]): surfaces change colour and shading, edges stay where they are. Returns (the
+    mixed images, or ``images`` when none is picked; the shading (B, 1, 1, H, W), or a scalar 1)."""
+    batch, _, _, height, width = images.shape
+    picked = _chosen(batch, prob, draw)
+    off = draw.uniform((batch, 3, 3), -0.3, 0.3)
+    amplitude = draw.uniform((batch, 1, 1, 1), 0.0, 0.3)
+    coarse = draw.uniform((batch, 1, _TEXTURE_CELLS, _TEXTURE_CELLS), -1.0, 1.0)
+    if not bool(picked.any()):
+        return images, torch.ones((), device=images.device, dtype=images.dtype)
+    # Samples not picked get the identity matrix and a flat field: x * 1 + y * 0 + z * 0 is x
+    # exactly, so one batched product serves all (cheaper than gathering the picked ones).
+    eye = torch.eye(3, device=images.device, dtype=images.dtype)
+    mix = eye + off * (1.0 - eye)
+    mix = mix / mix.sum(dim=2, keepdim=True)  # off-diagonals >= -0.6 per row: sums stay > 0
+    mix = torch.where(picked[:, None, None], mix, eye)
+    # Separable bicubic upsampling of the coarse grid, as two small matrix products.
+    rows, cols = _upsampling(height, _TEXTURE_CELLS, draw), _upsampling(width, _TEXTURE_CELLS, draw)
+    field = (rows @ coarse @ cols.T).clamp_(-1.0, 1.0)  # (B, 1, H, W)
+    shading = 1.0 + (amplitude * picked.view(batch, 1, 1, 1)) * field
+    mixed = (mix[:, None] @ images.flatten(3)).view(images.shape)  # (B, 1, 3, 3) @ (B, F, 3, H W)
+    return mixed, shading[:, None]
+
+
+def _upsampling(size: int, cells: int, draw: _Draws) -> torch.Tensor:
+    """(size, cells): bicubic interpolation (half-pixel centres) of ``cells`` values to ``size``."""
+    basis = torch.eye(cells, device=draw.device, dtype=draw.dtype).view(cells, 1, cells, 1)
+    return F.interpolate(basis, size=(size, 1), mode="bicubic", align_corners=False)[:, 0, :, 0].T
+
+
+def _grid(height: int, width: int, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel-centre coordinates (y (H, 1), x (1, W)) in crop px."""
+    y = torch.arange(height, device=device, dtype=dtype)[:, None] + 0.5
+    x = torch.arange(width, device=device, dtype=dtype)[None, :] + 0.5
+    return y, x
+
+
+def _flare(shape: torch.Size, prob: float, strength: float, draw: _Draws) -> torch.Tensor:
+    """The added light (B, 1, 3, H, W) RGB of a sun flare, with probability ``prob`` per window
+    (0 elsewhere; a scalar 0 when none is picked), at a uniform position in the crop: a Gaussian
+    core of radius uniform in 5-30 % of the crop side s = min(H, W), a halo ring at 1.5-3 radii,
+    and 4-6 thin streaks (lines through the centre, evenly spaced, random orientation) fading over
+    ~4 radii; peak uniform in [0.3, 1] x ``strength`` (fraction of full range), tinted from white
+    to warm (R 1, G 0.85, B 0.6)."""
+    batch, _, _, height, width = shape
+    picked = torch.nonzero(_chosen(batch, prob, draw)).squeeze(1)
+    params = draw.uniform((batch, 8))  # centre x, y, radius, peak, warmth, halo, angle, lines
+    if picked.numel() == 0:
+        return torch.zeros((), device=draw.device, dtype=draw.dtype)
+    # Drawn for every sample (the same draws whoever is picked), computed for the picked ones.
+    p = params[picked][:, :, None, None]  # (k, 8, 1, 1)
+    side = float(min(height, width))
+    y, x = _grid(height, width, draw.device, draw.dtype)
+    dx, dy = x - p[:, 0] * width, y - p[:, 1] * height  # (k, H, W)
+    radius = (0.05 + 0.25 * p[:, 2]) * side
+    distance = torch.sqrt(dx * dx + dy * dy)
+    core = _gauss(distance / radius)
+    halo = 0.3 * _gauss((distance - (1.5 + 1.5 * p[:, 5]) * radius) / (0.25 * radius))
+    # The n lines through the centre point every pi / n from the angle: a pixel's distance across
+    # the nearest is distance * sin(its angle to it), one pass whatever n.
+    spacing = math.pi / (4.0 + (3.0 * p[:, 7]).floor().clamp(max=2.0))  # n = 4, 5 or 6
+    offset = torch.remainder(torch.atan2(dy, dx) - math.pi * p[:, 6], spacing)
+    across = distance * torch.sin(torch.minimum(offset, spacing - offset))
+    streak = 0.5 * _gauss(across / max(0.6, 0.008 * side)) * torch.exp(-distance / (4.0 * radius))
+    pattern = (core + halo + streak).clamp_(max=1.0) * ((0.3 + 0.7 * p[:, 3]) * strength)
+    warmth = p[:, 4]
+    tint = torch.stack([torch.ones_like(warmth), 1.0 - 0.15 * warmth, 1.0 - 0.4 * warmth], dim=1)  # (k, 3, 1, 1)
+    light = torch.zeros((batch, 1, 3, height, width), device=draw.device, dtype=draw.dtype)
+    light[picked] = (pattern[:, None] * tint)[:, None]
+    return light
+
+
+def _vignette(shape: torch.Size, strength: float, draw: _Draws) -> torch.Tensor:
+    """Radial darkening (B, H, W) = 1 - v' r^2, v' uniform in [0, ``strength``], r the distance
+    from a centre offset by up to 0.3 of the side from the crop's (each axis), over the distance to
+    the farthest crop corner: 1 at the centre, 1 - v' at that corner, never below 1 - v'."""
+    batch, _, _, height, width = shape
+    amount = draw.uniform((batch, 1, 1), 0.0, strength)
+    offset = draw.uniform((batch, 2), -0.3, 0.3)
+    y, x = _grid(height, width, draw.device, draw.dtype)
+    cx = (0.5 + offset[:, 0]) * width
+    cy = (0.5 + offset[:, 1]) * height
+    corner2 = torch.maximum(cx, width - cx) ** 2 + torch.maximum(cy, height - cy) ** 2
+    r2 = ((x - cx[:, None, None]) ** 2 + (y - cy[:, None, None]) ** 2) / corner2[:, None, None]
+    return 1.0 - amount * r2
+
+
+def _erase(images: torch.Tensor, prob: float, max_area: float, draw: _Draws) -> torch.Tensor:
+    """Random erasing with probability ``prob`` per window: one rectangle of area uniform in
+    [0.02, ``max_area``] of the crop and aspect ratio (h / w) log-uniform in [1/3, 3] (a side
+    longer than the crop's is cut to it), uniform position, filled with uniform noise in [0, 1];
+    the same rectangle and fill in every frame (crop coordinates). Heatmap targets are unchanged."""
+    batch, _, channels, height, width = images.shape
+    p = draw.cpu((batch, 5))  # picked, area, log-ratio, y, x: integer geometry on the CPU
+    if not bool((p[:, 0] < prob).any()):
+        return images
+    area = (0.02 + (max_area - 0.02) * p[:, 1]) * height * width
+    ratio = torch.exp(math.log(3.0) * (2.0 * p[:, 2] - 1.0))
+    h = torch.sqrt(area * ratio).round().clamp(1, height) * (p[:, 0] < prob)  # 0: not erased
+    w = torch.sqrt(area / ratio).round().clamp(1, width)
+    y0 = (p[:, 3] * (height - h + 1)).floor().clamp(max=height - h)
+    x0 = (p[:, 4] * (width - w + 1)).floor().clamp(max=width - w)
+    # Whole pixel coordinates, exact in float32; the masks are built where the images are.
+    y, x = _grid(height, width, images.device, torch.float32)
+    box = [t.to(images.device, torch.float32)[:, None, None] for t in (y0, x0, y0 + h, x0 + w)]
+    inside = ((y >= box[0]) & (x >= box[1]) & (y < box[2]) & (x < box[3]))[:, None]  # (B, 1, H, W)
+    # Noise only for the rectangles' pixels (a CPU generator draws ~100 M/s: a full crop per
+    # sample cost more than all other ops together), scattered into them in order.
+    values = torch.rand(int((h * w).sum()) * channels, generator=draw.generator, dtype=torch.float32)
+    fill = torch.zeros((batch, channels, height, width), device=images.device, dtype=images.dtype)
+    fill.masked_scatter_(inside, values.to(images.device, images.dtype))
+    # x * keep + fill: x outside the rectangles, exactly, and the fill inside (x is finite).
+    return torch.addcmul(fill[:, None], images, (~inside).to(images.dtype)[:, None])

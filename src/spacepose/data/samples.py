@@ -237,7 +237,8 @@ class TripletDataset(torch.utils.data.Dataset):
         distinct = sorted(set(slots))
         crops = [self._read_crop(sequence.frames[i], affine) for i in distinct]
         if augment:
-            crops = apply_photometric(crops, sample_photometric(rng, self.cfg.data.augment), rng)
+            aug = self.cfg.data.augment
+            crops = apply_photometric(crops, sample_photometric(rng, aug), rng, aug)
         by_frame = dict(zip(distinct, crops))
         # (F, H, W, 3) BGR -> (F, 3, H, W) RGB in one copy.
         images = np.stack([by_frame[i] for i in slots])[..., ::-1].transpose(0, 3, 1, 2)

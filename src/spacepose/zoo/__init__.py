@@ -85,7 +85,34 @@ CPU_SINGLE_FRAME = ZooEntry(
               "e_pose": 0.062},
 )
 
-ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME,)
+# The same architecture fine-tuned from cpu-single-frame on domain-randomised data (spacepose generate
+# --appearance randomized) with the strong photometric augmentation: the demo's start, so that its
+# models hold on imagery the generator's default look never draws (domain_shift.md). Data: seed
+# 2000, disjoint from every demo plan and from cpu-single-frame's data.
+STRONG_AUGMENTATION = (
+    "data.augment.brightness=0.4", "data.augment.contrast=0.3", "data.augment.gamma=0.35",
+    "data.augment.noise_std=0.05", "data.augment.blur_prob=0.4", "data.augment.blur_sigma=1.5",
+    "data.augment.color_cast=0.2", "data.augment.erase_prob=0.3", "data.augment.flare_prob=0.25",
+    "data.augment.vignetting=0.4", "data.augment.style_prob=0.3",
+)
+CPU_SINGLE_FRAME_DR = ZooEntry(
+    name="cpu-single-frame-dr",
+    filename="cpu-single-frame-dr.safetensors",
+    sha256="0" * 64,
+    summary="cpu-single-frame fine-tuned on domain-randomised looks with strong photometric augmentation",
+    recipe=ZooRecipe(
+        generate=dict(sequences=3000, frames=16, width=256, height=192, seed=2000, splits=(2900.0, 50.0, 50.0),
+                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="randomized"),
+        preset="cpu",
+        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame", "train.steps=12000",
+                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=2000",
+                   "train.val_every=2") + STRONG_AUGMENTATION,
+        steps=12000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~8.3 epochs
+    ),
+    held_out={},
+)
+
+ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR)
 
 
 def is_zoo_name(text: str | Path | None) -> bool:

@@ -1,0 +1,177 @@
+"""Domain shift: the demo's test scenes in looks no training set uses, models trained with and without
+domain randomisation and photometric augmentation, MA against N-MA at equal steps.
+
+For each seed (the demo plan's seed: its data, its test split, its training draws):
+
+1. the demo's data in the default look and, same seed, in the randomized look (``spacepose generate
+   --appearance randomized``: the same trajectories, so the same test poses and labels);
+2. the default test split redrawn by ``spacepose restyle`` in three looks that no training set
+   uses: ``polygons`` (an independent OpenCV renderer, soft light), ``polygons-hard`` (one hard light
+   in a dark room) and ``camera`` (the generator's own images through another camera);
+3. every arm of ``ARMS`` trains MA and N-MA for the demo's steps (``spacepose demo``'s stages, same
+   start, same seed), and each model is evaluated on every test set (``spacepose evaluate``, the
+   cpu preset's four test-time turns, annotated boxes).
+
+Everything is defined by steps and seeds. Resumable: a finished training run (``best.pt``) or
+evaluation (``metrics.json``) is kept. ``--table`` prints the record's tables from what is there.
+
+    python benchmarks/domain_shift.py --out runs/shift --seeds 0 1 --arms baseline dr+aug+zoo-dr
+    python benchmarks/domain_shift.py --out runs/shift --seeds 0 --arms aug dr dr+aug
+    python benchmarks/domain_shift.py --out runs/shift --table
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from spacepose.demo import DemoPlan, demo_stages, generate_demo_data, train_stages
+from spacepose.zoo import STRONG_AUGMENTATION
+
+LOOKS = ("polygons", "polygons-hard", "camera")
+TEST_SETS = ("in-domain", "randomized") + LOOKS
+
+# The photometric augmentation of the cpu preset before domain randomisation existed, stated
+# explicitly so that an arm means the same whatever the preset says today.
+AUGMENT_BEFORE = (
+    "data.augment.brightness=0.2", "data.augment.contrast=0.2", "data.augment.gamma=0.2",
+    "data.augment.noise_std=0.02", "data.augment.blur_prob=0.2", "data.augment.blur_sigma=1.0",
+    "data.augment.color_cast=0.0", "data.augment.erase_prob=0.0", "data.augment.flare_prob=0.0",
+    "data.augment.vignetting=0.0", "data.augment.style_prob=0.0", "data.augment.frame_jitter=0.0",
+)
+# The stronger recipe (SPNv2 / SPEC2021 style), the zoo's: wider tone and noise, colour cast, random
+# erasing, sun flares, vignetting and style randomisation, one draw per window.
+AUGMENT_STRONG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0",)
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One training recipe: the training data's look, the augmentation, the encoder's start."""
+
+    appearance: str
+    augment: tuple[str, ...]
+    start: str
+
+
+ARMS = {
+    "baseline": Arm("default", AUGMENT_BEFORE, "zoo:cpu-single-frame"),
+    "aug": Arm("default", AUGMENT_STRONG, "zoo:cpu-single-frame"),
+    "dr": Arm("randomized", AUGMENT_BEFORE, "zoo:cpu-single-frame"),
+    "dr+aug": Arm("randomized", AUGMENT_STRONG, "zoo:cpu-single-frame"),
+    "dr+aug+zoo-dr": Arm("randomized", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
+}
+METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_median")
+
+
+def arm_plan(seed: int, arm: Arm) -> DemoPlan:
+    return DemoPlan(seed=seed, appearance=arm.appearance, overrides=arm.augment, start=arm.start, long_sequences=0)
+
+
+def test_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:
+    """{test set: dataset folder} of one seed, made when missing."""
+    from spacepose.synthetic.restyle import restyle_dataset
+
+    base = DemoPlan(seed=seed, long_sequences=0)
+    default = generate_demo_data(root / "default", base, progress)
+    randomized = generate_demo_data(root / "randomized", dataclasses.replace(base, appearance="randomized"), progress)
+    sets = {"in-domain": default, "randomized": randomized}
+    for look in LOOKS:
+        out = root / "looks" / look
+        if not (out / "dataset.json").exists():
+            restyle_dataset(default, out, look, seed=seed, splits=["test"], progress=progress)
+        sets[look] = out
+    return sets
+
+
+def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
+    """MA and N-MA of one arm (kept when already trained); returns the arm's folder."""
+    from spacepose.data import load_dataset
+
+    plan = arm_plan(seed, ARMS[name])
+    out = root / "arms" / name
+    stages = [s for s in demo_stages(plan, out) if not (out / s.folder / "best.pt").exists()]
+    if stages:
+        folder = "default" if plan.appearance == "default" else "randomized"
+        dataset = load_dataset(generate_demo_data(root / folder, plan, progress))
+        record = train_stages(plan, stages, dataset, out, progress)
+        (out / "stages.json").write_text(json.dumps(record, indent=2))
+    return out
+
+
+def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool) -> None:
+    from spacepose.checkpoint import load_model
+    from spacepose.data import load_dataset
+    from spacepose.evaluate import evaluate_model
+
+    for model_name in ("ma", "n-ma"):
+        model, cfg = None, None
+        for test_set, folder in sets.items():
+            out = arm_dir / "eval" / model_name / test_set
+            if (out / "metrics.json").exists():
+                continue
+            if model is None:
+                model, cfg = load_model(arm_dir / model_name / "best.pt")
+            print(f"[shift] evaluating {arm_dir.name} {model_name} on {test_set}", flush=True)
+            evaluate_model(model, cfg, load_dataset(folder), "test", out, device=torch.device("cpu"), overlays=4,
+                           info={"checkpoint": str(arm_dir / model_name / "best.pt"), "test_set": test_set},
+                           progress=progress)
+
+
+def collect(out: Path) -> list[dict]:
+    """Every evaluation under ``out``: {seed, arm, model, test_set, metric: value}."""
+    rows = []
+    for path in sorted(out.glob("seed*/arms/*/eval/*/*/metrics.json")):
+        test_set, model, arm, seed = path.parent.name, path.parents[1].name, path.parents[3].name, path.parents[5].name
+        metrics = json.loads(path.read_text())["metrics"]
+        rows.append({"seed": int(seed[4:]), "arm": arm, "model": model, "test_set": test_set,
+                     **{k: metrics.get(k) for k in METRICS}})
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    """The record's tables: per seed, arm and model, each test set's PCK@10 / PCK@5 / E_q mean."""
+    lines = []
+    for seed in sorted({r["seed"] for r in rows}):
+        lines += [f"### Seed {seed}", "", "| arm | model | " + " | ".join(TEST_SETS) + " |",
+                  "|---|---|" + "---|" * len(TEST_SETS)]
+        for arm in ARMS:
+            for model in ("ma", "n-ma"):
+                cells = {r["test_set"]: r for r in rows if (r["seed"], r["arm"], r["model"]) == (seed, arm, model)}
+                if not cells:
+                    continue
+                text = [f"{cells[t]['pck10_pred']:.2f} / {cells[t]['pck5_pred']:.2f} / {cells[t]['e_q_deg']:.2f}"
+                        if t in cells else "-" for t in TEST_SETS]
+                lines.append(f"| {arm} | {model.upper()} | " + " | ".join(text) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("runs/shift"))
+    parser.add_argument("--seeds", type=int, nargs="*", default=[0])
+    parser.add_argument("--arms", nargs="*", default=list(ARMS), choices=list(ARMS))
+    parser.add_argument("--table", action="store_true", help="only print the tables of what is there")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.table:
+        torch.set_num_threads(2)
+        for seed in args.seeds:
+            root = args.out / f"seed{seed}"
+            sets = test_sets(root, seed, not args.no_progress)
+            for name in args.arms:
+                evaluate_arm(train_arm(root, seed, name, not args.no_progress), sets, not args.no_progress)
+    rows = collect(args.out)
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2))
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
