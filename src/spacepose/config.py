@@ -16,7 +16,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -41,6 +41,18 @@ class AugmentConfig:
     noise_std: float = 0.02  # Gaussian sensor noise, fraction of full range (sigma drawn in [0, std])
     blur_prob: float = 0.2  # probability of a Gaussian blur
     blur_sigma: float = 1.0  # maximum blur sigma in input pixels
+    # Synthetic-to-real photometry (spacepose.data.augment, "window ops"), all off by default; one
+    # draw per window, shared by its frames, except frame_jitter. Ranges: _AUGMENT_RANGES below.
+    color_cast: float = 0.0  # per-channel gain (white balance), each uniform in [1 - c, 1 + c]
+    erase_prob: float = 0.0  # probability of one erased rectangle, filled with uniform noise
+    erase_max_area: float = 0.25  # its area: uniform in [0.02, max] of the crop
+    flare_prob: float = 0.0  # probability of a sun flare (glare blob, halo, streaks)
+    flare_strength: float = 0.8  # flare peak: uniform in [0.3, 1] x strength, fraction of full range
+    vignetting: float = 0.0  # radial darkening 1 - v' r^2, v' uniform in [0, v]
+    style_prob: float = 0.0  # probability of a colour mixing + low-frequency shading texture
+    frame_jitter: float = 0.0  # extra gain per frame, uniform in [1 - j, 1 + j] (breaks brightness constancy)
+    jitter_law: Literal["uniform", "mmpose"] = "uniform"  # uniform in the ranges, or mmpose 0.x's clipped normals (data.jitter)
+    rotation_prob: float = 1.0  # share of crops rotated (mmpose: 0.6); at 1 no extra number is drawn
 
 
 @dataclass
@@ -91,6 +103,11 @@ class DataConfig:
     cache: bool = False
     cache_context: float = 2.0
     cache_max_gb: float = 8.0
+    # How points.json's ``keypoints`` become metres with its ``mockup_scale_ratio`` r: "multiply"
+    # (keypoints * r, what the public SPADES code implies: it runs PnP on the file's keypoints and
+    # multiplies the translation by r) or "divide" (keypoints / r). docs/datasets.md;
+    # ``spacepose validate-data`` tells which one fits a dataset. No effect when r = 1.
+    mockup_scale: Literal["multiply", "divide"] = "multiply"
     heatmap: HeatmapConfig = field(default_factory=HeatmapConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
 
@@ -239,6 +256,11 @@ class EvalConfig:
     pnp_solver: str = "sqpnp"
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
     refine: bool = True  # cv2.solvePnPRefineLM on the inliers
+    # What is done around cv2.solvePnPRansac (spacepose.pose): "spacepose" drops keypoints under
+    # min_confidence (4 kept at least), recounts the inliers under the final pose (>= 4) and rejects
+    # a pose with t_z <= 0 or an inlier behind the camera; "opencv" hands every keypoint to OpenCV
+    # and returns its answer as it is (min_confidence must then be 0).
+    pnp_checks: Literal["opencv", "spacepose"] = "spacepose"
     # Test-time rotation: the final heatmaps are averaged over this many quarter turns of the crops
     # about their centre (1: off; 2: 0 and 180 deg; 4: every quarter turn, square inputs only). A
     # turn about the optical axis is a valid view of a crop-centred body (a flip is not: it mirrors
@@ -360,6 +382,10 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     """Check and convert one YAML value to the annotated type, or raise ConfigError naming the key."""
     origin = typing.get_origin(annotation)
     args = typing.get_args(annotation)
+    if origin is Literal:
+        if value not in args or isinstance(value, bool):
+            raise ConfigError(f"{key}: expected one of {', '.join(map(str, args))}, got {value!r}")
+        return value
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
@@ -579,9 +605,49 @@ def _check_track(track: TrackConfig) -> None:
             raise ConfigError(f"track.{name} = {getattr(track, name)}; expected > 0")
 
 
+# data.augment keys with a bounded range: (low, high, low included, high included, what they are).
+_AUGMENT_RANGES = {
+    "color_cast": (0.0, 1.0, True, False, "a per-channel gain spread"),
+    "erase_prob": (0.0, 1.0, True, True, "a probability"),
+    "erase_max_area": (0.02, 1.0, False, True, "the largest erased share of the crop's area"),
+    "flare_prob": (0.0, 1.0, True, True, "a probability"),
+    "flare_strength": (0.0, 2.0, True, True, "a flare peak as a fraction of full range"),
+    "vignetting": (0.0, 1.0, True, False, "a darkening at the crop corner"),
+    "style_prob": (0.0, 1.0, True, True, "a probability"),
+    "frame_jitter": (0.0, 1.0, True, False, "a per-frame gain spread"),
+}
+
+
+def _check_augment(augment: AugmentConfig) -> None:
+    """ConfigError unless the window ops' settings lie in their ranges (NaN lies in none)."""
+    for name, (low, high, low_in, high_in, what) in _AUGMENT_RANGES.items():
+        value = getattr(augment, name)
+        if not ((value >= low if low_in else value > low) and (value <= high if high_in else value < high)):
+            interval = f"{'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
+            raise ConfigError(f"data.augment.{name} = {value}; expected {what} in {interval}")
+
+
+def _check_crop_jitter(augment: AugmentConfig) -> None:
+    """ConfigError unless the crop jitter's law is known and its rotation probability in [0, 1]."""
+    _check_choice(augment.jitter_law, ("uniform", "mmpose"), "data.augment.jitter_law")
+    if not 0.0 <= augment.rotation_prob <= 1.0:
+        raise ConfigError(f"data.augment.rotation_prob = {augment.rotation_prob}; expected a probability in [0, 1]")
+
+
+def _check_pnp_checks(evaluation: EvalConfig) -> None:
+    """ConfigError unless eval.pnp_checks is known and, for "opencv", no keypoint is dropped."""
+    _check_choice(evaluation.pnp_checks, ("opencv", "spacepose"), "eval.pnp_checks")
+    if evaluation.pnp_checks == "opencv" and evaluation.min_confidence != 0.0:
+        raise ConfigError(
+            f"eval.min_confidence = {evaluation.min_confidence} drops keypoints, which eval.pnp_checks = opencv "
+            "never does (every keypoint goes to OpenCV); set eval.min_confidence=0 or eval.pnp_checks=spacepose"
+        )
+
+
 def validate_config(cfg: Config) -> None:
     """Cross-field checks that the types alone cannot express."""
     _check_track(cfg.track)
+    _check_augment(cfg.data.augment)
     _check_choice(cfg.data.edge_policy, ("skip", "clamp"), "data.edge_policy")
     _check_choice(cfg.data.heatmap.neighbour_target, ("motion_aware", "neighbour"), "data.heatmap.neighbour_target")
     _check_choice(cfg.data.heatmap.decode, ("argmax", "dark"), "data.heatmap.decode")
@@ -589,6 +655,9 @@ def validate_config(cfg: Config) -> None:
     _check_choice(cfg.model.flow.model, ("raft_large", "raft_small", "dis", "oracle"), "model.flow.model")
     _check_choice(cfg.train.amp, ("bf16", "fp16", "none"), "train.amp")
     _check_choice(cfg.eval.pnp_solver, ("sqpnp", "iterative"), "eval.pnp_solver")
+    _check_choice(cfg.data.mockup_scale, ("multiply", "divide"), "data.mockup_scale")
+    _check_crop_jitter(cfg.data.augment)
+    _check_pnp_checks(cfg.eval)
     if cfg.num_keypoints < 4:
         raise ConfigError(f"num_keypoints = {cfg.num_keypoints}; PnP needs at least 4")
     if cfg.data.gap < 1:
