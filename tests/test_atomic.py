@@ -1,10 +1,13 @@
-"""Atomic output: a failed write keeps the old file and leaves no temporary file behind."""
+"""Atomic output: a failed write keeps the old file and leaves no temporary file behind, and files
+get the permissions an ordinary open() would give them."""
 
+import os
+import stat
 from pathlib import Path
 
 import pytest
 
-from spacepose.atomic import atomic_output, atomic_write_bytes, atomic_write_text
+from spacepose.atomic import FILE_MODE, atomic_output, atomic_write_bytes, atomic_write_text
 
 
 def test_write_replaces_whole_file(tmp_path: Path):
@@ -27,3 +30,11 @@ def test_failure_keeps_the_old_file(tmp_path: Path):
     with pytest.raises(TypeError):
         atomic_write_text(path, 42)  # type: ignore[arg-type]
     assert path.read_text() == "old"
+
+
+def test_files_get_the_mode_open_would_give_them(tmp_path: Path):
+    atomic_write_text(tmp_path / "report.md", "shared")
+    (tmp_path / "plain.md").write_text("shared")
+    mode = stat.S_IMODE(os.stat(tmp_path / "report.md").st_mode)
+    assert mode == FILE_MODE == stat.S_IMODE(os.stat(tmp_path / "plain.md").st_mode)
+    assert mode & stat.S_IRGRP or FILE_MODE & stat.S_IRGRP == 0  # group-readable unless the umask says not

@@ -24,6 +24,7 @@ def test_a_dataset_is_reused_only_for_the_same_plan(tmp_path):
     assert _same_generator_options(path, options)
     assert not _same_generator_options(path, dataclasses.replace(options, seed=1))
     assert not _same_generator_options(path, dataclasses.replace(options, width=512))
+    assert not _same_generator_options(path, dataclasses.replace(options, appearance="randomized"))
     path.write_text("{not json")
     assert not _same_generator_options(path, options)
 
@@ -77,7 +78,12 @@ def test_a_reduced_plan_gives_the_same_metrics_with_one_and_two_threads(tmp_path
         assert one["stages"][arm.lower()]["steps"] == two["stages"][arm.lower()]["steps"] == 4
         for key, tolerance in REPRODUCIBILITY_TOLERANCE.items():
             assert abs(one["results"][arm][key] - two["results"][arm][key]) <= tolerance, (arm, key)
-    assert (tmp_path / "one" / "comparison.md").read_text().count("optimiser steps") == 2
+    comparison = (tmp_path / "one" / "comparison.md").read_text()
+    assert comparison.count("optimiser steps") == 2
+    assert set(one["shifted"]) == set(plan.shifted_looks) == {"polygons", "camera"}
+    assert "MA (polygons)" in comparison and "N-MA (camera)" in comparison
+    for look in plan.shifted_looks:  # the same scenes, another look: the labels are the data's own
+        assert (tmp_path / "one" / f"data-{look}" / "test.csv").read_bytes() == (tmp_path / "one" / "data" / "test.csv").read_bytes()
     assert "MA + tracking (smoothed)" in (tmp_path / "one" / "comparison.md").read_text()
     assert set(one["tracking"]) == {"per-frame", "tracked (online)", "tracked (smoothed)"}
     assert (tmp_path / "one" / "track-ma" / "poses.csv").exists()

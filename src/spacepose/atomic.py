@@ -13,6 +13,14 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+# tempfile.mkstemp creates files readable by their owner only (0600); a file spacepose writes must
+# get the mode an ordinary open() would give it (0666 less the umask), or a collaborator's account
+# cannot read a shared run folder. The umask can only be read by setting it, so it is read once, at
+# import (single-threaded), and put back at once.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+FILE_MODE = 0o666 & ~_UMASK
+
 
 @contextlib.contextmanager
 def atomic_output(path: Path | str, durable: bool = True) -> Iterator[Path]:
@@ -24,7 +32,10 @@ def atomic_output(path: Path | str, durable: bool = True) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    try:
+        os.fchmod(fd, FILE_MODE)
+    finally:
+        os.close(fd)
     try:
         yield Path(tmp)
         if durable:
