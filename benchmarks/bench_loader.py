@@ -36,8 +36,9 @@ from torch.utils.data import DataLoader
 
 from spacepose.atomic import atomic_write_text
 from spacepose.config import Config
-from spacepose.data.augment import apply_photometric, sample_crop_jitter, sample_photometric
+from spacepose.data.augment import apply_photometric, sample_photometric
 from spacepose.data.crop import crop_affine, crop_footprint, image_to_crop, warp_to_crop
+from spacepose.data.jitter import sample_crop_jitter_for
 from spacepose.data.png import encode_png, read_image_window
 from spacepose.data.records import Camera, Dataset, Frame, Sequence
 from spacepose.data.samples import TripletDataset, frame_box, frame_keypoints, read_image
@@ -135,7 +136,7 @@ def median_ms(fn, repeats: int) -> float:
 
 
 def jittered_affine(box: np.ndarray, cfg: Config, rng: np.random.Generator) -> np.ndarray:
-    jitter = sample_crop_jitter(rng, cfg.data.augment)
+    jitter = sample_crop_jitter_for(rng, cfg.data.augment)
     return crop_affine(box, cfg.data.input_size, cfg.data.crop_margin, jitter.scale, jitter.shift, jitter.rotation_deg)
 
 

@@ -211,13 +211,17 @@ def write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
 
 def write_spades_fixture(root: Path, labels: str = "csv", mockup_scale_ratio: float = 1.0, num_frames: int = 4,
                          sequences: tuple[str, ...] = ("RT000", "RT001", "RT002"), image_folder: str = "images",
-                         with_size: bool = True, split_lists: dict[str, list[str]] | None = None) -> Truth:
+                         with_size: bool = True, split_lists: dict[str, list[str]] | None = None,
+                         mockup_scale: str = "multiply", coco_keypoints: bool = False) -> Truth:
     """SPADES-RGB: ``<image_folder>/RT###/img###_RT###.png``, labels, camera.json, points.json.
 
     labels: "csv" (one table, rows shuffled), "json" (list of records), "json_columns" (dict of
     columns), "h5" (per-sequence structured ``/labels/data``), "h5_plain" (2-D float array with a
-    ``columns`` attribute) or "none". Timestamps are in SPADES's 100 µs units; points.json stores
-    keypoints * mockup_scale_ratio (Truth.keypoints_3d is in metres). Half of RT001 is JPEG.
+    ``columns`` attribute) or "none". Timestamps are in SPADES's 100 µs units. points.json is
+    written under ``mockup_scale``: "multiply" (the public SPADES code's: metres = keypoints *
+    mockup_scale_ratio, so the file stores metres / ratio) or "divide" (it stores metres * ratio);
+    Truth.keypoints_3d is in metres. ``coco_keypoints``: the json labels carry a COCO-style
+    ``keypoints`` column (u, v, flag 2 per keypoint). Half of RT001 is JPEG.
     """
     camera = small_camera()
     points = cube_keypoints()
@@ -234,11 +238,11 @@ def write_spades_fixture(root: Path, labels: str = "csv", mockup_scale_ratio: fl
                 f = Frame(jpg, f.sequence, f.index, f.timestamp, f.q, f.t, f.keypoints_2d, f.visibility, f.bbox)
             truth.frames[f"{f.sequence}/{f.filename}"] = f
             records.append(f)
-    _write_spades_labels(root, labels, records)
+    _write_spades_labels(root, labels, records, coco_keypoints)
     write_json(root / "camera.json", {"cameraMatrix": camera.K.tolist(), "distCoeffs": camera.dist.tolist(),
                                       **({"Nu": camera.width, "Nv": camera.height} if with_size else {})})
-    write_json(root / "points.json", {"keypoints": (points * mockup_scale_ratio).tolist(),
-                                      "mockup_scale_ratio": mockup_scale_ratio})
+    stored = points / mockup_scale_ratio if mockup_scale == "multiply" else points * mockup_scale_ratio
+    write_json(root / "points.json", {"keypoints": stored.tolist(), "mockup_scale_ratio": mockup_scale_ratio})
     if split_lists:
         for split, names in split_lists.items():
             (root / "splits").mkdir(exist_ok=True)
@@ -252,10 +256,19 @@ def spades_row(frame: Frame) -> dict:
             **dict(zip(("Qx", "Qy", "Qz", "Qw"), map(float, frame.q))), "timestamp": round(frame.timestamp * 1e4)}
 
 
-def _write_spades_labels(root: Path, labels: str, frames: list[Frame]) -> None:
+def coco_cell(frame: Frame) -> list[float]:
+    """A frame's 2D keypoints as COCO stores them: [u0, v0, 2, u1, v1, 2, ...]."""
+    return [float(x) for uv in frame.keypoints_2d for x in (uv[0], uv[1], 2.0)]
+
+
+def _write_spades_labels(root: Path, labels: str, frames: list[Frame], coco_keypoints: bool = False) -> None:
     rng = np.random.default_rng(3)
     shuffled = [frames[i] for i in rng.permutation(len(frames))]
     rows = [spades_row(f) for f in shuffled]
+    if coco_keypoints:
+        if labels != "json":
+            raise ValueError("coco_keypoints needs labels='json'")
+        rows = [{**r, "keypoints": coco_cell(f)} for r, f in zip(rows, shuffled)]
     if labels == "csv":
         cells = [{k: v if k == "filename" else num(v) for k, v in r.items()} for r in rows]
         write_csv(root / "labels.csv", list(SPADES_COLUMNS), cells)

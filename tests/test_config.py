@@ -78,7 +78,8 @@ def test_the_paper_preset_is_the_papers_recipe_and_paper_plus_holds_the_improvem
     assert (paper.train.lr, paper.train.batch_size, paper.train.epochs, paper.train.min_lr_ratio) == (1.5e-4, 128, 150, 0.0)
     assert paper.train.weight_decay == 0.0 and paper.model.flow.model == "raft_large"
     augment = paper.data.augment
-    assert (augment.scale, augment.rotation_deg, augment.shift) == (0.5, 40.0, 0.16)  # ViTPose's ranges
+    assert (augment.scale, augment.rotation_deg, augment.shift) == (0.5, 40.0, 0.0)  # ViTPose's, no centre shift
+    assert (augment.jitter_law, augment.rotation_prob) == ("mmpose", 0.6)
     assert augment.brightness == augment.contrast == augment.gamma == augment.noise_std == augment.blur_prob == 0.0
     for ablation in ("n-ma", "fe"):
         assert load_config(ablation).eval == paper.eval and load_config(ablation).data == paper.data
@@ -92,10 +93,90 @@ def test_spacepose_config_shows_every_value_with_its_source_and_loads_back(tmp_p
     from spacepose.show_config import describe_config
 
     text = describe_config("paper", ["train.epochs=3"])
-    assert 'decode: "argmax"  # paper.yaml: the paper: keypoints by argmax' in text
+    assert 'decode: "argmax"  # paper.yaml: the paper: "we use argmax to extract' in text
     assert "warmup_steps: 500  # paper.yaml: ViTPose" in text
     assert "epochs: 3  # override" in text
-    assert 'edge_policy: "clamp"  # default' in text
+    assert "gate_chi2: 22.46  # default" in text
     path = tmp_path / "resolved.yaml"
     path.write_text(text)
     assert load_config(str(path)) == load_config("paper", ["train.epochs=3"])
+
+
+# What the paper's text states, key by key: every value `spacepose config paper` credits to "the
+# paper" must be one of these, and each of these must be credited to it.
+PAPER_STATES = {
+    "num_keypoints": "the model learns the 2D locations of eight predefined keypoints",
+    "data.gap": "the frames are sampled with a seven-frame interval",
+    "data.offsets": "three temporally adjacent images I_{t-1}, I_t, I_{t+1} (null: [-gap, gap])",
+    "data.heatmap.neighbour_target": "H_{t-1}, H_{t+1} encode the direction and magnitude of each keypoint's motion",
+    "data.heatmap.decode": "we use argmax to extract the 2D keypoint locations",
+    "model.motion_aware": "the motion-aware model; N-MA (a single image) is an ablation",
+    "model.encoder.embed_dim": "a ViT-Base architecture as encoder",
+    "model.encoder.depth": "a ViT-Base architecture as encoder",
+    "model.encoder.num_heads": "a ViT-Base architecture as encoder",
+    "model.encoder.mlp_ratio": "a ViT-Base architecture as encoder",
+    "model.encoder.frozen": "the encoder is fine-tuned jointly with the other components",
+    "model.flow.model": "a pre-trained RAFT-Large model, kept frozen",
+    "model.head.num_deconv": "a decoder D, which consists of a couple of deconvolution blocks",
+    "train.epochs": "training runs for 150 epochs",
+    "train.batch_size": "a batch size of 128",
+    "train.lr": "Adam optimiser with a learning rate of 1.5e-4",
+}
+# The sources a note of paper.yaml may start with.
+SOURCES = ("the paper", "ViTPose", "DCPose", "torchvision", "timm", "OpenCV", "PyTorch", "spacepose's choice")
+
+
+def printed_sources(text: str) -> dict[str, str]:
+    """{dotted key: source comment} of `spacepose config` output (nested by two-space indents)."""
+    out, stack = {}, []
+    for line in text.splitlines():
+        if line.startswith("#"):
+            continue
+        indent = (len(line) - len(line.lstrip())) // 2
+        key, _, rest = line.strip().partition(":")
+        del stack[indent:]
+        if not rest.strip():
+            stack.append(key)
+            continue
+        out[".".join(stack + [key])] = rest.split("  # ", 1)[1]
+    return out
+
+
+def test_config_paper_credits_the_paper_only_with_what_it_states():
+    from spacepose.show_config import describe_config
+
+    sources = printed_sources(describe_config("paper"))
+    credited = {key for key, source in sources.items() if source.startswith("paper.yaml: the paper")}
+    assert credited == set(PAPER_STATES)
+    for key in ("model.encoder.weights", "model.flow.weights", "model.flow.num_flow_updates"):
+        assert not sources[key].startswith("paper.yaml: the paper"), key
+    # Every choice that shapes a result is named in the preset with its source; only the tracker's
+    # settings (spacepose's own, not part of the paper's pipeline) stay at spacepose's defaults.
+    for key, source in sources.items():
+        if key.startswith("track."):
+            continue
+        assert source.startswith("paper.yaml: "), (key, source)
+        assert source.removeprefix("paper.yaml: ").startswith(SOURCES), (key, source)
+
+
+def test_docs_paper_preset_table_lists_every_value_of_the_preset():
+    """docs/paper_preset.md's table is the preset: every key it sets, with its value and source."""
+    import json
+
+    from spacepose.show_config import value_sources
+
+    doc = (Path(__file__).parents[1] / "docs" / "paper_preset.md").read_text()
+    rows = {}
+    for line in doc.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("`") and cells[1].startswith("`"):
+            rows[cells[0].strip("`")] = (cells[1].strip("`"), cells[2])
+    cfg = config_to_dict(load_config("paper"))
+    sources = value_sources("paper", [])
+    assert set(rows) == set(sources)
+    for key, (value, source) in rows.items():
+        node = cfg
+        for part in key.split("."):
+            node = node[part]
+        assert json.loads(value) == node, key
+        assert sources[key].removeprefix("paper.yaml: ").startswith(source), key

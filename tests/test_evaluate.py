@@ -405,3 +405,47 @@ def test_whole_image_detection_crop_covers_the_image() -> None:
     box = inference.keypoint_box(np.array([[0.0, 0], [10, 0], [10, 20], [0, 20], [99, 99]]),
                                np.array([0.9, 0.9, 0.9, 0.9, 0.01]), 0.1, enlarge=2.0)
     np.testing.assert_allclose(box, [-5.0, -10.0, 15.0, 30.0])  # the weak keypoint is ignored
+
+
+def test_spark_real_and_synthetic_evaluate_apart_through_split_lists(tmp_path: Path) -> None:
+    """`spacepose evaluate --splits DIR --split syn`: the lists regroup the release's sequences."""
+    from data_fixtures import write_spark_fixture
+
+    root = tmp_path / "spark"
+    truth = write_spark_fixture(root)
+    lists = tmp_path / "lists"
+    lists.mkdir()
+    (lists / "syn.txt").write_text("GT000\nGT002\n")
+    (lists / "real.txt").write_text("RT001\n")
+    ckpt = save_tiny_checkpoint(tmp_path / "tiny.pt", tiny_config())
+    status = _run(evaluate, ["--checkpoint", str(ckpt), "--data", str(root), "--format", "spark", "--splits", str(lists),
+                             "--split", "syn", "--out", str(tmp_path / "eval"), "--device", "cpu", "--overlays", "0"])
+    assert status == 0
+    result = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert result["dataset"]["split"] == "syn" and result["labelled"]
+    assert result["evaluation"]["frames"] == sum(1 for key in truth.frames if key.split("/")[0] in ("GT000", "GT002"))
+
+
+def test_evaluation_reads_points_json_as_the_checkpoint_was_trained(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A checkpoint trained with data.mockup_scale=divide is evaluated with the keypoints read that
+    way, from disk (evaluate_checkpoint) or from a dataset loaded otherwise (evaluate_model)."""
+    from data_fixtures import write_spades_fixture
+
+    from spacepose.data import load_dataset
+
+    root = tmp_path / "spades"
+    truth = write_spades_fixture(root, mockup_scale_ratio=0.5)
+    cfg = tiny_config()
+    cfg.data.mockup_scale = "divide"
+    ckpt = save_tiny_checkpoint(tmp_path / "tiny.pt", cfg)
+    seen = []
+    original = evaluate.predict_split
+    monkeypatch.setattr(evaluate, "predict_split", lambda model, c, dataset, *a: seen.append(dataset) or original(model, c, dataset, *a))
+    evaluate.evaluate_checkpoint(ckpt, root, tmp_path / "eval", split="all", device="cpu", overlays=0, progress=False,
+                                 limit_frames=2)
+    evaluate.evaluate_model(build_model(cfg), cfg, load_dataset(root), "all", tmp_path / "eval2", device="cpu",
+                            limit_frames=2, overlays=0, progress=False)
+    for dataset in seen:
+        assert dataset.mockup_scale == "divide"
+        np.testing.assert_allclose(dataset.keypoints_3d, truth.keypoints_3d * 4.0)  # metres / r^2 at r = 0.5
+    assert len(seen) == 2

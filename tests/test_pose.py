@@ -203,3 +203,92 @@ def test_the_paper_presets_opencv_defaults_recover_poses_and_reject_outliers() -
     estimate = solve_pose(noisy, np.full(10, 0.01), points, camera, paper)  # low peaks: still all used
     assert estimate.success and not estimate.inliers[4] and estimate.inliers.sum() == 9
     assert _rotation_error_deg(estimate.q, q) < 2.0
+
+
+# --------------------------------------------------------------------------------------------------
+# eval.pnp_checks: "opencv" (the paper preset) hands everything to OpenCV and keeps its answer
+
+# cv2.solvePnPRansac's defaults, from its documentation: useExtrinsicGuess false,
+# iterationsCount 100, reprojectionError 8.0, confidence 0.99, flags SOLVEPNP_ITERATIVE.
+OPENCV_DEFAULTS = {"iterationsCount": 100, "reprojectionError": 8.0, "confidence": 0.99, "flags": cv2.SOLVEPNP_ITERATIVE}
+
+
+def _record_ransac(monkeypatch: pytest.MonkeyPatch, answer=None) -> list:
+    """Replace cv2.solvePnPRansac by a wrapper recording (args, kwargs); it returns OpenCV's own
+    result, or ``answer`` when given."""
+    calls = []
+    real = cv2.solvePnPRansac
+
+    def wrapper(*args, **kwargs):
+        calls.append((args, kwargs))
+        return answer if answer is not None else real(*args, **kwargs)
+
+    monkeypatch.setattr(pose_module.cv2, "solvePnPRansac", wrapper)
+    return calls
+
+
+def test_presets_pnp_checks():
+    from spacepose.config import ConfigError, load_config
+
+    assert load_config("paper").eval.pnp_checks == "opencv"
+    assert load_config("paper-plus").eval.pnp_checks == "spacepose" and load_config("cpu").eval.pnp_checks == "spacepose"
+    assert EvalConfig().pnp_checks == "spacepose"
+    with pytest.raises(ConfigError, match="eval.min_confidence = 0.1 drops keypoints, which eval.pnp_checks = opencv"):
+        load_config("paper", ["eval.min_confidence=0.1"])
+
+
+def test_paper_calls_opencv_with_its_defaults_on_every_keypoint(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace
+
+    from spacepose.config import load_config
+
+    paper = load_config("paper").eval
+    rng = np.random.default_rng(11)
+    camera = Camera(K=K, dist=DISTORTION, width=660, height=500)
+    points = _keypoints_3d(seed=3)
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, K, DISTORTION) + rng.normal(0.0, 0.3, (10, 2))
+    confidence = np.full(10, 0.8)
+    confidence[6] = -0.05  # a negative heatmap peak: spacepose drops it, OpenCV never sees peaks
+    calls = _record_ransac(monkeypatch)
+    estimate = solve_pose(uv, confidence, points, camera, paper)
+    (args, kwargs), = calls
+    assert kwargs == OPENCV_DEFAULTS
+    assert len(args) == 4 and args[0].shape == (10, 3)  # every keypoint, the negative peak included
+    np.testing.assert_array_equal(args[1], uv)
+    # The answer is OpenCV's, called with nothing but its defaults.
+    monkeypatch.undo()
+    cv2.setRNGSeed(0)
+    found, _, tvec, inliers = cv2.solvePnPRansac(points, uv, K, DISTORTION)
+    assert found and estimate.success
+    np.testing.assert_array_equal(estimate.t, tvec.ravel())
+    np.testing.assert_array_equal(np.flatnonzero(estimate.inliers), np.sort(inliers.ravel()))
+    calls = _record_ransac(monkeypatch)
+    solve_pose(uv, confidence, points, camera, replace(paper, pnp_checks="spacepose"))
+    assert calls[0][0][0].shape == (9, 3)  # spacepose's check drops the negative peak
+
+
+def test_paper_keeps_what_spacepose_checks_reject(monkeypatch: pytest.MonkeyPatch) -> None:
+    """OpenCV answers a pose behind the camera with 3 inliers: spacepose's recount and depth
+    checks reject it, the paper preset returns it as OpenCV gave it."""
+    from dataclasses import replace
+
+    from spacepose.config import load_config
+
+    paper = load_config("paper").eval
+    camera = Camera(K=K, dist=np.zeros(0), width=660, height=500)
+    points = _keypoints_3d()
+    t_behind = np.array([0.0, 0.0, -5.0])
+    uv = project_points(np.array([0.0, 0.0, 0.0, 1.0]), t_behind, points, K)
+    answer = (True, np.zeros((3, 1)), t_behind.reshape(3, 1), np.array([[0], [2], [5]], dtype=np.int32))
+    _record_ransac(monkeypatch, answer)
+    kept = solve_pose(uv, np.ones(10), points, camera, paper)
+    assert kept.success and kept.reason == ""
+    np.testing.assert_array_equal(kept.t, t_behind)
+    np.testing.assert_array_equal(np.flatnonzero(kept.inliers), [0, 2, 5])
+    checked = solve_pose(uv, np.ones(10), points, camera, replace(paper, pnp_checks="spacepose"))
+    assert not checked.success and checked.reason == pose_module.FEW_INLIERS
+    answer = (True, np.zeros((3, 1)), t_behind.reshape(3, 1), np.arange(10).reshape(-1, 1))
+    _record_ransac(monkeypatch, answer)
+    assert solve_pose(uv, np.ones(10), points, camera, paper).success
+    assert solve_pose(uv, np.ones(10), points, camera, replace(paper, pnp_checks="spacepose")).reason == pose_module.BEHIND_CAMERA

@@ -173,7 +173,7 @@ def test_points_json_round_trip_with_mockup_scale_ratio(tmp_path):
     points = cube_keypoints()
     write_points_json(tmp_path / "points.json", points, [f"p{i}" for i in range(8)], mockup_scale_ratio=4.0)
     stored = np.asarray(json.loads((tmp_path / "points.json").read_text())["keypoints"])
-    np.testing.assert_allclose(stored, 4.0 * points)
+    np.testing.assert_allclose(stored, points / 4.0)  # the "multiply" convention: metres = stored * ratio
     read, names = read_points_json(tmp_path / "points.json")
     np.testing.assert_allclose(read, points, rtol=0, atol=1e-15)
     assert names == [f"p{i}" for i in range(8)]
@@ -260,8 +260,57 @@ def test_spades_timestamps_from_100us_units(tmp_path):
 def test_spades_mockup_scale_ratio_gives_metres(tmp_path):
     truth = write_spades_fixture(tmp_path, mockup_scale_ratio=2.5)
     stored = np.asarray(json.loads((tmp_path / "points.json").read_text())["keypoints"])
-    assert np.allclose(stored, 2.5 * truth.keypoints_3d)
-    np.testing.assert_allclose(load_dataset(tmp_path).keypoints_3d, truth.keypoints_3d, atol=1e-15)
+    assert np.allclose(stored * 2.5, truth.keypoints_3d)  # the public SPADES code's convention
+    dataset = load_dataset(tmp_path)
+    assert (dataset.mockup_scale, dataset.mockup_scale_ratio) == ("multiply", 2.5)
+    np.testing.assert_allclose(dataset.keypoints_3d, truth.keypoints_3d, atol=1e-15)
+
+
+@pytest.mark.parametrize("ratio", [0.5, 2.0])
+def test_spades_public_convention_reads_back_metres_and_crop_sizes(tmp_path, ratio):
+    """points.json written as the public SPADES code reads it (PnP on the file's keypoints, then
+    t = tvec * r): the reader gives metres, and the crops built from projected keypoints (SPADES
+    has no boxes) have the size of the true keypoint box; the other convention is off by r^2."""
+    from spacepose.data.samples import frame_box, frame_keypoints
+
+    truth = write_spades_fixture(tmp_path, mockup_scale_ratio=ratio)
+    stored = np.asarray(json.loads((tmp_path / "points.json").read_text())["keypoints"])
+    dataset = load_dataset(tmp_path)
+    np.testing.assert_allclose(dataset.keypoints_3d, stored * ratio, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dataset.keypoints_3d, truth.keypoints_3d, rtol=0, atol=1e-15)
+    other = load_dataset(tmp_path, mockup_scale="divide")
+    np.testing.assert_allclose(other.keypoints_3d, truth.keypoints_3d / ratio**2, rtol=1e-12)
+    for frame in dataset.split("all")[0].frames:
+        assert frame.bbox is None and frame.keypoints_2d is None  # crops come from projected keypoints
+        true_box = truth.frame(frame.sequence, frame.filename).bbox
+        box = frame_box(frame, frame_keypoints(frame, dataset)[0])
+        np.testing.assert_allclose(box, true_box, atol=1e-9)
+        wrong = frame_box(frame, frame_keypoints(frame, other)[0])
+        side, wrong_side = max(box[2:] - box[:2]), max(wrong[2:] - wrong[:2])
+        # About r^-2 times the size (perspective bends it): 4x larger at r = 0.5, 4x smaller at 2.
+        assert (wrong_side / side if ratio < 1 else side / wrong_side) > 3.0
+    assert dataset.with_mockup_scale("divide").keypoints_3d == pytest.approx(other.keypoints_3d)
+
+
+def test_coco_keypoints_column_gives_stored_2d_keypoints(tmp_path):
+    truth = write_spades_fixture(tmp_path, labels="json", coco_keypoints=True)
+    frame = load_dataset(tmp_path).split("all")[2].frames[1]
+    np.testing.assert_allclose(frame.keypoints_2d, truth.frame(frame.sequence, frame.filename).keypoints_2d)
+    assert frame.visibility.all() and frame.label_row[0].name == "labels.json"
+    records = json.loads((tmp_path / "labels.json").read_text())
+    records[0]["keypoints"][2] = 0.0  # COCO's "not labelled": no position
+    records[1]["keypoints"] = records[1]["keypoints"][:-1]
+    (tmp_path / "labels.json").write_text(json.dumps(records))
+    with pytest.raises(DataError, match=r"labels.json: row 2, column keypoints: 23 values; expected 3"):
+        load_dataset(tmp_path)
+    records[1]["keypoints"] += [5.0]
+    (tmp_path / "labels.json").write_text(json.dumps(records))
+    with pytest.raises(DataError, match=r"row 2, column keypoints: flags must be 0, 1 or 2"):
+        load_dataset(tmp_path)
+    records[1]["keypoints"][-1] = 1.0
+    (tmp_path / "labels.json").write_text(json.dumps(records))
+    first = next(f for s in load_dataset(tmp_path).split("all") for f in s.frames if f.filename == records[0]["filename"])
+    assert np.isnan(first.keypoints_2d[0]).all() and not first.visibility[0]
 
 
 def test_spades_split_lists_and_image_root_discovery(tmp_path):

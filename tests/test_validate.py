@@ -7,7 +7,7 @@ import csv
 
 import numpy as np
 import pytest
-from data_fixtures import write_csv, write_image, write_neutral_fixture, write_spark_fixture
+from data_fixtures import write_csv, write_image, write_neutral_fixture, write_spades_fixture, write_spark_fixture
 
 from spacepose.data import load_dataset
 from spacepose.data.validate import _sample_indices, add_arguments, run, validate_dataset
@@ -111,3 +111,81 @@ def test_sample_indices_spread_and_bounded(n, k):
     assert len(idx) == min(n, k) and len(set(idx.tolist())) == len(idx)
     if k:
         assert idx[0] == 0 and idx[-1] == n - 1 and np.all(np.diff(idx) > 0)
+
+
+# --------------------------------------------------------------------------------------------------
+# points.json's mockup_scale convention, decided from the data
+
+
+def test_keypoint_scale_from_image_bounds_names_the_public_convention(tmp_path, capsys):
+    """r = 0.5, written as the public SPADES code reads it: read the other way the keypoints are
+    4x too large and leave the image, so the images decide."""
+    write_spades_fixture(tmp_path, mockup_scale_ratio=0.5)
+    status, out = validate_cli(capsys, tmp_path)
+    assert status == 0, out
+    assert "keypoint scale: points.json mockup_scale_ratio 0.5, read as keypoints x 0.5 (multiply)" in out
+    assert "fits (image bounds): multiply (the one in use)" in out
+    scale = validate_dataset(load_dataset(tmp_path)).summary["keypoint_scale"]
+    assert scale["fits"] == ["multiply"] and scale["conventions"]["divide"]["inside"] < 0.95
+    assert scale["conventions"]["divide"]["box_share"] > 3 * scale["conventions"]["multiply"]["box_share"]
+
+    status, out = validate_cli(capsys, tmp_path, "--mockup-scale", "divide")
+    assert status == 1
+    assert ("points.json: mockup_scale_ratio 0.5 read with mockup scale 'divide' misfits the data" in out
+            and "where 'multiply' fits" in out and "use --mockup-scale multiply" in out)
+
+
+def test_keypoint_scale_from_stored_2d_keypoints(tmp_path, capsys):
+    """r = 2: read the other way the keypoints are 4x too small, still inside the image; stored
+    COCO-style 2D keypoints (the hackathon's label form) decide by reprojection error."""
+    write_spades_fixture(tmp_path, mockup_scale_ratio=2.0, labels="json", coco_keypoints=True)
+    status, out = validate_cli(capsys, tmp_path)
+    assert status == 0, out
+    assert "multiply: stored 2D keypoints 0.00 px away" in out
+    assert "fits (stored 2D keypoints): multiply (the one in use)" in out
+    status, out = validate_cli(capsys, tmp_path, "--mockup-scale", "divide")
+    assert status == 1 and "read with mockup scale 'divide' misfits the data (stored 2D keypoints" in out
+
+
+def test_keypoint_scale_undecided_without_2d_keypoints_is_said_not_failed(tmp_path, capsys):
+    write_spades_fixture(tmp_path, mockup_scale_ratio=2.0)
+    status, out = validate_cli(capsys, tmp_path)
+    assert status == 0, out
+    assert "fits (image bounds): both; the images alone cannot tell" in out
+
+
+def test_keypoint_scale_at_ratio_1(tmp_path, capsys):
+    write_neutral_fixture(tmp_path)
+    status, out = validate_cli(capsys, tmp_path)
+    assert status == 0 and "mockup_scale_ratio 1, read as keypoints x 1 (multiply); both conventions agree" in out
+
+
+# --------------------------------------------------------------------------------------------------
+# Timestamps against frame numbers
+
+
+def test_spades_timestamps_in_seconds_are_named_with_file_sequence_and_row(tmp_path, capsys):
+    write_spades_fixture(tmp_path)
+    path = tmp_path / "labels.csv"
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:  # seconds where SPADES writes ticks of 100 us
+        row["timestamp"] = repr(float(row["timestamp"]) * 1e-4)
+    write_csv(path, list(rows[0]), rows)
+    status, out = validate_cli(capsys, tmp_path)
+    assert status == 1
+    row = 1 + next(i for i, r in enumerate(rows) if r["filename"] == "img001_RT000.png")
+    assert (f"{path.resolve()}: sequence RT000, row {row} (img001_RT000.png): 0.1 ticks of 100 us (1e-05 s) per frame, "
+            "where 10 Hz gives 1000 ticks of 100 us (0.1 s): the column looks like seconds, not ticks of 100 us "
+            "(3 of 3 steps off)") in out
+
+
+def test_one_timestamp_off_is_named(tmp_path, capsys):
+    write_neutral_fixture(tmp_path, num_frames=5)
+    edit_cell(tmp_path / "train.csv", "RT001", "img003_RT001.png", "timestamp", "0.45")
+    status, out = validate_cli(capsys, tmp_path)
+    assert status == 1
+    with open(tmp_path / "train.csv", newline="") as handle:
+        row = 1 + [r["filename"] for r in csv.DictReader(handle)].index("img003_RT001.png")
+    assert (f"train.csv: sequence RT001, row {row} (img003_RT001.png): 0.25 s per frame, where 10 Hz gives 0.1 s "
+            "(2 of 4 steps off)") in out  # 0.2 -> 0.45 -> 0.4: the steps on both sides of the frame

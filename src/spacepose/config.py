@@ -51,7 +51,7 @@ class AugmentConfig:
     vignetting: float = 0.0  # radial darkening 1 - v' r^2, v' uniform in [0, v]
     style_prob: float = 0.0  # probability of a colour mixing + low-frequency shading texture
     frame_jitter: float = 0.0  # extra gain per frame, uniform in [1 - j, 1 + j] (breaks brightness constancy)
-    jitter_law: Literal["uniform", "mmpose"] = "uniform"  # uniform in the ranges, or mmpose 0.x's clipped normals (data.jitter)
+    jitter_law: Literal["uniform", "mmpose"] = "uniform"  # uniform, or mmpose 0.x's clipped normals (data.jitter)
     rotation_prob: float = 1.0  # share of crops rotated (mmpose: 0.6); at 1 no extra number is drawn
 
 
@@ -170,7 +170,8 @@ class FlowConfig:
 
 @dataclass
 class FusionConfig:
-    """Cross-attention fusion of image tokens (query) and motion tokens (key/value)."""
+    """Cross-attention fusion of image tokens (query) and motion tokens (key/value). The paper gives
+    the structure (MTPose's MHCA then an FFN), not its sizes: these are spacepose's."""
 
     blocks: int = 1
     num_heads: int = 8
@@ -199,7 +200,8 @@ class ModelConfig:
 
 @dataclass
 class LossConfig:
-    """Weighted MSE over H̄_t (final), H̄_{t-g} (prev) and H̄_{t+g} (next)."""
+    """Weighted MSE over H̄_t (final), H̄_{t-g} (prev) and H̄_{t+g} (next). The weights are
+    spacepose's: MTPose, whose loss the paper follows, published none."""
 
     final: float = 1.0
     prev: float = 0.5

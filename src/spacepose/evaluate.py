@@ -294,6 +294,7 @@ def evaluate_model(
     """
     device = device if isinstance(device, torch.device) else resolve_device(device)
     check_keypoint_count(dataset, cfg, (info or {}).get("checkpoint", "(in memory)"))
+    dataset = dataset.with_mockup_scale(cfg.data.mockup_scale)  # points.json read as the model was trained
     model = model.to(device).eval()
     predictions, crop_used = predict_split(model, cfg, dataset, split, device, crop, batch_size, limit_frames, workers, progress)
     info = {**(info or {}), "crop": crop_used, "limit_frames": limit_frames, "device": str(device)}
@@ -317,10 +318,14 @@ def evaluate_checkpoint(
     workers: int | None = None,
     progress: bool = True,
     test_rotations: int | None = None,
+    splits: Path | None = None,
 ) -> dict[str, Any]:
     """Load a checkpoint and a dataset, then ``evaluate_model``; returns the metrics.json content.
 
     ``test_rotations`` overrides the checkpoint config's ``eval.test_rotations`` (None: keep it).
+    ``splits``: a folder of ``<split>.txt`` sequence lists regrouping the dataset's sequences (e.g.
+    SPARK's real and synthetic ones, docs/datasets.md). points.json is read under the checkpoint
+    config's ``data.mockup_scale``.
     """
     from spacepose.checkpoint import CheckpointError, load_model
     from spacepose.data import detect_format, load_dataset
@@ -332,7 +337,8 @@ def evaluate_checkpoint(
         raise DataError(str(exc)) from None
     cfg = with_test_rotations(cfg, test_rotations)
     resolved_format = detect_format(Path(data)) if format == "auto" else format
-    dataset = load_dataset(data, format=resolved_format, camera=camera, points=points)
+    dataset = load_dataset(data, format=resolved_format, camera=camera, points=points, splits=splits,
+                           mockup_scale=cfg.data.mockup_scale)
     if cfg.train.threads > 0 and torch_device.type == "cpu":
         torch.set_num_threads(capped_threads(cfg.train.threads))
     return evaluate_model(
@@ -366,6 +372,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, required=True, help="dataset folder")
     parser.add_argument("--format", default="auto", help="auto, neutral, spark or spades")
     parser.add_argument("--split", default="test", help="split to evaluate (default test)")
+    parser.add_argument("--splits", type=Path, default=None,
+                        help="folder of <split>.txt sequence lists regrouping the sequences (e.g. real.txt, syn.txt)")
     parser.add_argument("--out", type=Path, required=True, help="output folder for the report")
     parser.add_argument("--camera", type=Path, default=None, help="camera.json overriding the dataset's")
     parser.add_argument("--points", type=Path, default=None, help="points.json overriding (or, for SPARK, supplying) the 3D keypoints")
@@ -397,7 +405,7 @@ def run(args: argparse.Namespace) -> int:
         args.checkpoint, args.data, args.out, split=args.split, format=args.format, camera=args.camera,
         points=args.points, device=args.device, batch_size=args.batch_size, limit_frames=args.limit_frames,
         overlays=args.overlays, crop=args.crop, distance_edges=edges, workers=args.workers,
-        test_rotations=args.test_rotations,
+        test_rotations=args.test_rotations, splits=args.splits,
     )
     print("\n".join(_summary_lines(result, Path(args.out))))
     return 0

@@ -4,6 +4,12 @@
 ``PoseEstimate`` with ``success=False``, NaN ``q`` and ``t``, and a ``reason`` that the evaluation
 counts. Only API misuse (wrong shapes) raises ValueError.
 
+``cfg.pnp_checks`` says what surrounds OpenCV's call. "opencv" (the ``paper`` preset: "we follow
+the PnP implementation provided in OpenCV"): every keypoint with a finite position goes to
+``cv2.solvePnPRansac`` whatever its confidence, and its answer is returned as it is, inliers
+included; only a non-finite answer (which no metric can score) is a failure beside OpenCV's own.
+"spacepose" (the other presets) adds steps 2 and 5 below.
+
 Steps, for one frame with N keypoints:
 
 1. Keypoints with a non-finite position or confidence are unusable; fewer than 4 usable -> failure.
@@ -75,7 +81,8 @@ def _failure(num_keypoints: int, reason: str) -> PoseEstimate:
 
 
 def select_keypoints(keypoints_2d: np.ndarray, confidence: np.ndarray, min_confidence: float) -> np.ndarray:
-    """(N, 2), (N,) -> (N,) bool: the keypoints handed to PnP (see the module docstring, step 1-2)."""
+    """(N, 2), (N,) -> (N,) bool: the keypoints handed to PnP under "spacepose" checks (see the
+    module docstring, step 1-2)."""
     usable = np.all(np.isfinite(keypoints_2d), axis=1) & np.isfinite(confidence)
     keep = usable & (confidence >= min_confidence)
     if keep.sum() < MIN_POINTS and usable.sum() >= MIN_POINTS:
@@ -108,11 +115,57 @@ def solve_pose(
     """Pose of the body from N 2D keypoints (image px, with distortion) of its N 3D keypoints.
 
     keypoints_2d: (N, 2) image px; confidence: (N,) heatmap peaks; keypoints_3d: (N, 3) body frame,
-    metres; camera: K and distortion of the images; cfg: thresholds (EvalConfig); seed: OpenCV RNG
-    seed for RANSAC; crop_diagonal: image px diagonal of the crop the keypoints came from (scales
-    the inlier threshold, ``inlier_threshold``). Returns a PoseEstimate; failures are flagged, never
-    raised.
+    metres; camera: K and distortion of the images; cfg: thresholds and ``pnp_checks`` (EvalConfig);
+    seed: OpenCV RNG seed for RANSAC; crop_diagonal: image px diagonal of the crop the keypoints
+    came from (scales the inlier threshold, ``inlier_threshold``). Returns a PoseEstimate; failures
+    are flagged, never raised.
     """
+    keypoints_2d, confidence, keypoints_3d = _checked_inputs(keypoints_2d, confidence, keypoints_3d)
+    n = keypoints_3d.shape[0]
+    threshold = inlier_threshold(cfg, crop_diagonal)
+    opencv = cfg.pnp_checks == "opencv"
+    if opencv:  # every keypoint OpenCV can take (not a NaN position); confidences play no part
+        keep = np.all(np.isfinite(keypoints_2d), axis=1)
+    else:
+        keep = select_keypoints(keypoints_2d, confidence, cfg.min_confidence)
+    if keep.sum() < MIN_POINTS:
+        return _failure(n, FEW_KEYPOINTS)
+    index = np.flatnonzero(keep)
+    object_points = np.ascontiguousarray(keypoints_3d[index])
+    image_points = np.ascontiguousarray(keypoints_2d[index])
+    K = np.asarray(camera.K, dtype=np.float64)
+    dist = _dist_coeffs(camera)
+    answer = _ransac(object_points, image_points, K, dist, cfg, threshold, seed)
+    if isinstance(answer, str):
+        return _failure(n, answer)
+    rvec, tvec, ransac_inliers = answer
+    if not opencv and len(ransac_inliers) < MIN_POINTS:
+        return _failure(n, FEW_INLIERS)
+    if cfg.refine:
+        rvec, tvec = _refine(object_points[ransac_inliers], image_points[ransac_inliers], K, dist, rvec, tvec)
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return _failure(n, NOT_FINITE)
+    R, _ = cv2.Rodrigues(rvec)
+    q = matrix_to_quat(R)
+    residual = np.linalg.norm(project_points(q, tvec, object_points, K, dist) - image_points, axis=1)
+    if opencv:
+        inlier_local = np.zeros(len(index), bool)
+        inlier_local[ransac_inliers] = True
+    else:
+        inlier_local = residual < threshold
+        reason = _spacepose_checks(q, tvec, object_points, inlier_local)
+        if reason:
+            return _failure(n, reason)
+    inliers = np.zeros(n, bool)
+    inliers[index[inlier_local]] = True
+    mean_px = float(residual[inlier_local].mean()) if inlier_local.any() else float("nan")
+    return PoseEstimate(q=q, t=tvec.copy(), success=True, inliers=inliers, reprojection_px=mean_px)
+
+
+def _checked_inputs(
+    keypoints_2d: np.ndarray, confidence: np.ndarray, keypoints_3d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three inputs as float64 arrays; ValueError unless they are (N, 2), (N,) and (N, 3)."""
     keypoints_2d = np.asarray(keypoints_2d, dtype=np.float64)
     confidence = np.asarray(confidence, dtype=np.float64)
     keypoints_3d = np.asarray(keypoints_3d, dtype=np.float64)
@@ -122,19 +175,18 @@ def solve_pose(
             f"solve_pose expects keypoints_2d (N, 2), confidence (N,), keypoints_3d (N, 3); "
             f"got {keypoints_2d.shape}, {confidence.shape}, {keypoints_3d.shape}"
         )
-    threshold = inlier_threshold(cfg, crop_diagonal)
-    keep = select_keypoints(keypoints_2d, confidence, cfg.min_confidence)
-    if keep.sum() < MIN_POINTS:
-        return _failure(n, FEW_KEYPOINTS)
-    index = np.flatnonzero(keep)
-    object_points = np.ascontiguousarray(keypoints_3d[index])
-    image_points = np.ascontiguousarray(keypoints_2d[index])
-    K = np.asarray(camera.K, dtype=np.float64)
-    dist = _dist_coeffs(camera)
+    return keypoints_2d, confidence, keypoints_3d
 
+
+def _ransac(
+    object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray, dist: np.ndarray | None,
+    cfg: EvalConfig, threshold: float, seed: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
+    """``cv2.solvePnPRansac`` with ``cfg``'s settings: (rvec (3,), tvec (3,), inlier indices (M,)),
+    or the failure reason. Under "opencv" checks the paper preset's settings are OpenCV's defaults."""
     cv2.setRNGSeed(seed)
     try:
-        found, rvec, tvec, ransac_inliers = cv2.solvePnPRansac(
+        found, rvec, tvec, inliers = cv2.solvePnPRansac(
             object_points,
             image_points,
             K,
@@ -146,35 +198,35 @@ def solve_pose(
         )
     except cv2.error:
         # Degenerate configurations (e.g. all points collinear) make OpenCV's solvers throw.
-        return _failure(n, RANSAC_FAILED)
-    if not found or ransac_inliers is None or len(ransac_inliers) < MIN_POINTS:
-        return _failure(n, RANSAC_FAILED if not found else FEW_INLIERS)
-    ransac_inliers = ransac_inliers.ravel()
-    if cfg.refine:
-        try:
-            rvec, tvec = cv2.solvePnPRefineLM(
-                object_points[ransac_inliers], image_points[ransac_inliers], K, dist, rvec, tvec, REFINE_CRITERIA
-            )
-        except cv2.error:
-            pass  # keep the RANSAC pose; the checks below still apply
-    rvec, tvec = rvec.ravel(), tvec.ravel()
-    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-        return _failure(n, NOT_FINITE)
-    R, _ = cv2.Rodrigues(rvec)
-    q = matrix_to_quat(R)
+        return RANSAC_FAILED
+    if not found:
+        return RANSAC_FAILED
+    inliers = np.zeros(0, dtype=int) if inliers is None else np.asarray(inliers, dtype=int).ravel()
+    return np.asarray(rvec, dtype=np.float64).ravel(), np.asarray(tvec, dtype=np.float64).ravel(), inliers
 
-    residual = np.linalg.norm(project_points(q, tvec, object_points, K, dist) - image_points, axis=1)
-    inlier_local = residual < threshold
+
+def _refine(
+    object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray, dist: np.ndarray | None,
+    rvec: np.ndarray, tvec: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.solvePnPRefineLM`` from the RANSAC pose on its inliers; the RANSAC pose if it throws."""
+    try:
+        rvec, tvec = cv2.solvePnPRefineLM(
+            object_points, image_points, K, dist, rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy(), REFINE_CRITERIA
+        )
+    except cv2.error:
+        pass  # keep the RANSAC pose; the checks after it still apply
+    return np.asarray(rvec, dtype=np.float64).ravel(), np.asarray(tvec, dtype=np.float64).ravel()
+
+
+def _spacepose_checks(q: np.ndarray, t: np.ndarray, object_points: np.ndarray, inlier_local: np.ndarray) -> str:
+    """Step 5 of the module docstring: "" when the pose passes, else the failure reason."""
     if inlier_local.sum() < MIN_POINTS:
-        return _failure(n, FEW_INLIERS)
-    depths = transform_points(q, tvec, object_points[inlier_local])[:, 2]
-    if tvec[2] <= 0 or np.any(depths <= 0):
-        return _failure(n, BEHIND_CAMERA)
-    inliers = np.zeros(n, bool)
-    inliers[index[inlier_local]] = True
-    return PoseEstimate(
-        q=q, t=tvec.copy(), success=True, inliers=inliers, reprojection_px=float(residual[inlier_local].mean())
-    )
+        return FEW_INLIERS
+    depths = transform_points(q, t, object_points[inlier_local])[:, 2]
+    if t[2] <= 0 or np.any(depths <= 0):
+        return BEHIND_CAMERA
+    return ""
 
 
 @dataclass(frozen=True)

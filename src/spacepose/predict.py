@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     except CheckpointError as exc:  # one clear line from the CLI, no traceback
         raise DataError(str(exc)) from None
     cfg = with_test_rotations(cfg, args.test_rotations)
-    keypoints_3d, names = read_points_json(args.points)
+    keypoints_3d, names = read_points_json(args.points, cfg.data.mockup_scale)  # as the model was trained
     images = Path(args.images)
     if not images.is_dir():
         raise DataError(f"{images}: image folder not found")

@@ -22,6 +22,7 @@ tracked: E_t, E_q mean and median, E_P, frames > 90 deg off, jitter); ``overlay_
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 from pathlib import Path
 from typing import Any
@@ -251,7 +252,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _unlabelled_dataset(args: argparse.Namespace) -> tuple[Dataset, str]:
     from spacepose.data.folders import FOLDER_FPS, FOLDER_SPLIT, extract_video_frames, first_image, image_folder_dataset, video_fps
-    from spacepose.data.table import read_camera_json, read_image_size, read_points_json
+    from spacepose.data.table import read_camera_json, read_dataset_points, read_image_size
 
     if args.camera is None or args.points is None:
         raise DataError("--images and --video need --camera camera.json and --points points.json")
@@ -261,10 +262,11 @@ def _unlabelled_dataset(args: argparse.Namespace) -> tuple[Dataset, str]:
         images = extract_video_frames(args.video, args.out / "frames")
     if not Path(images).is_dir():
         raise DataError(f"--images {images}: folder not found")
-    keypoints_3d, names = read_points_json(args.points)
+    keypoints_3d, names, ratio = read_dataset_points(args.points, "multiply")  # track_dataset turns it to the model's
     first = first_image(Path(images))
     camera = read_camera_json(args.camera, default_size=read_image_size(first) if first else None)
-    return image_folder_dataset(images, camera, keypoints_3d, names, fps=fps), FOLDER_SPLIT
+    dataset = image_folder_dataset(images, camera, keypoints_3d, names, fps=fps)
+    return dataclasses.replace(dataset, mockup_scale_ratio=ratio, mockup_scale="multiply"), FOLDER_SPLIT
 
 
 def track_dataset(checkpoint: Path | str, dataset: Dataset, split: str, out: Path, smooth: bool = False,
@@ -284,6 +286,7 @@ def track_dataset(checkpoint: Path | str, dataset: Dataset, split: str, out: Pat
     if split not in dataset.splits:
         raise DataError(f"--split {split}: {dataset.root} has splits {', '.join(dataset.splits)}")
     check_keypoint_count(dataset, cfg, checkpoint)
+    dataset = dataset.with_mockup_scale(cfg.data.mockup_scale)  # points.json read as the model was trained
     check_time_order(dataset, split)
     if cfg.train.threads > 0 and torch_device.type == "cpu":
         torch.set_num_threads(capped_threads(cfg.train.threads))

@@ -2,4 +2,4 @@
 base: paper
 name: fe
 model:
-  encoder: {frozen: true}
+  encoder: {frozen: true}  # the paper: the FE ablation, the ImageNet-initialised encoder frozen

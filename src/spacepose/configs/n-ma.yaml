@@ -2,4 +2,4 @@
 base: paper
 name: n-ma
 model:
-  motion_aware: false
+  motion_aware: false  # the paper: the N-MA ablation, the single image I_t

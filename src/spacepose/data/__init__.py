@@ -1,6 +1,6 @@
 """Dataset readers: one entry point, ``load_dataset``, for the three layouts the project reads.
 
-- "neutral": the project's own format (``spacepose.data.neutral``, DESIGN.md).
+- "neutral": the project's own format (``spacepose.data.neutral``, docs/datasets.md).
 - "spark": SPARK-2024 stream 2 as distributed (``spacepose.data.spark``).
 - "spades": SPADES-RGB as distributed (``spacepose.data.spades``).
 
@@ -72,12 +72,15 @@ def load_dataset(
     camera: Path | Camera | None = None,
     points: Path | None = None,
     splits: Path | dict[str, list[str]] | None = None,
+    mockup_scale: str = "multiply",
 ) -> Dataset:
     """Read a dataset folder into records.
 
     format: "auto" (``detect_format``), "neutral", "spark" or "spades". camera: a Camera or a
     camera.json overriding the dataset's. points: a points.json overriding (or, for SPARK, supplying)
     the keypoints. splits: a folder of ``<split>.txt`` sequence lists or a dict {split: [sequence]}.
+    mockup_scale: "multiply" or "divide", how points.json's ``mockup_scale_ratio`` turns its
+    keypoints into metres (``table.read_points_json``; config key ``data.mockup_scale``).
     Raises DataError naming the file (and row or key) at fault.
     """
     root = Path(path)
@@ -86,15 +89,15 @@ def load_dataset(
     if format == "neutral":
         from spacepose.data.neutral import read_neutral
 
-        return read_neutral(root, camera=camera, points=points, splits=splits)
+        return read_neutral(root, camera=camera, points=points, splits=splits, mockup_scale=mockup_scale)
     if format == "spark":
         from spacepose.data.spark import read_spark
 
-        return read_spark(root, camera=camera, points=points, splits=splits)
+        return read_spark(root, camera=camera, points=points, splits=splits, mockup_scale=mockup_scale)
     if format == "spades":
         from spacepose.data.spades import read_spades
 
-        return read_spades(root, camera=camera, points=points, splits=splits)
+        return read_spades(root, camera=camera, points=points, splits=splits, mockup_scale=mockup_scale)
     raise DataError(f"unknown dataset format {format!r}; valid formats: auto, {', '.join(FORMATS)}")
 
 

@@ -39,8 +39,9 @@ import torch
 import torch.utils.data
 
 from spacepose.config import Config, ConfigError
-from spacepose.data.augment import apply_photometric_batch, sample_crop_jitter_batch
+from spacepose.data.augment import apply_photometric_batch
 from spacepose.data.crop import crop_affine, crop_affine_batch, offset_affine, warp_batch, warp_to_crop
+from spacepose.data.jitter import sample_crop_jitter_batch_for
 from spacepose.data.samples import TripletDataset, frame_keypoints, frame_pose
 from spacepose.heatmaps import build_codecs, triplet_targets
 
@@ -212,7 +213,7 @@ class CachedTriplets:
         count = int(indices.numel())
         augment = generator is not None and cfg.data.augment.enabled
         if augment:
-            scale, shift, rotation = sample_crop_jitter_batch(count, cfg.data.augment, generator)
+            scale, shift, rotation = sample_crop_jitter_batch_for(count, cfg.data.augment, generator)
         else:
             scale = torch.ones(count, dtype=torch.float64)
             shift = torch.zeros(count, 2, dtype=torch.float64)

@@ -1,4 +1,4 @@
-"""The project's own dataset format ("spacepose-seq/1", DESIGN.md): writer and reader.
+"""The project's own dataset format ("spacepose-seq/1", docs/datasets.md): writer and reader.
 
 ```
 <root>/dataset.json            {"format": "spacepose-seq/1", "source", "units": "m", "quat_order": "xyzw",
@@ -45,7 +45,7 @@ from spacepose.data.table import (
     group_sequences,
     pool_sequences,
     read_camera_json,
-    read_points_json,
+    read_dataset_points,
     read_split_lists,
     read_table,
     resolve_split_lists,
@@ -80,8 +80,9 @@ def write_points_json(
 ) -> None:
     """Body-frame keypoints (N, 3) in metres -> points.json (atomic).
 
-    The file stores ``keypoints_3d * mockup_scale_ratio`` (SPADES's convention, see
-    ``table.read_points_json``), so reading it back gives ``keypoints_3d`` again.
+    The file stores ``keypoints_3d / mockup_scale_ratio``, the "multiply" convention
+    (``table.read_points_json``'s default: metres = keypoints * ratio), so reading it back gives
+    ``keypoints_3d`` again.
     """
     points = np.asarray(keypoints_3d, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -93,7 +94,7 @@ def write_points_json(
     write_json_atomic(
         path,
         {
-            "keypoints": (points * mockup_scale_ratio).tolist(),
+            "keypoints": (points / mockup_scale_ratio).tolist(),
             "names": [str(n) for n in names],
             "mockup_scale_ratio": float(mockup_scale_ratio),
         },
@@ -201,6 +202,7 @@ def read_neutral(
     camera: Path | Camera | None = None,
     points: Path | None = None,
     splits: Path | dict[str, list[str]] | None = None,
+    mockup_scale: str = "multiply",
 ) -> Dataset:
     """Read a neutral dataset folder into records.
 
@@ -213,7 +215,7 @@ def read_neutral(
     info = read_dataset_json(root)
     fps = float(info.get("fps", 10.0))
     cam = camera if isinstance(camera, Camera) else read_camera_json(Path(camera or root / "camera.json"))
-    keypoints_3d, names = read_points_json(Path(points or root / "points.json"))
+    keypoints_3d, names, ratio = read_dataset_points(Path(points or root / "points.json"), mockup_scale)
 
     listed = read_split_lists(root / "splits") if (root / "splits").is_dir() else {}
     split_names = list(listed) + [s for s in SPLITS if s not in listed and (root / f"{s}.csv").is_file()]
@@ -244,6 +246,8 @@ def read_neutral(
         splits=result,
         extras_root=extras.resolve() if extras.is_dir() else None,
         fps=fps,
+        mockup_scale_ratio=ratio,
+        mockup_scale=mockup_scale,
     )
 
 

@@ -4,18 +4,22 @@ A ``Dataset`` is a camera, the body-frame 3D keypoints and, per split, a list of
 ``Frame``s sorted by frame number. Labels are optional (SPARK real test frames have none): a frame
 without a pose has ``q`` and ``t`` set to None.
 
-Conventions (DESIGN.md): ``p_cam = R(q) p_body + t`` in metres, q scalar-last (x, y, z, w),
+Conventions (docs/datasets.md): ``p_cam = R(q) p_body + t`` in metres, q scalar-last (x, y, z, w),
 pixels in OpenCV's convention (pixel centre at integer coordinates).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-# The neutral table's columns (DESIGN.md); keypoint columns kp{i}_u, kp{i}_v, kp{i}_vis follow.
+# How points.json's keypoints become metres with its mockup_scale_ratio r (docs/datasets.md).
+MOCKUP_SCALES = ("multiply", "divide")
+
+# The neutral table's columns (docs/datasets.md); keypoint columns kp{i}_u, kp{i}_v, kp{i}_vis follow.
 POSE_COLUMNS = ("Tx", "Ty", "Tz", "Qx", "Qy", "Qz", "Qw")
 TABLE_COLUMNS = ("filename", "sequence", "frame", "timestamp") + POSE_COLUMNS
 BBOX_COLUMNS = ("bbox_xmin", "bbox_ymin", "bbox_xmax", "bbox_ymax")
@@ -54,7 +58,8 @@ class Frame:
 
     image_path: absolute path; index: frame number within the sequence (orders the frames);
     timestamp: seconds; q: (4,) xyzw; t: (3,) metres; keypoints_2d: (N, 2) pixels;
-    visibility: (N,) bool; bbox: (4,) xmin, ymin, xmax, ymax in pixels.
+    visibility: (N,) bool; bbox: (4,) xmin, ymin, xmax, ymax in pixels; label_row: the label
+    file and 1-based data row this frame was read from (None without one), for messages only.
     """
 
     image_path: Path
@@ -66,6 +71,7 @@ class Frame:
     keypoints_2d: np.ndarray | None = None
     visibility: np.ndarray | None = None
     bbox: np.ndarray | None = None
+    label_row: tuple[Path, int] | None = field(default=None, compare=False, repr=False)
 
     @property
     def filename(self) -> str:
@@ -92,9 +98,10 @@ class Dataset:
     """A dataset on disk, read into records.
 
     root: the folder read; source: "synthetic", "spades", "spark2024" or another tag;
-    camera: the camera of every frame; keypoints_3d: (N, 3) body-frame points in metres (already
-    scaled by ``mockup_scale_ratio``); splits: split name -> sequences; extras_root: folder holding
-    optional per-frame extras (depth, masks, ground-truth flow), or None; fps: frames per second.
+    camera: the camera of every frame; keypoints_3d: (N, 3) body-frame points in metres (points.json's
+    keypoints scaled by its ``mockup_scale_ratio`` under the ``mockup_scale`` convention);
+    splits: split name -> sequences; extras_root: folder holding optional per-frame extras (depth,
+    masks, ground-truth flow), or None; fps: frames per second.
     """
 
     root: Path
@@ -105,6 +112,8 @@ class Dataset:
     splits: dict[str, list[Sequence]] = field(default_factory=dict)
     extras_root: Path | None = None
     fps: float = 10.0
+    mockup_scale_ratio: float = 1.0
+    mockup_scale: str = "multiply"
 
     @property
     def num_keypoints(self) -> int:
@@ -117,6 +126,31 @@ class Dataset:
 
     def has_labels(self, split: str) -> bool:
         return all(f.has_pose for s in self.split(split) for f in s.frames)
+
+    def with_mockup_scale(self, mockup_scale: str) -> Dataset:
+        """This dataset with its 3D keypoints read under ``mockup_scale`` instead (itself when the
+        convention is the same or the ratio is 1): a model's config decides the convention of the
+        points.json it is evaluated with."""
+        if mockup_scale == self.mockup_scale or self.mockup_scale_ratio == 1.0:
+            return self
+        raw = file_keypoints(self.keypoints_3d, self.mockup_scale_ratio, self.mockup_scale)
+        points = metric_keypoints(raw, self.mockup_scale_ratio, mockup_scale)
+        return dataclasses.replace(self, keypoints_3d=points, mockup_scale=mockup_scale)
+
+
+def metric_keypoints(keypoints: np.ndarray, ratio: float, mockup_scale: str) -> np.ndarray:
+    """points.json's ``keypoints`` (N, 3) -> metres: ``keypoints * ratio`` ("multiply") or
+    ``keypoints / ratio`` ("divide"). ValueError for another convention."""
+    if mockup_scale == "multiply":
+        return np.asarray(keypoints, dtype=np.float64) * float(ratio)
+    if mockup_scale == "divide":
+        return np.asarray(keypoints, dtype=np.float64) / float(ratio)
+    raise ValueError(f"mockup_scale {mockup_scale!r}; expected one of {', '.join(MOCKUP_SCALES)}")
+
+
+def file_keypoints(points: np.ndarray, ratio: float, mockup_scale: str) -> np.ndarray:
+    """The inverse of ``metric_keypoints``: metres (N, 3) -> what points.json stores."""
+    return metric_keypoints(points, 1.0 / float(ratio), mockup_scale)
 
 
 def extras_path(extras_root: Path, frame: Frame, kind: str, gap: int = 0, direction: str = "") -> Path:

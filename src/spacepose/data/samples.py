@@ -45,7 +45,7 @@ import torch
 import torch.utils.data
 
 from spacepose.config import Config, ConfigError
-from spacepose.data.augment import CropJitter, apply_photometric, sample_crop_jitter, sample_photometric
+from spacepose.data.augment import CropJitter, apply_photometric, sample_photometric
 from spacepose.data.crop import (
     crop_affine,
     crop_footprint,
@@ -56,6 +56,7 @@ from spacepose.data.crop import (
     warp_flow,
     warp_to_crop,
 )
+from spacepose.data.jitter import sample_crop_jitter_for
 from spacepose.data.png import read_image_window
 from spacepose.data.records import Dataset, DataError, Frame, extras_path
 from spacepose.data.triplets import Triplet, sample_triplets
@@ -225,7 +226,7 @@ class TripletDataset(torch.utils.data.Dataset):
         target_frame = frames[target_slot]
 
         augment = self.augment and rng is not None
-        jitter = sample_crop_jitter(rng, self.cfg.data.augment) if augment else CropJitter()
+        jitter = sample_crop_jitter_for(rng, self.cfg.data.augment) if augment else CropJitter()
         box = self.crop_box(triplet, target_frame, labels[target_slot][0])
         try:
             affine = crop_affine(

@@ -1,4 +1,4 @@
-"""SPADES-RGB as distributed (REFERENCE.md section 1).
+"""SPADES-RGB as distributed (docs/datasets.md).
 
 The exact layout of the RGB release is not published, so the reader looks in a few documented
 places, in this order:
@@ -15,9 +15,10 @@ places, in this order:
   without file names describes the sequence folder's images in frame-number order). With neither, the
   frames are unlabelled.
 - ``camera.json`` and ``points.json`` in ``root`` or ``root/labels`` (or the arguments); both
-  required, SPADES publishes no intrinsics or keypoints. ``mockup_scale_ratio`` is applied, so
-  ``Dataset.keypoints_3d`` are in the translations' metres. ``Nu``/``Nv`` default to the size of the
-  first image.
+  required, SPADES publishes no intrinsics or keypoints. ``mockup_scale_ratio`` r is applied under
+  ``mockup_scale`` ("multiply": metres = keypoints * r, what the public SPADES code implies;
+  "divide": keypoints / r), so ``Dataset.keypoints_3d`` are in the translations' metres.
+  ``Nu``/``Nv`` default to the size of the first image.
 - Splits: the argument, else ``root/splits/<split>.txt``, else every sequence in one split "all".
 """
 
@@ -37,7 +38,7 @@ from spacepose.data.table import (
     list_images,
     read_camera_json,
     read_image_size,
-    read_points_json,
+    read_dataset_points,
     read_table,
     resolve_split_lists,
     scan_image_frames,
@@ -139,6 +140,7 @@ def read_spades(
     camera: Path | Camera | None = None,
     points: Path | None = None,
     splits: Path | dict[str, list[str]] | None = None,
+    mockup_scale: str = "multiply",
 ) -> Dataset:
     """Read SPADES-RGB into records (discovery rules in the module docstring)."""
     root = Path(root)
@@ -153,7 +155,7 @@ def read_spades(
     points_path = Path(points) if points is not None else _find_file("points.json", root)
     if points_path is None:
         raise DataError(f"{root}: points.json not found (looked in {root} and {root / 'labels'}); pass --points FILE")
-    keypoints_3d, names = read_points_json(points_path)
+    keypoints_3d, names, ratio = read_dataset_points(points_path, mockup_scale)
     cam = camera if isinstance(camera, Camera) else _read_camera(root, camera, image_root)
 
     tables = find_label_tables(root)
@@ -175,6 +177,8 @@ def read_spades(
         splits=result,
         extras_root=None,
         fps=FPS,
+        mockup_scale_ratio=ratio,
+        mockup_scale=mockup_scale,
     )
 
 

@@ -1,4 +1,4 @@
-"""SPARK-2024 stream 2 as distributed (REFERENCE.md section 2).
+"""SPARK-2024 stream 2 as distributed (docs/datasets.md).
 
 Layout of the official utilities::
 
@@ -15,8 +15,13 @@ frames. Frames are ordered by the number in the file name (``img002_RT001.jpg`` 
 order; timestamps are frame number / 10 Hz.
 
 SPARK publishes neither 3D keypoints nor a camera file: ``points.json`` must come from the user (the
-argument, or a file in the root or ``Data``), and the camera defaults to the official intrinsics
+argument, or a file in the root or ``Data``; SPADES's describes the same satellite and is read
+under the same ``mockup_scale`` convention), and the camera defaults to the official intrinsics
 unless a ``camera.json`` is given or found there.
+
+Real and synthetic sequences are told apart by name only (``RT###`` real, ``GT###`` synthetic in
+the official release); to score them separately, regroup them with split lists (``splits``, e.g.
+``real.txt`` and ``syn.txt``), see docs/datasets.md.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from spacepose.data.table import (
     group_sequences,
     pool_sequences,
     read_camera_json,
-    read_points_json,
+    read_dataset_points,
     read_table,
     resolve_split_lists,
     scan_image_frames,
@@ -118,12 +123,14 @@ def read_spark(
     camera: Path | Camera | None = None,
     points: Path | None = None,
     splits: Path | dict[str, list[str]] | None = None,
+    mockup_scale: str = "multiply",
 ) -> Dataset:
     """Read SPARK-2024 stream 2 into records (see the module docstring).
 
     camera: a Camera, a camera.json, or None (``camera.json`` in the root or ``Data``, else
     ``official_camera()``). points: points.json (else one in the root or ``Data``; required).
     splits: a folder of ``<split>.txt`` lists or a dict regrouping the sequences of all splits.
+    mockup_scale: how points.json's ``mockup_scale_ratio`` applies (``table.read_points_json``).
     """
     root = Path(root)
     if not root.is_dir():
@@ -134,7 +141,7 @@ def read_spark(
             f"{root}: SPARK-2024 publishes no 3D keypoints; pass a points.json (--points FILE; the SPADES "
             f"one describes the same satellite) or put points.json in {root}"
         )
-    keypoints_3d, names = read_points_json(points_path)
+    keypoints_3d, names, ratio = read_dataset_points(points_path, mockup_scale)
     if isinstance(camera, Camera):
         cam = camera
     else:
@@ -156,4 +163,6 @@ def read_spark(
         splits=result,
         extras_root=None,
         fps=FPS,
+        mockup_scale_ratio=ratio,
+        mockup_scale=mockup_scale,
     )

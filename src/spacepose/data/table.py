@@ -35,11 +35,13 @@ import numpy as np
 from spacepose.atomic import atomic_write_text
 from spacepose.data.records import (
     BBOX_COLUMNS,
+    MOCKUP_SCALES,
     POSE_COLUMNS,
     Camera,
     DataError,
     Frame,
     Sequence,
+    metric_keypoints,
 )
 
 HDF5_LABELS_KEY = "labels/data"
@@ -302,8 +304,9 @@ def table_to_frames(
     (else ``table.sequence``, then the argument, then ``img###_<seq>`` in the file name), ``frame``
     (else the number in the file name), ``timestamp`` (times ``timestamp_unit`` gives seconds; else
     frame / fps), the pose ``Tx..Qw`` (required when ``require_pose``; a row with all seven cells
-    empty is unlabelled), ``kp{i}_u, kp{i}_v[, kp{i}_vis]`` and ``bbox_*`` (optional; empty cells give
-    None). Quaternions are kept as stored (consumers normalise; validate-data reports their norms).
+    empty is unlabelled), 2D keypoints as ``kp{i}_u, kp{i}_v[, kp{i}_vis]`` columns or one COCO-style
+    ``keypoints`` column (``coco_keypoints``), and ``bbox_*`` (optional; empty cells give None).
+    Quaternions are kept as stored (consumers normalise; validate-data reports their norms).
 
     Raises DataError naming the file and row for a bad number, a NaN or zero quaternion, a partial
     pose, a duplicate file name or frame number in a sequence, or an image file that doesn't exist.
@@ -323,8 +326,7 @@ def table_to_frames(
     else:
         timestamps = np.full(n, np.nan)
     poses = _pose_columns(table, require_pose)
-    num_kp = count_keypoint_columns(table)
-    keypoints = _keypoint_columns(table, num_kp) if num_kp else None
+    keypoints = _stored_keypoints(table)
     boxes = _bbox_columns(table) if table.has(*BBOX_COLUMNS) else None
 
     _check_unique(table, sequences, names, "file name")
@@ -343,7 +345,7 @@ def table_to_frames(
         q, t = (None, None) if poses is None else poses[i]
         kp, vis = (None, None) if keypoints is None else keypoints[i]
         box = None if boxes is None else boxes[i]
-        frames.append(Frame(path, sequences[i], numbers[i], stamps[i], q, t, kp, vis, box))
+        frames.append(Frame(path, sequences[i], numbers[i], stamps[i], q, t, kp, vis, box, (table.path, i + 1)))
     if missing:
         shown = "; ".join(f"row {r}: {p}" for r, p in missing[:_MISSING_SHOWN])
         more = f" (and {len(missing) - _MISSING_SHOWN} more)" if len(missing) > _MISSING_SHOWN else ""
@@ -408,6 +410,64 @@ def _pose_columns(table: LabelTable, require: bool) -> list | None:
         raise DataError(f"{table.path}: row {_first_bad_row(zero)}: zero quaternion (Qx, Qy, Qz, Qw)")
     q, t = values[:, 3:7].copy(), values[:, :3].copy()
     return [(q[i], t[i]) if labelled[i] else (None, None) for i in range(len(values))]
+
+
+def _stored_keypoints(table: LabelTable) -> list | None:
+    """Per row (keypoints (N, 2), visibility (N,)) or (None, None), from ``kp{i}_*`` columns or a
+    COCO-style ``keypoints`` column; None when the table stores no 2D keypoints."""
+    num_kp = count_keypoint_columns(table)
+    if num_kp and table.has("keypoints"):
+        raise DataError(f"{table.path}: both kp{{i}}_u/kp{{i}}_v columns and a 'keypoints' column; keep one")
+    if num_kp:
+        return _keypoint_columns(table, num_kp)
+    if table.has("keypoints"):
+        return coco_keypoints(table)
+    return None
+
+
+def coco_keypoints(table: LabelTable) -> list:
+    """The ``keypoints`` column as COCO stores keypoints: per row a flat list [u0, v0, v0_flag, u1,
+    ...] (a JSON list, or its text in a CSV cell) of image px and COCO's flags (0 not labelled,
+    1 labelled but not visible, 2 visible). Per row (keypoints (N, 2) float64 with NaN where the
+    flag is 0, visibility (N,) bool: flag 2), or (None, None) for an empty cell. DataError naming
+    the file and row when a cell is not 3N numbers or rows disagree on N."""
+    rows: list = []
+    count = None
+    for row, cell in enumerate(table.columns["keypoints"], start=1):
+        values = _coco_cell(table.path, row, cell)
+        if values is None:
+            rows.append((None, None))
+            continue
+        if count is not None and len(values) != count:
+            raise DataError(f"{table.path}: row {row}, column keypoints: {len(values) // 3} keypoints, "
+                            f"earlier rows have {count // 3}")
+        count = len(values)
+        triples = values.reshape(-1, 3)
+        uv = triples[:, :2].copy()
+        uv[triples[:, 2] == 0] = np.nan
+        rows.append((uv, triples[:, 2] == 2))
+    return rows
+
+
+def _coco_cell(path: Path, row: int, cell: object) -> np.ndarray | None:
+    """One COCO keypoints cell -> (3N,) float64, None when empty; DataError otherwise."""
+    if cell is None or (isinstance(cell, str) and not cell.strip()):
+        return None
+    if isinstance(cell, str):
+        try:
+            cell = json.loads(cell)
+        except json.JSONDecodeError:
+            raise DataError(f"{path}: row {row}, column keypoints: expected a list [u, v, flag, ...], got {cell!r}") from None
+    try:
+        values = np.asarray(cell, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise DataError(f"{path}: row {row}, column keypoints: expected numbers [u, v, flag, ...]") from None
+    if values.size == 0 or values.size % 3 or not np.all(np.isfinite(values)):
+        raise DataError(f"{path}: row {row}, column keypoints: {values.size} values; expected 3 finite "
+                        "numbers (u, v, flag) per keypoint")
+    if not np.all(np.isin(values[2::3], (0.0, 1.0, 2.0))):
+        raise DataError(f"{path}: row {row}, column keypoints: flags must be 0, 1 or 2 (COCO's)")
+    return values
 
 
 def _keypoint_columns(table: LabelTable, num_kp: int) -> list:
@@ -584,13 +644,33 @@ def read_camera_json(path: Path, default_size: tuple[int, int] | None = None) ->
     return Camera(K=K, dist=dist, width=int(width), height=int(height))
 
 
-def read_points_json(path: Path) -> tuple[np.ndarray, list[str]]:
+def read_points_json(path: Path, mockup_scale: str = "multiply") -> tuple[np.ndarray, list[str]]:
     """``{"keypoints": [[x, y, z], ...], "names": [...], "mockup_scale_ratio": r}`` -> (points, names).
 
-    The points are returned in the translations' unit (metres): SPADES projects them as
-    ``cv2.projectPoints(keypoints, rvec, t * r, K, dist)``, i.e. the file's keypoints are in units of
-    ``t * r``, so metres are ``keypoints / r``. ``names`` defaults to kp0, kp1, ...
+    The points (N, 3) are returned in the translations' unit (metres): ``keypoints * r`` under
+    ``mockup_scale`` "multiply" (what the public SPADES code implies: PnP on the file's keypoints,
+    then the translation times r), ``keypoints / r`` under "divide" (docs/datasets.md). ``names``
+    defaults to kp0, kp1, ...
     """
+    keypoints, names, ratio = read_points_file(path)
+    return metric_keypoints(keypoints, ratio, check_mockup_scale(mockup_scale, path)), names
+
+
+def read_dataset_points(path: Path, mockup_scale: str) -> tuple[np.ndarray, list[str], float]:
+    """What a reader needs of points.json: (metres (N, 3) under ``mockup_scale``, names, ratio)."""
+    keypoints, names, ratio = read_points_file(path)
+    return metric_keypoints(keypoints, ratio, check_mockup_scale(mockup_scale, path)), names, ratio
+
+
+def check_mockup_scale(mockup_scale: str, path: Path) -> str:
+    """``mockup_scale`` itself, or DataError naming the keypoint file when it is not a convention."""
+    if mockup_scale not in MOCKUP_SCALES:
+        raise DataError(f"{path}: mockup scale {mockup_scale!r}; expected one of {', '.join(MOCKUP_SCALES)}")
+    return mockup_scale
+
+
+def read_points_file(path: Path) -> tuple[np.ndarray, list[str], float]:
+    """points.json as stored: (keypoints (N, 3) float64 as written, names, mockup_scale_ratio)."""
     path = Path(path)
     data = _read_json_object(path, "keypoint")
     if "keypoints" not in data:
@@ -609,7 +689,7 @@ def read_points_json(path: Path) -> tuple[np.ndarray, list[str]]:
     names = data.get("names", [f"kp{i}" for i in range(len(points))])
     if not isinstance(names, list) or len(names) != len(points) or not all(isinstance(n, str) for n in names):
         raise DataError(f"{path}: 'names' must be a list of {len(points)} strings, got {names!r}")
-    return points / float(ratio), list(names)
+    return points, list(names), float(ratio)
 
 
 def _read_json_object(path: Path, what: str) -> dict:

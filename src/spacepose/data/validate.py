@@ -1,9 +1,11 @@
 """``spacepose validate-data``: check a dataset folder and report what it holds.
 
-Per split: sequences, frames per sequence (min / mean / max), labelled frames, image sizes against
-the camera, quaternion norms before normalisation, the range of Tz, the share of projected keypoints
-inside the image and, where 2D keypoints are stored, their agreement with the projection of the 3D
-keypoints under the pose.
+Per split: sequences, frames per sequence (min / mean / max), the time between frames against the
+frame numbers (``fps``; SPADES's timestamps are ticks of 100 µs, 1000 a frame at 10 Hz), labelled
+frames, image sizes against the camera, quaternion norms before normalisation, the range of Tz, the
+share of projected keypoints inside the image and, where 2D keypoints are stored, their agreement
+with the projection of the 3D keypoints under the pose. For the dataset: which points.json
+``mockup_scale`` convention fits (``spacepose.data.scale_check``).
 
 Images: every file is stat'ed (exists, not empty); the headers of ``header_sample`` images are read
 for their size; ``decode_sample`` images (or all, with ``decode_all``) are decoded with OpenCV, so a
@@ -24,13 +26,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from spacepose.data.records import Dataset, DataError, Frame, Sequence
+from spacepose.data.records import MOCKUP_SCALES, Dataset, DataError, Frame, Sequence
+from spacepose.data.scale_check import compare_conventions, format_scale, scale_problem
 from spacepose.data.table import read_image_size
 from spacepose.geometry import project_points, transform_points
 
 QUAT_NORM_TOLERANCE = 1e-3
 KEYPOINT_TOLERANCE_PX = 1.0
 MAX_LISTED = 10  # problems of one kind listed per split before "... and k more"
+# A step between consecutive timestamps may differ from (frame numbers apart) / fps by this share.
+TIMESTAMP_TOLERANCE = 0.05
+SPADES_TICK_S = 1e-4  # SPADES's timestamp unit, for messages in the file's own numbers
+# Units a timestamp column is often written in by mistake, as (step found / step expected, unit)
+# when SPADES's ticks were expected: seconds, milliseconds, microseconds.
+_TICK_MISREADINGS = ((1e-4, "seconds"), (1e-1, "milliseconds"), (1e2, "microseconds"))
 
 
 @dataclass
@@ -190,27 +199,72 @@ def _check_stored_keypoints(labelled: list[Frame], uv: np.ndarray, problems: _Pr
     }
 
 
-def _check_sequences(sequences: list[Sequence], split: str, problems: _Problems) -> dict:
+def _check_sequences(sequences: list[Sequence], split: str, dataset: Dataset, problems: _Problems) -> dict:
     if not sequences:
         problems.add("empty split", f"split '{split}': no sequences")
         return {"sequences": 0, "frames": 0}
     lengths = np.array([len(s) for s in sequences])
     gaps = 0
+    steps = []
     for seq in sequences:
         if not seq.frames:
             problems.add("empty sequence", f"split '{split}', sequence {seq.name}: no frames")
             continue
         index = np.array([f.index for f in seq.frames])
-        stamps = np.array([f.timestamp for f in seq.frames])
         gaps += int(np.sum(np.diff(index) - 1))
-        if np.any(np.diff(stamps) <= 0):
-            problems.add("timestamps", f"sequence {seq.name}: timestamps do not increase with the frame number")
+        steps.append(_check_timestamps(seq, dataset, problems))
+    per_frame = np.concatenate(steps) if steps else np.zeros(0)
     return {
         "sequences": len(sequences),
         "frames": int(lengths.sum()),
         "frames_per_sequence": {"min": int(lengths.min()), "mean": float(lengths.mean()), "max": int(lengths.max())},
         "missing_frame_numbers": gaps,
+        "seconds_per_frame": float(np.median(per_frame)) if per_frame.size else None,
     }
+
+
+def _check_timestamps(seq: Sequence, dataset: Dataset, problems: _Problems) -> np.ndarray:
+    """Seconds per frame number between consecutive frames of ``seq`` (its steps); a problem
+    naming the label file, sequence and row where a step is not 1 / fps within
+    TIMESTAMP_TOLERANCE, or where time does not increase with the frame number."""
+    index = np.array([f.index for f in seq.frames], dtype=np.float64)
+    stamps = np.array([f.timestamp for f in seq.frames], dtype=np.float64)
+    steps = np.diff(stamps) / np.diff(index)
+    expected = 1.0 / dataset.fps
+    bad = np.flatnonzero(~(np.abs(steps - expected) <= TIMESTAMP_TOLERANCE * expected))
+    if not bad.size:
+        return steps
+    frame, step = seq.frames[bad[0] + 1], steps[bad[0]]
+    where = f"sequence {seq.name}"
+    if frame.label_row:
+        where = f"{frame.label_row[0]}: {where}, row {frame.label_row[1]}"
+    count = f"{bad.size} of {steps.size} steps" if bad.size > 1 else "1 step"
+    if not step > 0:
+        text = "timestamps do not increase with the frame number"
+    else:
+        text = (f"{_step_text(step, dataset)} per frame, where {dataset.fps:g} Hz gives {_step_text(expected, dataset)}"
+                f"{_unit_hint(step, dataset)}")
+    problems.add("timestamps", f"{where} ({frame.filename}): {text} ({count} off)")
+    return steps
+
+
+def _step_text(seconds: float, dataset: Dataset) -> str:
+    """A time step in the dataset's own timestamp units (SPADES: ticks of 100 µs)."""
+    if dataset.source != "spades":
+        return f"{seconds:.6g} s"
+    return f"{seconds / SPADES_TICK_S:.6g} ticks of 100 us ({seconds:.6g} s)"
+
+
+def _unit_hint(seconds: float, dataset: Dataset) -> str:
+    """A guess at the unit a SPADES timestamp column was written in, when its step is off by the
+    factor of a known unit; "" otherwise."""
+    if dataset.source != "spades":
+        return ""
+    ratio = seconds * dataset.fps  # found step / expected step
+    for factor, unit in _TICK_MISREADINGS:
+        if abs(ratio / factor - 1.0) <= TIMESTAMP_TOLERANCE:
+            return f": the column looks like {unit}, not ticks of 100 us"
+    return ""
 
 
 def validate_dataset(
@@ -240,7 +294,7 @@ def validate_dataset(
     }
     for split, sequences in dataset.splits.items():
         frames = [f for s in sequences for f in s.frames]
-        entry = _check_sequences(sequences, split, problems)
+        entry = _check_sequences(sequences, split, dataset, problems)
         if frames:
             n = len(frames)
             entry["images"] = _check_images(
@@ -248,6 +302,10 @@ def validate_dataset(
             )
             entry.update(_check_poses(frames, dataset, problems))
         summary["splits"][split] = entry
+    summary["keypoint_scale"] = compare_conventions(dataset)
+    misfit = scale_problem(summary["keypoint_scale"])
+    if misfit:
+        problems.add("keypoint scale", misfit)
     return ValidationReport(problems=problems.lines(), summary=summary)
 
 
@@ -261,6 +319,7 @@ def format_report(report: ValidationReport) -> str:
         f"camera {cam['width']}x{cam['height']}, fx {cam['fx']:.3f}, fy {cam['fy']:.3f}, "
         f"cx {cam['cx']:.3f}, cy {cam['cy']:.3f}, distortion {dist}",
         f"keypoints {s['num_keypoints']}",
+        *format_scale(s.get("keypoint_scale")),
     ]
     for split, e in s["splits"].items():
         lines.append(f"split {split}: {e['sequences']} sequences, {e['frames']} frames")
@@ -271,6 +330,8 @@ def format_report(report: ValidationReport) -> str:
             f"  frames per sequence: min {fps['min']}, mean {fps['mean']:.1f}, max {fps['max']}; "
             f"missing frame numbers: {e['missing_frame_numbers']}"
         )
+        if e.get("seconds_per_frame") is not None:
+            lines.append(f"  time between frames: {e['seconds_per_frame']:.6g} s (median)")
         img = e["images"]
         sizes = ", ".join(f"{k} x{v}" for k, v in img["sizes"].items()) or "none read"
         lines.append(
@@ -313,6 +374,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--points", type=Path, default=None, help="points.json (3D keypoints) overriding or supplying the dataset's"
     )
     parser.add_argument("--splits", type=Path, default=None, help="folder of <split>.txt sequence lists")
+    parser.add_argument(
+        "--mockup-scale", choices=MOCKUP_SCALES, default="multiply",
+        help="how points.json's mockup_scale_ratio r gives metres: keypoints * r (multiply, the default) or / r "
+             "(divide); the report says which one fits the data",
+    )
     parser.add_argument("--decode-sample", type=_count, default=50, help="images per split to decode (default 50)")
     parser.add_argument(
         "--header-sample", type=_count, default=1000, help="images per split whose header is read (default 1000)"
@@ -326,7 +392,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         dataset = load_dataset(
-            args.path, format=args.format, camera=args.camera, points=args.points, splits=args.splits
+            args.path, format=args.format, camera=args.camera, points=args.points, splits=args.splits,
+            mockup_scale=args.mockup_scale,
         )
     except DataError as exc:
         print(f"problem: {exc}")

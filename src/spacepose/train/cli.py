@@ -94,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
         raise DataError("--data PATH is required")
     if not args.data.exists():
         raise DataError(f"--data {args.data} does not exist")
-    dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points, splits=args.splits)
+    dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points, splits=args.splits,
+                           mockup_scale=cfg.data.mockup_scale)
     if dataset.num_keypoints != cfg.num_keypoints:
         raise ConfigError(
             f"the dataset has {dataset.num_keypoints} keypoints but num_keypoints = {cfg.num_keypoints}; "

@@ -50,6 +50,7 @@ def train(
     schedule still spans the configured epochs.
     """
     run_dir = Path(run_dir)
+    dataset = dataset.with_mockup_scale(cfg.data.mockup_scale)  # points.json read as the config says
     if cfg.train.warm_start > 0 and cfg.model.motion_aware and not cfg.train.init_from:
         cfg = single_frame_warm_start(cfg, dataset, run_dir, resume, device, progress, train_split, val_split,
                                       train_stage=train)
