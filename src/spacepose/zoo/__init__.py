@@ -98,18 +98,20 @@ STRONG_AUGMENTATION = (
 CPU_SINGLE_FRAME_DR = ZooEntry(
     name="cpu-single-frame-dr",
     filename="cpu-single-frame-dr.safetensors",
-    sha256="0" * 64,
+    sha256="bb7440cf187c93d2c41fb995c148979d8b66f8454f93960dd3a1ea1c86065f94",
     summary="cpu-single-frame fine-tuned on domain-randomised looks with strong photometric augmentation",
     recipe=ZooRecipe(
         generate=dict(sequences=3000, frames=16, width=256, height=192, seed=2000, splits=(2900.0, 50.0, 50.0),
                       background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="randomized"),
         preset="cpu",
-        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame", "train.steps=12000",
+        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame", "train.steps=6000",
                    "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=2000",
                    "train.val_every=2") + STRONG_AUGMENTATION,
-        steps=12000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~8.3 epochs
+        steps=6000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~4.1 epochs
     ),
-    held_out={},
+    # The recipe's test split (randomised looks): 50 sequences, 800 frames, four test-time turns.
+    held_out={"pck10_pred": 86.61, "pck5_pred": 77.87, "e_t": 0.314, "e_q_deg": 22.99, "e_q_deg_median": 5.19,
+              "e_pose": 0.440},
 )
 
 ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR)
