@@ -65,12 +65,15 @@ ARMS = {
     "dr": Arm("randomized", AUGMENT_BEFORE, "zoo:cpu-single-frame"),
     "dr+aug": Arm("randomized", AUGMENT_STRONG, "zoo:cpu-single-frame"),
     "dr+aug+zoo-dr": Arm("randomized", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
+    # Half the training sequences in each look (the same scenes, so the same labels).
+    "mix+aug+zoo-dr": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
 }
 METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_median")
 
 
 def arm_plan(seed: int, arm: Arm) -> DemoPlan:
-    return DemoPlan(seed=seed, appearance=arm.appearance, overrides=arm.augment, start=arm.start, long_sequences=0)
+    """The demo plan an arm trains with (its data come from ``arm_data``)."""
+    return DemoPlan(seed=seed, overrides=arm.augment, start=arm.start, long_sequences=0)
 
 
 def test_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:
@@ -89,6 +92,36 @@ def test_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:
     return sets
 
 
+def mixed_data(root: Path, seed: int, progress: bool) -> Path:
+    """The default data with every second training sequence's images taken from the randomized data
+    of the same seed (symbolic links): the same scenes, so every label file is the default one's."""
+    base = DemoPlan(seed=seed, long_sequences=0)
+    default = generate_demo_data(root / "default", base, progress)
+    randomized = generate_demo_data(root / "randomized", dataclasses.replace(base, appearance="randomized"), progress)
+    out = root / "mixed" / "data"
+    if (out / "dataset.json").exists():
+        return out
+    out.mkdir(parents=True, exist_ok=True)
+    train = (default / "splits" / "train.txt").read_text().split()
+    for entry in default.iterdir():
+        if entry.name not in ("images", "dataset.json"):
+            (out / entry.name).symlink_to(entry.resolve())
+    (out / "images").mkdir(exist_ok=True)
+    for sequence in sorted(p.name for p in (default / "images").iterdir()):
+        source = randomized if sequence in train[1::2] else default
+        (out / "images" / sequence).symlink_to((source / "images" / sequence).resolve())
+    (out / "dataset.json").write_bytes((default / "dataset.json").read_bytes())
+    return out
+
+
+def arm_data(root: Path, seed: int, arm: Arm, progress: bool) -> Path:
+    """The training data folder of ``arm``."""
+    if arm.appearance == "mixed":
+        return mixed_data(root, seed, progress)
+    plan = DemoPlan(seed=seed, long_sequences=0, appearance=arm.appearance)
+    return generate_demo_data(root / arm.appearance, plan, progress)
+
+
 def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
     """MA and N-MA of one arm (kept when already trained); returns the arm's folder."""
     from spacepose.data import load_dataset
@@ -97,8 +130,7 @@ def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
     out = root / "arms" / name
     stages = [s for s in demo_stages(plan, out) if not (out / s.folder / "best.pt").exists()]
     if stages:
-        folder = "default" if plan.appearance == "default" else "randomized"
-        dataset = load_dataset(generate_demo_data(root / folder, plan, progress))
+        dataset = load_dataset(arm_data(root, seed, ARMS[name], progress))
         record = train_stages(plan, stages, dataset, out, progress)
         (out / "stages.json").write_text(json.dumps(record, indent=2))
     return out
