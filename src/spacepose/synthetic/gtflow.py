@@ -20,9 +20,11 @@ import numpy as np
 from spacepose import geometry
 
 
-def occlusion_tolerance(z: np.ndarray) -> np.ndarray:
-    """Depth tolerance (m) of the occlusion test at depth z (m): 2 cm plus 0.5 % of the range."""
-    return 0.02 + 0.005 * z
+def occlusion_tolerance(z: np.ndarray, length_scale: float = 1.0) -> np.ndarray:
+    """Depth tolerance (m) of the occlusion test at depth z (m): 2 cm plus 0.5 % of the range; the
+    2 cm is a length on the target and scales with ``length_scale`` (its size against the built-in
+    model's, ``GeneratorOptions.scene_scale``)."""
+    return 0.02 * length_scale + 0.005 * z
 
 
 def rigid_flow(
@@ -33,11 +35,13 @@ def rigid_flow(
     K: np.ndarray,
     depth_n: np.ndarray,
     part_id_n: np.ndarray,
+    length_scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Flow from frame t to a neighbour n.
 
     depth, depth_n: (H, W) float32 camera z in metres (0 = background) of t and n; part_id,
-    part_id_n: (H, W) uint8; pose_t, pose_n: (q (4,) xyzw, t (3,) m); K: (3, 3).
+    part_id_n: (H, W) uint8; pose_t, pose_n: (q (4,) xyzw, t (3,) m); K: (3, 3); length_scale: as in
+    ``occlusion_tolerance``.
     Returns flow (H, W, 2) float32 pixels (channel 0 = u) and valid (H, W) bool.
     """
     height, width = depth.shape
@@ -70,7 +74,7 @@ def rigid_flow(
     seen = (
         inside
         & (part_id_n.ravel()[index] == part_id.ravel()[pixels])
-        & (np.abs(seen_depth - zn) <= occlusion_tolerance(zn))
+        & (np.abs(seen_depth - zn) <= occlusion_tolerance(zn, length_scale))
     )
     valid.ravel()[pixels] = seen
     return flow, valid

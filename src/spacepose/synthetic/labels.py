@@ -21,13 +21,18 @@ import numpy as np
 from spacepose import geometry
 
 
-def depth_tolerance(z: np.ndarray) -> np.ndarray:
-    """Occlusion tolerance (m) at depth z (m): 1 cm plus 0.2 % of the range."""
-    return 0.01 + 0.002 * np.asarray(z, dtype=np.float64)
+def depth_tolerance(z: np.ndarray, length_scale: float = 1.0) -> np.ndarray:
+    """Occlusion tolerance (m) at depth z (m): 1 cm plus 0.2 % of the range.
+
+    ``length_scale``: the target's size against the built-in model's (``GeneratorOptions.scene_scale``);
+    the 1 cm is a length on the target, so it scales with it (the range term already does).
+    """
+    return 0.01 * length_scale + 0.002 * np.asarray(z, dtype=np.float64)
 
 
-def keypoint_visibility(uv: np.ndarray, z: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """(N, 2) pixels, (N,) camera depths (m), (H, W) rendered depth (0 = background) -> (N,) bool."""
+def keypoint_visibility(uv: np.ndarray, z: np.ndarray, depth: np.ndarray, length_scale: float = 1.0) -> np.ndarray:
+    """(N, 2) pixels, (N,) camera depths (m), (H, W) rendered depth (0 = background) -> (N,) bool;
+    ``length_scale`` as in ``depth_tolerance``."""
     height, width = depth.shape
     visible = np.zeros(len(uv), dtype=bool)
     for k, ((u, v), zk) in enumerate(zip(uv, z)):
@@ -35,7 +40,7 @@ def keypoint_visibility(uv: np.ndarray, z: np.ndarray, depth: np.ndarray) -> np.
             continue
         col, row = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
         window = depth[max(row - 1, 0) : row + 2, max(col - 1, 0) : col + 2]
-        not_in_front = (window <= 0) | (window >= zk - depth_tolerance(zk))
+        not_in_front = (window <= 0) | (window >= zk - depth_tolerance(zk, length_scale))
         visible[k] = bool(not_in_front.any())
     return visible
 
@@ -50,12 +55,14 @@ def mask_bbox(mask: np.ndarray) -> np.ndarray | None:
 
 
 def frame_labels(
-    q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, K: np.ndarray, depth: np.ndarray, part_id: np.ndarray
+    q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, K: np.ndarray, depth: np.ndarray, part_id: np.ndarray,
+    length_scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Keypoints (N, 2) px, visibility (N,) bool and bbox (4,) of one rendered frame."""
+    """Keypoints (N, 2) px, visibility (N,) bool and bbox (4,) of one rendered frame (``length_scale``
+    as in ``depth_tolerance``)."""
     cam = geometry.transform_points(q, t, keypoints_3d)
     uv = geometry.project_camera_points(cam, K)
-    visibility = keypoint_visibility(uv, cam[:, 2], depth)
+    visibility = keypoint_visibility(uv, cam[:, 2], depth, length_scale)
     box = mask_bbox(part_id > 0)
     if box is None:
         box = geometry.bounding_box(uv)

@@ -187,8 +187,9 @@ class Renderer:
     model: the spacecraft; camera: pinhole intrinsics and image size (distortion must be zero);
     shadows: cast shadows from the Sun; shadow_map_size: texels (0 = auto); antialias:
     supersample the image (ground truth never is); textures: procedural textures (made from seed 0
-    if None). Use ``set_scene`` once per sequence, then ``render`` per frame; ``close`` releases the
-    context.
+    if None); near_m, far_m: the clip planes (camera z, metres; a target much smaller or larger than
+    the built-in model, seen from proportionally nearer or farther, needs them scaled alike). Use
+    ``set_scene`` once per sequence, then ``render`` per frame; ``close`` releases the context.
     """
 
     def __init__(
@@ -201,11 +202,16 @@ class Renderer:
         antialias: bool = False,
         textures: SceneTextures | None = None,
         context=None,
+        near_m: float = NEAR_M,
+        far_m: float = FAR_M,
     ) -> None:
         if camera.dist is not None and np.any(np.asarray(camera.dist) != 0):
             raise ValueError("the renderer draws pinhole images; pass a camera with zero distortion")
         if max(model.parts) >= MAX_PARTS:
             raise ValueError(f"part ids must be below {MAX_PARTS}")
+        if not 0 < near_m < far_m:
+            raise ValueError(f"clip planes near_m = {near_m}, far_m = {far_m}; expected 0 < near_m < far_m")
+        self._near, self._far = float(near_m), float(far_m)
         self.ctx = context if context is not None else create_context()
         self._owns_context = context is None
         import moderngl  # importable: create_context checked it
@@ -255,9 +261,10 @@ class Renderer:
         self._noise_prog = self._program(shaders.FULLSCREEN_VERTEX, shaders.NOISE_FRAGMENT)
         self._noise_vao = ctx.vertex_array(self._noise_prog, [])
         _set(self._noise_prog, "u_source", 6)
-        self._proj = projection_matrix(self.K, self.width, self.height)
+        self._proj = projection_matrix(self.K, self.width, self.height, self._near, self._far)
         _write(self._model_prog, "u_proj", _mat_bytes(self._proj))
-        _write(self._star_prog, "u_proj", _mat_bytes(self._proj))
+        # Stars are points 50 m away, whatever the target's clip planes: their own default planes.
+        _write(self._star_prog, "u_proj", _mat_bytes(projection_matrix(self.K, self.width, self.height)))
         _write(self._background_prog, "u_K_inv", _mat_bytes(np.linalg.inv(self.K)))
         _set(self._background_prog, "u_atmosphere", 60.0 / 6371.0)
         self.set_materials(None)
@@ -453,7 +460,7 @@ class Renderer:
     def _screen_rect(self, pose: Pose, margin: int = 2) -> tuple[int, int, int, int]:
         """Window pixels (x0, y0, x1, y1), end exclusive, that the model can cover at ``pose``."""
         cam = geometry.transform_points(pose.q, pose.t, self._corners)
-        if np.any(cam[:, 2] <= NEAR_M):
+        if np.any(cam[:, 2] <= self._near):
             return 0, 0, self.width, self.height
         uv = geometry.project_camera_points(cam, self.K)
         x0, y0 = np.floor(uv.min(axis=0)).astype(int) - margin
@@ -526,7 +533,8 @@ class Renderer:
                 self._set_pose(pose)
                 self._shadow_pass()
                 previous = pose
-            _write(self._model_prog, "u_proj", _mat_bytes(projection_matrix(self.K, self.width, self.height, jitter=jitter)))
+            jittered = projection_matrix(self.K, self.width, self.height, self._near, self._far, jitter=jitter)
+            _write(self._model_prog, "u_proj", _mat_bytes(jittered))
             self._layer_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=viewport)
             self._draw_model(self._layer_fbo, linear=True)
             self._layer_tex.use(3)
