@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     commands = [
         ("config", "print a preset's resolved configuration, each value with its source", show_config),
-        ("generate", "write a synthetic Proba-2-like sequence dataset", generate),
+        ("generate", "write a synthetic sequence dataset: the built-in Proba-2-like model or your own mesh", generate),
         ("restyle", "redraw a dataset's images in a look the generator never draws (same scenes, same labels)", restyle),
         ("validate-data", "check a dataset folder and report its contents", validate),
         ("train", "train a keypoint network", train),

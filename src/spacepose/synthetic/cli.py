@@ -1,15 +1,18 @@
-"""``spacepose generate``: write a synthetic Proba-2-like sequence dataset (the embedded default).
+"""``spacepose generate``: write a synthetic sequence dataset of the embedded Proba-2-like model (the
+default) or of the user's own mesh (``--model``).
 
 Example::
 
     spacepose generate --out data/synthetic --sequences 30 --frames 120 --size 640x480 --seed 0 \\
         --extras depth,mask,flow --preview
+    spacepose generate --out data/mine --model mine.glb --units mm --keypoints auto:11
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -110,6 +113,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--appearance-range", type=parse_appearance_range, action="append", default=[],
                         metavar="KEY=LOW,HIGH", help="change one range of the randomized look (repeatable), "
                         "e.g. exposure=0.5,2 or lab_probability=0.3; see spacepose.synthetic.appearance")
+    parser.add_argument("--model", default=None, metavar="FILE",
+                        help="your spacecraft's mesh (.obj, .stl, .ply, .gltf, .glb) instead of the built-in "
+                             "Proba-2-like model; its scene is scaled to its size (see --units, --up, --keypoints)")
+    parser.add_argument("--units", choices=("m", "cm", "mm"), default=d.units,
+                        help="the mesh file's length unit (default m); the body frame is in metres")
+    parser.add_argument("--up", choices=("y", "z"), default=d.up,
+                        help="the mesh file's up axis: y turns +Y up to the body's +Z (+90 deg about x), z keeps the "
+                             "file's axes (default: y for .gltf/.glb, whose convention it is, z otherwise)")
+    parser.add_argument("--keypoints", default=None, metavar="auto:N|points.json",
+                        help="the mesh's keypoints: auto:N salient hull corners (default auto:11) or a points.json "
+                             "in the body frame, metres")
+    parser.add_argument("--recentre", action="store_true",
+                        help="move the mesh's bounding-box centre to the body origin (recorded); "
+                             "default: the file's origin")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -137,7 +154,37 @@ def options_from_args(args: argparse.Namespace) -> GeneratorOptions:
         png_compression=args.png_compression,
         appearance=args.appearance,
         appearance_ranges=dataclasses.replace(AppearanceRanges(), **dict(args.appearance_range)),
+        model=args.model,
+        units=args.units,
+        up=args.up,
+        keypoints=args.keypoints or _DEFAULTS.keypoints,
+        recentre=args.recentre,
     )
+
+
+def mesh_only_flags(args: argparse.Namespace) -> list[str]:
+    """The mesh flags given without --model (they describe a mesh file, so they need one)."""
+    given = {"--units": args.units != "m", "--up": args.up is not None, "--keypoints": args.keypoints is not None,
+             "--recentre": args.recentre}
+    return [flag for flag, set_ in given.items() if set_] if args.model is None else []
+
+
+def print_mesh_summary(out: Path) -> None:
+    """What the generator made of a mesh: transform, parts, keypoints' visibility, warnings."""
+    mesh = json.loads((out / "dataset.json").read_text(encoding="utf-8"))["generator"]["mesh"]
+    print(f"mesh {mesh['file']}: {mesh['transform']} (up {mesh['up']}, {mesh['up_from']}; units {mesh['units']}); "
+          f"{mesh['triangles']} triangles, {len(mesh['parts'])} part(s), scene scale {mesh['scene_scale']:g} "
+          "of the built-in model's")
+    for note in mesh["notes"]:
+        print(f"note: {note}")
+    print("keypoint visible in (share of frames):")
+    for name, share in mesh["keypoint_visible_share"].items():
+        print(f"  {name:<28} {share:6.1%}")
+    for warning in mesh["warnings"]:
+        print(f"warning: {warning}")
+    # The presets are set for the built-in model's 8 keypoints; training checks the count.
+    print(f"train on it with num_keypoints={len(mesh['keypoint_visible_share'])} (spacepose train ... "
+          f"num_keypoints={len(mesh['keypoint_visible_share'])})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,10 +192,16 @@ def run(args: argparse.Namespace) -> int:
     if args.appearance_range and options.appearance != "randomized":
         print("spacepose generate: error: --appearance-range needs --appearance randomized", file=sys.stderr)
         return 2
+    if mesh_only_flags(args):
+        flags = ", ".join(mesh_only_flags(args))
+        print(f"spacepose generate: error: {flags} describe(s) a mesh file: give --model FILE", file=sys.stderr)
+        return 2
     try:
         out = generate_dataset(args.out, options, progress=not args.no_progress)
     except RenderingUnavailable as exc:
         print(f"spacepose generate: error: {exc}", file=sys.stderr)
         return 2
+    if options.model is not None:
+        print_mesh_summary(out)
     print(f"wrote {options.sequences} sequences x {options.frames} frames to {out}")
     return 0

@@ -1,4 +1,5 @@
-"""``generate_dataset``: write synthetic Proba-2-like sequences in the neutral format (DESIGN.md).
+"""``generate_dataset``: write synthetic sequences in the neutral format (DESIGN.md), of the built-in
+Proba-2-like model or of the user's mesh (``GeneratorOptions.model``, ``synthetic.mesh_model``).
 
 Layout written under ``out``::
 
@@ -14,6 +15,13 @@ Determinism: sequence i draws everything from ``SeedSequence([seed, i])`` and th
 textures from ``seed``, so the same seed gives byte-identical files whatever the number of workers
 (one process per sequence at a time; each worker owns its GL context). Split membership follows the
 sequence order: the first sequences train, then val, then test.
+
+A mesh target: its scene is the built-in model's scaled by ``scene_scale`` (its bounding radius over
+the built-in model's): ranges, distance bins, clip planes and the fixed parts of the occlusion
+tolerances, so it spans the same share of the image. dataset.json's ``generator.mesh`` records how
+the mesh was read (file, checksum, units, up axis, ``mesh_to_body``, parts, materials, winding), the
+scale, the keypoints and each one's share of frames where it is visible, and the warnings (a nearly
+symmetric keypoint set; a keypoint visible in under 10 % of the frames).
 
 Flow extras: for frame t, flow to t - g and t + g with g = ``gap``; at the ends of a sequence the
 neighbour is clamped into the sequence and the file is named by the actual distance (as
@@ -46,7 +54,8 @@ from spacepose.resources import usable_cores
 from spacepose.synthetic import gtflow, labels, scene, trajectories
 from spacepose.synthetic.appearance import APPEARANCES, Appearance, AppearanceRanges, appearance_rng, sample_appearance
 from spacepose.synthetic.camera_effects import apply_camera
-from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
+from spacepose.synthetic.mesh_model import Units, UpAxis
+from spacepose.synthetic.renderer import FAR_M, NEAR_M, Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
 from spacepose.synthetic.spacecraft import Part, SpacecraftModel, proba2_model
 
 EXTRAS = ("depth", "mask", "flow")
@@ -105,6 +114,21 @@ class GeneratorOptions:
     # ``appearance_ranges`` (synthetic.appearance), the same poses as "default" for the same seed.
     appearance: str = "default"
     appearance_ranges: AppearanceRanges = field(default_factory=AppearanceRanges)
+    # The target: None, the built-in Proba-2-like model; or the path of the user's mesh (OBJ, STL,
+    # PLY, glTF/GLB; synthetic.mesh_model.load_spacecraft) with its units ("m", "cm", "mm"), up
+    # axis ("y" or "z"; None: "y" for glTF/GLB, "z" otherwise), keypoints ("auto:N" or a
+    # points.json in the body frame, metres) and whether to move its bounding-box centre to the
+    # origin. Only with a mesh do these reach dataset.json.
+    model: str | None = None
+    units: Units = "m"
+    up: UpAxis | None = None
+    keypoints: str = "auto:11"
+    recentre: bool = False
+    # Lengths of the scene against the built-in model's: a mesh's bounding radius over the
+    # built-in model's, set by ``resolve_target`` with range_m and distance_thresholds_m multiplied
+    # by it (so the target spans the same share of the image); it scales the renderer's clip planes
+    # and the fixed parts of the labels' and the flow's occlusion tolerances. 1 for the built-in model.
+    scene_scale: float = 1.0
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad option."""
@@ -125,8 +149,9 @@ class GeneratorOptions:
         check(self.workers >= 0, "workers", ">= 0 (0 = one per core)")
         check(self.fps > 0, "fps", "> 0")
         check(1.0 <= self.horizontal_fov_deg <= 150.0, "horizontal_fov_deg", "in 1..150")
+        check(self.scene_scale > 0, "scene_scale", "> 0")
         lo, hi = self.range_m
-        check(1.0 <= lo < hi, "range_m", "(min, max) with 1 <= min < max")
+        check(self.scene_scale <= lo < hi, "range_m", f"(min, max) with {self.scene_scale:g} <= min < max")
         t0, t1 = self.distance_thresholds_m
         check(lo < t0 < t1 < hi, "distance_thresholds_m", f"two increasing values inside range_m {self.range_m}")
         check(0 <= self.helix_fraction <= 1, "helix_fraction", "in [0, 1]")
@@ -141,6 +166,10 @@ class GeneratorOptions:
         check(self.appearance in APPEARANCES, "appearance", " or ".join(APPEARANCES))
         if self.appearance == "randomized":
             self.appearance_ranges.validate()
+        check(self.units in ("m", "cm", "mm"), "units", "m, cm or mm")
+        check(self.up in (None, "y", "z"), "up", "y, z or None (the format's default)")
+        mesh_set = (self.units, self.up, self.keypoints, self.recentre) != ("m", None, "auto:11", False)
+        check(self.model is not None or not mesh_set, "model", "a mesh file when units, up, keypoints or recentre are set")
 
     def camera(self) -> Camera:
         """Square pixels, principal point at the image centre, no distortion."""
@@ -164,6 +193,9 @@ class GeneratorOptions:
         out = dataclasses.asdict(self)
         for key in ("workers", "overwrite", "appearance_ranges"):
             out.pop(key)
+        if self.model is None:  # the built-in model's record stays what it was before meshes existed
+            for key in ("model", "units", "up", "keypoints", "recentre", "scene_scale"):
+                out.pop(key)
         if self.appearance == "default":
             out.pop("appearance")  # a default dataset's record stays what it was before looks existed
         else:
@@ -296,6 +328,7 @@ class SequenceWriter:
     """Renders and writes whole sequences into ``root``; owns one Renderer (one GL context)."""
 
     def __init__(self, options: GeneratorOptions, root: Path, model: SpacecraftModel | None = None) -> None:
+        """``model``: what ``resolve_target(options)`` gave (None: the built-in model)."""
         self.options = options
         self.root = Path(root)
         self.model = model or proba2_model()
@@ -307,6 +340,8 @@ class SequenceWriter:
             shadow_map_size=options.shadow_map_size,
             antialias=options.antialias,
             textures=scene.make_textures(options.seed),
+            near_m=NEAR_M * options.scene_scale,
+            far_m=FAR_M * options.scene_scale,
         )
 
     def close(self) -> None:
@@ -343,7 +378,8 @@ class SequenceWriter:
                 sub_q, sub_t = trajectory.pose_at(sub_times)
                 blur = [Pose(a, b) for a, b in zip(sub_q, sub_t)]
             out = self.renderer.render(qs[k], ts[k], noise_seed=noise_base + k, blur_poses=blur)
-            uv, visibility, box = labels.frame_labels(qs[k], ts[k], self.model.keypoints, K, out.depth, out.part_id)
+            uv, visibility, box = labels.frame_labels(qs[k], ts[k], self.model.keypoints, K, out.depth, out.part_id,
+                                                      opts.scene_scale)
             frame = Frame(
                 image_path=self.root / "images" / job.name / frame_filename(job.name, k),
                 sequence=job.name,
@@ -403,7 +439,8 @@ class SequenceWriter:
                 continue
             depth_n, part_n = buffered[neighbour]
             flow, valid = gtflow.rigid_flow(
-                depth, part, (qs[j], ts[j]), (qs[neighbour], ts[neighbour]), self.camera.K, depth_n, part_n
+                depth, part, (qs[j], ts[j]), (qs[neighbour], ts[neighbour]), self.camera.K, depth_n, part_n,
+                self.options.scene_scale,
             )
             path = extras_path(self.root / "extras", frames[j], "flow", distance, direction)
             atomic_write_bytes(path, _encode_npz(flow=flow, valid=valid), durable=False)
@@ -412,11 +449,11 @@ class SequenceWriter:
 # ------------------------------------------------------------------------------------------ workers
 
 
-def _worker_main(tasks, results, options: GeneratorOptions, root: str, threads: int) -> None:
+def _worker_main(tasks, results, options: GeneratorOptions, root: str, threads: int, model: SpacecraftModel) -> None:
     """A worker process: one GL context, sequences from ``tasks`` until None."""
     configure_llvmpipe_threads(threads)
     try:
-        with SequenceWriter(options, Path(root)) as writer:
+        with SequenceWriter(options, Path(root), model) as writer:
             while True:
                 job = tasks.get()
                 if job is None:
@@ -434,7 +471,8 @@ def _raise_worker_error(name: str, message: str, trace: str) -> None:
     raise RuntimeError(f"a generator worker failed with {name}: {message}\n{trace}")
 
 
-def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, workers: int, bar) -> list[SequenceResult]:
+def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, workers: int, bar,
+                    model: SpacecraftModel) -> list[SequenceResult]:
     mp = multiprocessing.get_context("spawn")  # a fresh interpreter: GL state must not be forked
     tasks, results = mp.Queue(), mp.Queue()
     for job in jobs:
@@ -442,7 +480,9 @@ def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Pa
     for _ in range(workers):
         tasks.put(None)
     threads = max(1, usable_cores() // workers)
-    procs = [mp.Process(target=_worker_main, args=(tasks, results, options, str(root), threads), daemon=True) for _ in range(workers)]
+    # The model travels pickled (arrays and plain data), so a mesh is read once, by this process.
+    procs = [mp.Process(target=_worker_main, args=(tasks, results, options, str(root), threads, model), daemon=True)
+             for _ in range(workers)]
     for p in procs:
         p.start()
     done: list[SequenceResult] = []
@@ -474,13 +514,14 @@ def _run_in_workers(jobs: list[SequenceJob], options: GeneratorOptions, root: Pa
     return sorted(done, key=lambda r: r.index)
 
 
-def _run_in_process(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, bar) -> list[SequenceResult]:
+def _run_in_process(jobs: list[SequenceJob], options: GeneratorOptions, root: Path, bar,
+                    model: SpacecraftModel) -> list[SequenceResult]:
     # Mesa's llvmpipe and triton (imported by torch._dynamo, e.g. through torchvision.ops) each bring
     # an LLVM; triton loaded after llvmpipe in one process segfaults, loaded first it does not.
     import torch._dynamo  # noqa: F401
 
     configure_llvmpipe_threads(usable_cores())
-    with SequenceWriter(options, root) as writer:
+    with SequenceWriter(options, root, model) as writer:
         return [writer.write_sequence(job, progress=bar.update) for job in jobs]
 
 
@@ -506,11 +547,50 @@ def prepare_output(out: Path, overwrite: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
+def resolve_target(options: GeneratorOptions) -> tuple[SpacecraftModel, GeneratorOptions]:
+    """The model to render and the options to render it with.
+
+    The built-in model: the options unchanged. A mesh (``options.model``): ``load_spacecraft``, and
+    the options with ``scene_scale`` = its bounding radius over the built-in model's and range_m and
+    distance_thresholds_m multiplied by scene_scale / options.scene_scale (so resolved options come
+    back unchanged). Raises DataError / ConfigError for the mesh, its keypoints or the result.
+    """
+    if options.model is None:
+        return proba2_model(), options
+    from spacepose.synthetic.mesh_model import load_spacecraft, reference_radius
+
+    model = load_spacecraft(options.model, options.units, options.up, options.keypoints, options.recentre)
+    ratio = model.bounding_radius / reference_radius()
+    factor = ratio / options.scene_scale
+    resolved = dataclasses.replace(
+        options, scene_scale=ratio, range_m=tuple(float(v * factor) for v in options.range_m),
+        distance_thresholds_m=tuple(float(v * factor) for v in options.distance_thresholds_m))
+    resolved.validate()
+    return model, resolved
+
+
+# A keypoint seen in fewer of the frames than this is worth a warning: the network rarely sees it.
+RARELY_VISIBLE = 0.1
+
+
+def mesh_info(model: SpacecraftModel, options: GeneratorOptions, results: list[SequenceResult]) -> dict:
+    """dataset.json's record of a mesh target: how it was loaded (``MeshSpacecraft.record``), the
+    scene scale, each keypoint's share of frames where it is visible, and the warnings."""
+    visible = np.concatenate([[f.visibility for f in r.frames] for r in results]).mean(axis=0)
+    shares = {name: round(float(v), 4) for name, v in zip(model.keypoint_names, visible)}
+    rare = [f"keypoint {name!r} is visible in {share:.0%} of the frames (under {RARELY_VISIBLE:.0%}): the network "
+            "will rarely see it; pick another point (--keypoints points.json)" for name, share in shares.items()
+            if share < RARELY_VISIBLE]
+    record = getattr(model, "record", {})
+    return {**record, "scene_scale": round(options.scene_scale, 6), "keypoint_visible_share": shares,
+            "warnings": list(record.get("warnings", [])) + rare}
+
+
 def _dataset_info(options: GeneratorOptions, model: SpacecraftModel, splits: dict, results: list[SequenceResult]) -> dict:
     split_of = {name: split for split, names in splits.items() for name in names}
     lo, hi = options.range_m
     t0, t1 = options.distance_thresholds_m
-    return {
+    info = {
         "source": "synthetic",
         "image_size": [options.width, options.height],
         "fps": float(options.fps),
@@ -533,22 +613,26 @@ def _dataset_info(options: GeneratorOptions, model: SpacecraftModel, splits: dic
         "extras": {"kinds": list(options.extras), "gap": options.gap},
         "sequences": {r.name: {"split": split_of[r.name], **r.info} for r in results},
     }
+    if options.model is not None:
+        info["generator"]["mesh"] = mesh_info(model, options, results)
+    return info
 
 
 def generate_dataset(out: Path, options: GeneratorOptions | None = None, progress: bool = True) -> Path:
     """Write a synthetic dataset into ``out`` (see the module docstring) and return ``out``.
 
-    Raises ConfigError for bad options, DataError for an unusable ``out`` and RenderingUnavailable
-    when no headless OpenGL is available. With more than one worker the workers are spawned
-    processes, so a calling script needs the usual ``if __name__ == "__main__":`` guard.
+    Raises ConfigError for bad options, DataError for an unusable ``out`` or mesh (nothing is written
+    then) and RenderingUnavailable when no headless OpenGL is available. With more than one worker
+    the workers are spawned processes, so a calling script needs the usual
+    ``if __name__ == "__main__":`` guard.
     """
     from spacepose.progress import progress_bar
 
     options = options or GeneratorOptions()
     options.validate()
+    model, options = resolve_target(options)  # before touching ``out``: a bad mesh writes nothing
     out = Path(out)
     prepare_output(out, options.overwrite)
-    model = proba2_model()
     neutral.write_camera_json(out / "camera.json", options.camera())
     neutral.write_points_json(out / "points.json", model.keypoints, model.keypoint_names)
     splits = assign_splits(options.sequences, tuple(options.splits))
@@ -556,9 +640,9 @@ def generate_dataset(out: Path, options: GeneratorOptions | None = None, progres
     workers = max(1, min(options.workers or usable_cores(), len(jobs)))
     with progress_bar(total=len(jobs) * options.frames, unit="frame", desc="generate", enabled=progress) as bar:
         if options.workers == 1:  # asked for: this process renders (tests, debugging)
-            results = _run_in_process(jobs, options, out, bar)
+            results = _run_in_process(jobs, options, out, bar, model)
         else:
-            results = _run_in_workers(jobs, options, out, workers, bar)
+            results = _run_in_workers(jobs, options, out, workers, bar, model)
     by_name = {r.name: r for r in results}
     for split, names in splits.items():
         frames = [f for name in names for f in by_name[name].frames]
