@@ -41,6 +41,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import torch
 
@@ -84,6 +85,13 @@ class DemoPlan:
     # Looks of ``spacepose restyle`` in which the test split is drawn again (same scenes and labels)
     # to evaluate both arms on imagery the generator never draws; () leaves them out.
     shifted_looks: tuple[str, ...] = ("polygons", "camera")
+    # The target: None, the built-in Proba-2-like model; or a mesh file with its units, up axis and
+    # keypoints, as ``spacepose generate --model`` takes them (GeneratorOptions.model and after).
+    # Both datasets (training and the long sequences) are of it; the arms still start from ``start``.
+    model: str | None = None
+    units: Literal["m", "cm", "mm"] = "m"
+    up: Literal["y", "z"] | None = None
+    keypoints: str = "auto:11"
 
     def __post_init__(self) -> None:
         if self.sequences < self.val_sequences + self.test_sequences + 1 or min(self.val_sequences, self.test_sequences) < 1:
@@ -92,6 +100,16 @@ class DemoPlan:
                 f"with {self.val_sequences} val and {self.test_sequences} test sequences held out")
         if self.steps < 1 or self.scratch_steps < 0:
             raise ConfigError(f"--steps {self.steps} must be >= 1 and --scratch-steps {self.scratch_steps} >= 0")
+        if self.model is not None and any(look.startswith("polygons") for look in self.shifted_looks):
+            # restyle's polygon looks draw the built-in model's mesh: they would picture another spacecraft.
+            raise ConfigError("the polygon looks of spacepose restyle draw the built-in model; with a mesh the demo's "
+                              f"shifted_looks can only be ('camera',), got {self.shifted_looks}")
+
+    def target(self) -> dict:
+        """The generator options that name the target (empty for the built-in model)."""
+        if self.model is None:
+            return {}
+        return {"model": self.model, "units": self.units, "up": self.up, "keypoints": self.keypoints}
 
     @property
     def splits(self) -> tuple[float, float, float]:
@@ -140,6 +158,14 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
     return load_config("cpu", overrides + list(plan.overrides))
 
 
+def plan_for_dataset(plan: DemoPlan, dataset) -> DemoPlan:
+    """The plan with ``num_keypoints=N`` added to its overrides when its mesh has N keypoints: the
+    cpu preset is set for the built-in model's 8, and training checks the count."""
+    if plan.model is None:
+        return plan
+    return dataclasses.replace(plan, overrides=(*plan.overrides, f"num_keypoints={dataset.num_keypoints}"))
+
+
 def _elapsed_minutes(start: float) -> float:
     return (time.monotonic() - start) / 60
 
@@ -152,7 +178,7 @@ def generate_demo_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
     options = GeneratorOptions(
         sequences=plan.sequences, frames=plan.frames, width=plan.width, height=plan.height, seed=plan.seed,
         splits=plan.splits, background="mixed", lighting="mixed", overwrite=True,
-        rotation_rate_deg_s=plan.rotation_rate_deg_s, appearance=plan.appearance,
+        rotation_rate_deg_s=plan.rotation_rate_deg_s, appearance=plan.appearance, **plan.target(),
     )
     if _same_generator_options(data / "dataset.json", options):
         return data
@@ -168,7 +194,7 @@ def generate_long_data(out: Path, plan: DemoPlan, progress: bool) -> Path:
     options = GeneratorOptions(
         sequences=plan.long_sequences, frames=plan.long_frames, width=plan.width, height=plan.height,
         seed=plan.seed + 500, splits=(0.0, 0.0, 100.0), background="mixed", lighting="mixed", overwrite=True,
-        rotation_rate_deg_s=plan.rotation_rate_deg_s,
+        rotation_rate_deg_s=plan.rotation_rate_deg_s, **plan.target(),
     )
     if _same_generator_options(data / "dataset.json", options):
         return data
@@ -231,9 +257,20 @@ def _same_generator_options(path: Path, options) -> bool:
     except (OSError, ValueError, KeyError, TypeError):
         return False
     expected = json.loads(json.dumps(dataclasses.asdict(options)))
-    keys = ("sequences", "frames", "width", "height", "seed", "splits", "rotation_rate_deg_s")
+    keys = ("sequences", "frames", "width", "height", "seed", "splits", "rotation_rate_deg_s", "model")
     same_look = recorded.get("appearance", "default") == expected["appearance"]  # a default record omits it
+    if expected["model"] is not None:  # a built-in model's record omits the mesh keys
+        keys += ("units", "up", "keypoints")
+        same_look = same_look and _same_mesh_file(path, options.model)
     return same_look and all(recorded.get(key) == expected[key] for key in keys)
+
+
+def _same_mesh_file(path: Path, mesh: str) -> bool:
+    """Whether the dataset.json at ``path`` was made from the mesh file as it is now (its checksum)."""
+    from spacepose.synthetic.mesh_model import file_sha256
+
+    recorded = json.loads(path.read_text()).get("generator", {}).get("mesh", {}).get("sha256")
+    return Path(mesh).is_file() and recorded == file_sha256(Path(mesh))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -390,6 +427,7 @@ def run_demo(out: Path, plan: DemoPlan = DemoPlan(), progress: bool = True, minu
           f"(seed {plan.seed}; {train_frames} training frames)", flush=True)
     dataset = load_dataset(generate_demo_data(out, plan, progress))
     timings = {"generate_min": _elapsed_minutes(started)}
+    plan = plan_for_dataset(plan, dataset)
 
     stages = demo_stages(plan, out)
     costs = expected_costs(plan, stages, dataset)
@@ -510,6 +548,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=None,
                         help="fit this many minutes on this machine by cutting steps (printed); default: the full plan")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (default: the preset's, capped by the cores)")
+    parser.add_argument("--model", default=None, metavar="FILE",
+                        help="run the plan on your own spacecraft's mesh (as spacepose generate --model); "
+                             "the shifted looks are then the camera look only")
+    parser.add_argument("--units", choices=("m", "cm", "mm"), default=d.units,
+                        help="the mesh's length unit (default m)")
+    parser.add_argument("--up", choices=("y", "z"), default=d.up,
+                        help="the mesh's up axis (default: y for .gltf/.glb, z otherwise)")
+    parser.add_argument("--keypoints", default=d.keypoints, metavar="auto:N|points.json",
+                        help=f"the mesh's keypoints (default {d.keypoints})")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -518,8 +565,14 @@ def run(args: argparse.Namespace) -> int:
         width, height = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--size {args.size!r}: expected WxH, e.g. 640x480") from None
+    target = {}
+    if args.model is not None:
+        target = {"model": args.model, "units": args.units, "up": args.up, "keypoints": args.keypoints,
+                  "shifted_looks": ("camera",)}
+    elif (args.units, args.up, args.keypoints) != ("m", None, DemoPlan().keypoints):
+        raise ConfigError("--units, --up and --keypoints describe a mesh file: give --model FILE")
     plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
                     steps=args.steps, start=args.start, scratch_steps=args.from_scratch, threads=args.threads,
-                    encoder_only=args.encoder_only)
+                    encoder_only=args.encoder_only, **target)
     run_demo(args.out, plan, progress=not args.no_progress, minutes=args.minutes)
     return 0
