@@ -301,8 +301,11 @@ def geometry_pieces(scene, path: Path, matrix: np.ndarray, notes: list[str]) -> 
         if bad:
             raise DataError(f"{path}: geometry {geometry_name!r} has {bad} vertices with non-finite coordinates; "
                             "expected finite numbers")
-        for node in sorted(scene.graph.geometry_nodes.get(geometry_name, [])):
-            placed = (matrix @ np.asarray(scene.graph[node][0], dtype=np.float64))
+        nodes = sorted(scene.graph.geometry_nodes.get(geometry_name, []))
+        if not nodes:
+            notes.append(f"geometry {geometry_name!r} is placed by no node of the scene: left out")
+        for node in nodes:
+            placed = matrix @ np.asarray(scene.graph[node][0], dtype=np.float64)
             body = vertices @ placed[:3, :3].T + placed[:3, 3]
             pieces += _pieces_of(_clean_name(geometry_name), mesh, body, faces, notes)
     if not pieces:
