@@ -333,6 +333,14 @@ def test_dataset_labels_record_and_points_round_trip(dataset_root, meshes):
     assert seen > 0
 
 
+def test_restyle_refuses_the_polygon_looks_of_another_model(dataset_root, tmp_path):
+    from spacepose.synthetic.restyle import restyle_dataset
+
+    with pytest.raises(ConfigError, match="expected --look camera"):
+        restyle_dataset(dataset_root, tmp_path / "restyled", "polygons", workers=1, progress=False)
+    assert not (tmp_path / "restyled").exists()
+
+
 def test_a_mesh_in_other_units_gives_the_same_images(meshes, tmp_path):
     """All lengths scale together (range, clip planes, tolerances): centimetres render as metres."""
     common = dict(sequences=1, frames=3, width=96, height=72, seed=2, splits=(1.0, 0.0, 0.0), workers=1,

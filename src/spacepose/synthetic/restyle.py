@@ -642,6 +642,10 @@ def restyle_dataset(data: Path, out: Path, look: str, seed: int = 0,
     if workers < 0:
         raise ConfigError(f"--workers {workers}: expected >= 0 (0 = one per usable core)")
     dataset, info = read_source(data)
+    mesh = info.get("generator", {}).get("mesh") if isinstance(info.get("generator"), dict) else None
+    if mesh and look != "camera":  # the polygon renderer draws the built-in model's mesh only
+        raise ConfigError(f"--look {look}: {data} was generated from the mesh {mesh.get('file')}, and the polygon looks "
+                          "draw the built-in Proba-2-like model; expected --look camera for it")
     chosen = parse_splits(splits, dataset)
     out = Path(out)
     jobs = plan_jobs(dataset, chosen, out, look, seed)  # refuses unlabelled frames before writing
