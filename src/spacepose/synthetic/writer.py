@@ -54,7 +54,7 @@ from spacepose.resources import usable_cores
 from spacepose.synthetic import gtflow, labels, scene, trajectories
 from spacepose.synthetic.appearance import APPEARANCES, Appearance, AppearanceRanges, appearance_rng, sample_appearance
 from spacepose.synthetic.camera_effects import apply_camera
-from spacepose.synthetic.mesh_model import Units, UpAxis
+from spacepose.synthetic.mesh_model import DEFAULT_KEYPOINTS, Units, UpAxis
 from spacepose.synthetic.renderer import FAR_M, NEAR_M, Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
 from spacepose.synthetic.spacecraft import Part, SpacecraftModel, proba2_model
 
@@ -122,7 +122,7 @@ class GeneratorOptions:
     model: str | None = None
     units: Units = "m"
     up: UpAxis | None = None
-    keypoints: str = "auto:11"
+    keypoints: str = DEFAULT_KEYPOINTS
     recentre: bool = False
     # Lengths of the scene against the built-in model's: a mesh's bounding radius over the
     # built-in model's, set by ``resolve_target`` with range_m and distance_thresholds_m multiplied
@@ -168,7 +168,7 @@ class GeneratorOptions:
             self.appearance_ranges.validate()
         check(self.units in ("m", "cm", "mm"), "units", "m, cm or mm")
         check(self.up in (None, "y", "z"), "up", "y, z or None (the format's default)")
-        mesh_set = (self.units, self.up, self.keypoints, self.recentre) != ("m", None, "auto:11", False)
+        mesh_set = (self.units, self.up, self.keypoints, self.recentre) != ("m", None, DEFAULT_KEYPOINTS, False)
         check(self.model is not None or not mesh_set, "model", "a mesh file when units, up, keypoints or recentre are set")
 
     def camera(self) -> Camera:
