@@ -279,3 +279,36 @@ def test_png_levels_are_lossless_and_level_zero_stores():
     cli.add_arguments(parser)
     args = parser.parse_args(["--out", "x", "--png-compression", "0"])
     assert cli.options_from_args(args).png_compression == 0
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        found |= {int(c) for c in (task / "children").read_text().split()}
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree from /proc")
+def test_a_killed_generate_leaves_no_worker_rendering(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    command = [sys.executable, "-m", "spacepose", "generate", "--out", str(tmp_path / "data"), "--sequences", "400",
+               "--frames", "4", "--size", "64x48", "--workers", "2", "--no-progress"]
+    parent = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not list((tmp_path / "data" / "images").glob("*/*.png")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    workers = _children(parent.pid)
+    assert workers, "the generator started no worker"
+    parent.send_signal(signal.SIGKILL)  # no clean-up at all
+    parent.wait()
+    deadline = time.monotonic() + 60
+    while any(Path(f"/proc/{w}").exists() for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()
+             and "Z" not in (Path(f"/proc/{w}/stat").read_text().split()[2:3] or ["Z"])]
+    assert not alive, f"workers {alive} outlived their parent"
+    assert len(list((tmp_path / "data" / "images").iterdir())) < 400

@@ -450,11 +450,14 @@ class SequenceWriter:
 
 
 def _worker_main(tasks, results, options: GeneratorOptions, root: str, threads: int, model: SpacecraftModel) -> None:
-    """A worker process: one GL context, sequences from ``tasks`` until None."""
+    """A worker process: one GL context, sequences from ``tasks`` until None, or until the parent
+    is gone (a killed ``spacepose generate`` runs no clean-up, and its queue still holds every job:
+    without this check its workers would render the whole dataset on their own)."""
     configure_llvmpipe_threads(threads)
+    parent = multiprocessing.parent_process()
     try:
         with SequenceWriter(options, Path(root), model) as writer:
-            while True:
+            while parent is None or parent.is_alive():
                 job = tasks.get()
                 if job is None:
                     break
