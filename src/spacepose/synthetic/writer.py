@@ -464,6 +464,9 @@ def _worker_main(tasks, results, options: GeneratorOptions, root: str, threads: 
                 results.put(("done", writer.write_sequence(job, progress=lambda n: results.put(("frames", n)))))
     except BaseException as exc:  # report everything, the parent decides
         results.put(("error", type(exc).__name__, str(exc), traceback.format_exc()))
+    if parent is not None and not parent.is_alive():
+        # Nobody reads the results any more: exit without waiting to flush them into a full pipe.
+        results.cancel_join_thread()
 
 
 def _raise_worker_error(name: str, message: str, trace: str) -> None:
