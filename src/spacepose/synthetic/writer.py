@@ -324,6 +324,33 @@ def sample_sequence_appearance(
     return look, changed
 
 
+def _blur_poses(trajectory: trajectories.Trajectory, time: float, exposure_s: float, subframes: int) -> list[Pose] | None:
+    """Sub-frame poses over an exposure of ``exposure_s`` centred on ``time`` (None: no blur)."""
+    if exposure_s <= 0:
+        return None
+    sub_q, sub_t = trajectory.pose_at(time + exposure_s * (np.linspace(0.0, 1.0, subframes) - 0.5))
+    return [Pose(a, b) for a, b in zip(sub_q, sub_t)]
+
+
+def _sequence_info(trajectory: trajectories.Trajectory, bin_name: str, ts: np.ndarray, frames: list[Frame],
+                   sequence_scene: scene.Scene, look: Appearance | None) -> dict:
+    """A sequence's dataset.json entry: trajectory, ranges, rates, visibility, scene and look."""
+    ranges = np.linalg.norm(ts, axis=1)
+    info = {
+        "trajectory": trajectory.kind,
+        "distance_bin": bin_name,
+        "range_m": {"min": float(ranges.min()), "median": float(np.median(ranges)), "max": float(ranges.max())},
+        "spin_rate_deg_s": float(np.degrees(trajectory.tumble.spin_rate)),
+        "precession_rate_deg_s": float(np.degrees(trajectory.tumble.precession_rate)),
+        "frames": len(frames),
+        "keypoints_visible": float(np.mean([f.visibility.mean() for f in frames])),
+        **sequence_scene.info(),
+    }
+    if look is not None:
+        info["appearance"] = look.info()
+    return info
+
+
 class SequenceWriter:
     """Renders and writes whole sequences into ``root``; owns one Renderer (one GL context)."""
 
@@ -372,11 +399,7 @@ class SequenceWriter:
         frames: list[Frame] = []
         next_flow = 0
         for k in range(opts.frames):
-            blur = None
-            if exposure_s > 0:
-                sub_times = times[k] + exposure_s * (np.linspace(0.0, 1.0, opts.blur_subframes) - 0.5)
-                sub_q, sub_t = trajectory.pose_at(sub_times)
-                blur = [Pose(a, b) for a, b in zip(sub_q, sub_t)]
+            blur = _blur_poses(trajectory, times[k], exposure_s, opts.blur_subframes)
             out = self.renderer.render(qs[k], ts[k], noise_seed=noise_base + k, blur_poses=blur)
             uv, visibility, box = labels.frame_labels(qs[k], ts[k], self.model.keypoints, K, out.depth, out.part_id,
                                                       opts.scene_scale)
@@ -408,20 +431,8 @@ class SequenceWriter:
                     del buffered[old]
             if progress is not None:
                 progress(1)
-        ranges = np.linalg.norm(ts, axis=1)
-        info = {
-            "trajectory": trajectory.kind,
-            "distance_bin": bin_name,
-            "range_m": {"min": float(ranges.min()), "median": float(np.median(ranges)), "max": float(ranges.max())},
-            "spin_rate_deg_s": float(np.degrees(trajectory.tumble.spin_rate)),
-            "precession_rate_deg_s": float(np.degrees(trajectory.tumble.precession_rate)),
-            "frames": opts.frames,
-            "keypoints_visible": float(np.mean([f.visibility.mean() for f in frames])),
-            **sequence_scene.info(),
-        }
-        if look is not None:
-            info["appearance"] = look.info()
-        return SequenceResult(job.index, job.name, frames, info)
+        return SequenceResult(job.index, job.name, frames, _sequence_info(trajectory, bin_name, ts, frames,
+                                                                          sequence_scene, look))
 
     def _write_extras(self, frame: Frame, depth: np.ndarray, part_id: np.ndarray) -> None:
         extras_root = self.root / "extras"
