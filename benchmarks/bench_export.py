@@ -38,8 +38,8 @@ import torch
 
 from spacepose.atomic import atomic_write_text
 from spacepose.config import Config, load_config
-from spacepose.export import OnnxKeypointNet, export_onnx, temporal_window
 from spacepose.models import build_model
+from spacepose.models.onnx import OnnxKeypointNet, export_onnx, temporal_window
 
 RANDOM_WEIGHTS = ["model.encoder.weights=null", "model.flow.weights=null"]
 

@@ -21,8 +21,8 @@ Results are printed as a Markdown table; record them in benchmarks/results/gener
 from __future__ import annotations
 
 import argparse
-import itertools
 import dataclasses
+import itertools
 import multiprocessing
 import os
 import platform
@@ -78,7 +78,11 @@ def bench_render(options, workers: int) -> dict:
 def bench_cpu(options, frames: int) -> dict:
     """Process CPU ms per frame: render + GT + labels, and the whole per-frame writer work."""
     from spacepose.synthetic import labels
-    from spacepose.synthetic.writer import SequenceJob, SequenceWriter, sample_sequence_plan
+    from spacepose.synthetic.writer import (
+        SequenceJob,
+        SequenceWriter,
+        sample_sequence_plan,
+    )
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp, SequenceWriter(options, Path(tmp)) as writer:

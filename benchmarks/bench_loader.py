@@ -41,7 +41,12 @@ from spacepose.data.crop import crop_affine, crop_footprint, image_to_crop, warp
 from spacepose.data.jitter import sample_crop_jitter_for
 from spacepose.data.png import encode_png, read_image_window
 from spacepose.data.records import Camera, Dataset, Frame, Sequence
-from spacepose.data.samples import TripletDataset, frame_box, frame_keypoints, read_image
+from spacepose.data.samples import (
+    TripletDataset,
+    frame_box,
+    frame_keypoints,
+    read_image,
+)
 from spacepose.geometry import project_points, quat_from_axis_angle
 
 WIDTH, HEIGHT = 1280, 720

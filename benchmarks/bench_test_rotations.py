@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from spacepose.evaluate import evaluate_checkpoint
+from spacepose.pipeline.evaluate import evaluate_checkpoint
 
 HEADER = (
     "| views | PCK@10 pred | PCK@10 gt | PCK@5 pred | E_t (m) | E_q mean / median (deg) | E_P | failures | eval (s) |\n"

@@ -31,8 +31,13 @@ from pathlib import Path
 
 import torch
 
-from spacepose.demo import DemoPlan, demo_stages, generate_demo_data, train_stages
-from spacepose.zoo import STRONG_AUGMENTATION
+from spacepose.pipeline.demo import (
+    DemoPlan,
+    demo_stages,
+    generate_demo_data,
+    train_stages,
+)
+from spacepose.weights.zoo import STRONG_AUGMENTATION
 
 LOOKS = ("polygons", "polygons-hard", "camera")
 TEST_SETS = ("in-domain", "randomized") + LOOKS
@@ -67,6 +72,8 @@ ARMS = {
     "dr+aug+zoo-dr": Arm("randomized", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
     # Half the training sequences in each look (the same scenes, so the same labels).
     "mix+aug+zoo-dr": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
+    # The mixed looks from the default-look encoder, the more precise start in-domain.
+    "mix+aug": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame"),
 }
 METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_median")
 
@@ -137,9 +144,9 @@ def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
 
 
 def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool) -> None:
-    from spacepose.checkpoint import load_model
     from spacepose.data import load_dataset
-    from spacepose.evaluate import evaluate_model
+    from spacepose.models.loading import load_model
+    from spacepose.pipeline.evaluate import evaluate_model
 
     for model_name in ("ma", "n-ma"):
         model, cfg = None, None

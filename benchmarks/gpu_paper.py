@@ -89,7 +89,7 @@ def run_spacepose(*argv: str) -> None:
 def generate_data(out: Path, size: dict) -> str:
     """A synthetic dataset in ``out``: the generator's when it runs here, else plain frames."""
     command = [sys.executable, "-m", "spacepose", "generate", "--out", str(out), "--sequences", str(size["sequences"]),
-               "--frames", str(size["frames"]), "--size", size["size"], "--splits", size["splits"], "--seed", "0",
+               "--frames", str(size["frames"]), "--size", size["size"], "--shares", size["splits"], "--seed", "0",
                "--no-progress"]
     result = subprocess.run(command, capture_output=True, text=True)
     if result.returncode == 0:
@@ -104,7 +104,11 @@ def write_plain_dataset(root: Path, size: dict) -> None:
     import cv2
 
     from spacepose.data.neutral import (
-        write_camera_json, write_dataset_json, write_points_json, write_split_lists, write_table_csv,
+        write_camera_json,
+        write_dataset_json,
+        write_points_json,
+        write_split_lists,
+        write_table_csv,
     )
     from spacepose.data.records import Camera, Frame
     from spacepose.geometry import bounding_box, project_points, quat_from_axis_angle
@@ -166,7 +170,7 @@ def weight_overrides() -> tuple[list[str], str]:
 
 def latency(checkpoint: Path, device: torch.device, batches: tuple[int, ...], repeats: int = 10) -> list[dict]:
     """The trained network's forward, ms per frame at each batch (median of ``repeats``)."""
-    from spacepose.checkpoint import load_model
+    from spacepose.models.loading import load_model
 
     model, cfg = load_model(checkpoint, device)
     h, w = cfg.data.input_size

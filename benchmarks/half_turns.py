@@ -30,15 +30,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from spacepose.checkpoint import load_model
 from spacepose.data import load_dataset
 from spacepose.data.crop import crop_to_image, image_to_crop
 from spacepose.data.samples import TripletDataset
-from spacepose.geometry import matrix_to_quat, project_points, quat_from_axis_angle, quat_multiply, quat_to_matrix
+from spacepose.geometry import (
+    matrix_to_quat,
+    project_points,
+    quat_from_axis_angle,
+    quat_multiply,
+    quat_to_matrix,
+)
 from spacepose.heatmaps import build_codecs, input_to_heatmap
-from spacepose.metrics import rotation_error
-from spacepose.pose import solve_pose
 from spacepose.inference import box_diagonals, inference_config, turn_averaged_heatmaps
+from spacepose.metrics import rotation_error
+from spacepose.models.loading import load_model
+from spacepose.pose import solve_pose
 
 HALF_TURNS = [np.array([0.0, 0.0, 0.0, 1.0])] + [quat_from_axis_angle(axis, np.pi) for axis in np.eye(3)]
 

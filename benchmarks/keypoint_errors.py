@@ -33,9 +33,9 @@ import numpy as np
 from spacepose.config import EvalConfig
 from spacepose.data import load_dataset
 from spacepose.data.samples import frame_keypoints
+from spacepose.inference import box_diagonals
 from spacepose.metrics import rotation_error
 from spacepose.pose import solve_pose
-from spacepose.inference import box_diagonals
 
 
 def keypoint_array(rows: list[dict], n: int, suffix: str = "") -> np.ndarray:

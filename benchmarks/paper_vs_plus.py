@@ -20,10 +20,10 @@ from pathlib import Path
 
 import torch
 
-from spacepose.checkpoint import load_model
 from spacepose.config import load_config
 from spacepose.data import load_dataset
-from spacepose.evaluate import evaluate_model
+from spacepose.models.loading import load_model
+from spacepose.pipeline.evaluate import evaluate_model
 
 PAPER, PLUS, CPU = load_config("paper"), load_config("paper-plus"), load_config("cpu")
 # (row label, the eval keys that change, whether DARK decoding is on), cumulative.

@@ -33,11 +33,16 @@ import numpy as np
 import torch
 
 from spacepose import metrics
-from spacepose.checkpoint import load_model
-from spacepose.geometry import quat_inverse, quat_multiply, quat_normalize, quat_to_rotvec
 from spacepose.data import load_dataset
+from spacepose.geometry import (
+    quat_inverse,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rotvec,
+)
 from spacepose.inference import predict_split
 from spacepose.inference.track import online_lag, track_lookalikes, track_split
+from spacepose.models.loading import load_model
 from spacepose.pose import PoseEstimate
 from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
 from spacepose.tracking.tracker import SequenceTracker

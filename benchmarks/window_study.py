@@ -34,7 +34,14 @@ from pathlib import Path
 import torch
 
 from spacepose.config import Config, validate_config
-from spacepose.demo import ZOO_START, DemoPlan, Stage, generate_demo_data, measure_step_seconds, stage_config
+from spacepose.pipeline.demo import (
+    ZOO_START,
+    DemoPlan,
+    Stage,
+    generate_demo_data,
+    measure_step_seconds,
+    stage_config,
+)
 
 ARMS = {
     "paper": (-7, 7),
@@ -76,8 +83,8 @@ def inference_seconds(cfg: Config, dataset, batch_size: int = 32, repeats: int =
 
 def run_arm(plan: DemoPlan, name: str, steps: int, dataset, out: Path) -> dict:
     """Train, evaluate and time one arm; returns its record."""
-    from spacepose.checkpoint import load_model
-    from spacepose.evaluate import evaluate_model
+    from spacepose.models.loading import load_model
+    from spacepose.pipeline.evaluate import evaluate_model
     from spacepose.train import train
 
     cfg = arm_config(plan, name, steps)

@@ -10,9 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from spacepose.cli import generate as cli
 from spacepose.config import ConfigError
-from spacepose.synthetic import appearance, cli
-from spacepose.synthetic.appearance import AppearanceRanges, CameraLook, sample_appearance
+from spacepose.synthetic import appearance
+from spacepose.synthetic.appearance import (
+    AppearanceRanges,
+    CameraLook,
+    sample_appearance,
+)
 from spacepose.synthetic.camera_effects import apply_camera, disc_kernel
 from spacepose.synthetic.spacecraft import proba2_model
 from spacepose.synthetic.writer import GeneratorOptions, generate_dataset

@@ -7,7 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from spacepose.atomic import FILE_MODE, atomic_output, atomic_write_bytes, atomic_write_text
+from spacepose.atomic import (
+    FILE_MODE,
+    atomic_output,
+    atomic_write_bytes,
+    atomic_write_text,
+)
 
 
 def test_write_replaces_whole_file(tmp_path: Path):

@@ -7,13 +7,17 @@ import re
 import numpy as np
 import pytest
 import torch
+from test_samples import make_dataset, small_config
 
 from spacepose.config import AugmentConfig, ConfigError, load_config
-from spacepose.data.augment import Photometric, apply_photometric, apply_photometric_batch, apply_window_photometric
+from spacepose.data.augment import (
+    Photometric,
+    apply_photometric,
+    apply_photometric_batch,
+    apply_window_photometric,
+)
 from spacepose.data.cache import CachedTriplets
 from spacepose.data.samples import TripletDataset
-
-from test_samples import make_dataset, small_config
 
 # Only the window ops: the tone curve, blur, noise and geometry off.
 OLD_OFF = dict(gamma=0.0, contrast=0.0, brightness=0.0, noise_std=0.0, blur_prob=0.0)

@@ -3,15 +3,25 @@
 import numpy as np
 import pytest
 import torch
+from test_samples import make_dataset, small_config
 
-from spacepose.config import ConfigError, AugmentConfig
+from spacepose.config import AugmentConfig, ConfigError
 from spacepose.data.augment import apply_photometric_batch
-from spacepose.data.cache import CachedTriplets, MaterializedSamples, cache_bytes, context_size
-from spacepose.data.crop import crop_affine, crop_affine_batch, image_to_crop, warp_batch, warp_to_crop
+from spacepose.data.cache import (
+    CachedTriplets,
+    MaterializedSamples,
+    cache_bytes,
+    context_size,
+)
+from spacepose.data.crop import (
+    crop_affine,
+    crop_affine_batch,
+    image_to_crop,
+    warp_batch,
+    warp_to_crop,
+)
 from spacepose.data.samples import TripletDataset, frame_keypoints
 from spacepose.heatmaps import HeatmapCodec, MotionAwareHeatmapCodec
-
-from test_samples import make_dataset, small_config
 
 GEOMETRY_ONLY = dict(gamma=0.0, contrast=0.0, brightness=0.0, noise_std=0.0, blur_prob=0.0)
 

@@ -8,8 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from spacepose.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, upgrade_checkpoint
 from spacepose.train import rng_state, set_rng_state
+from spacepose.weights.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+    upgrade_checkpoint,
+)
 
 
 class _CreatesAFile:

@@ -4,7 +4,13 @@ from pathlib import Path
 
 import pytest
 
-from spacepose.config import ConfigError, config_from_dict, config_to_dict, load_config, preset_names
+from spacepose.config import (
+    ConfigError,
+    config_from_dict,
+    config_to_dict,
+    load_config,
+    preset_names,
+)
 
 
 def test_presets_resolve():
@@ -90,7 +96,7 @@ def test_the_paper_preset_is_the_papers_recipe_and_paper_plus_holds_the_improvem
 
 
 def test_spacepose_config_shows_every_value_with_its_source_and_loads_back(tmp_path):
-    from spacepose.show_config import describe_config
+    from spacepose.cli.config import describe_config
 
     text = describe_config("paper", ["train.epochs=3"])
     assert 'decode: "argmax"  # paper.yaml: the paper: "we use argmax to extract' in text
@@ -143,7 +149,7 @@ def printed_sources(text: str) -> dict[str, str]:
 
 
 def test_config_paper_credits_the_paper_only_with_what_it_states():
-    from spacepose.show_config import describe_config
+    from spacepose.cli.config import describe_config
 
     sources = printed_sources(describe_config("paper"))
     credited = {key for key, source in sources.items() if source.startswith("paper.yaml: the paper")}
@@ -163,7 +169,7 @@ def test_docs_paper_preset_table_lists_every_value_of_the_preset():
     """docs/paper_preset.md's table is the preset: every key it sets, with its value and source."""
     import json
 
-    from spacepose.show_config import value_sources
+    from spacepose.cli.config import value_sources
 
     doc = (Path(__file__).parents[1] / "docs" / "paper_preset.md").read_text()
     rows = {}

@@ -8,8 +8,18 @@ import shutil
 import pytest
 
 from spacepose.config import ConfigError
-from spacepose.demo import LOOP_OVERHEAD, REPRODUCIBILITY_TOLERANCE, DemoPlan, Stage, StageCost, _same_generator_options, \
-    demo_stages, fit_to_minutes, run_demo, stage_config
+from spacepose.pipeline.demo import (
+    LOOP_OVERHEAD,
+    REPRODUCIBILITY_TOLERANCE,
+    DemoPlan,
+    Stage,
+    StageCost,
+    _same_generator_options,
+    demo_stages,
+    fit_to_minutes,
+    run_demo,
+    stage_config,
+)
 from spacepose.synthetic.writer import GeneratorOptions, split_counts
 
 

@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from spacepose import compare, evaluate, inference, predict
-from spacepose.checkpoint import save_checkpoint
+from spacepose import inference
+from spacepose.cli import compare as compare_cli
+from spacepose.cli import evaluate as evaluate_cli
+from spacepose.cli import predict as predict_cli
 from spacepose.config import Config, ConfigError, config_to_dict, validate_config
 from spacepose.data import load_dataset
 from spacepose.data.neutral import (
@@ -28,7 +30,10 @@ from spacepose.data.records import Camera, DataError, Frame
 from spacepose.data.samples import TripletDataset
 from spacepose.geometry import bounding_box, project_points, quat_from_axis_angle
 from spacepose.models import build_model
-from spacepose.report import PREDICTION_COLUMNS, read_predictions_csv
+from spacepose.pipeline import evaluate, predict
+from spacepose.reports import comparison as compare
+from spacepose.reports.files import PREDICTION_COLUMNS, read_predictions_csv
+from spacepose.weights.checkpoint import save_checkpoint
 
 torch.set_num_threads(1)
 
@@ -125,7 +130,7 @@ def generated_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_evaluate_command_writes_every_file(generated_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     ckpt = save_tiny_checkpoint(tmp_path / "tiny.pt", tiny_config())
     out = tmp_path / "eval"
-    code = _run(evaluate, ["--checkpoint", str(ckpt), "--data", str(generated_data), "--split", "test",
+    code = _run(evaluate_cli, ["--checkpoint", str(ckpt), "--data", str(generated_data), "--split", "test",
                            "--out", str(out), "--device", "cpu", "--overlays", "3", "--batch-size", "5"])
     assert code == 0
     for name in ("metrics.json", "report.md", "predictions.csv", "keypoints.csv", "per_sequence.csv",
@@ -249,7 +254,7 @@ def test_averaging_turned_views_keeps_perfect_heatmaps_exact(labelled_data: Path
 def test_test_rotations_need_a_model_trained_on_every_turn(labelled_data: Path, tmp_path: Path) -> None:
     checkpoint = save_tiny_checkpoint(tmp_path / "ckpt.pt", tiny_config())  # trained with +-20 deg
     with pytest.raises(ConfigError, match=r"--test-rotations = 4: the model was trained with in-plane rotations up to 20"):
-        _run(evaluate, ["--checkpoint", str(checkpoint), "--data", str(labelled_data), "--out", str(tmp_path / "e"),
+        _run(evaluate_cli, ["--checkpoint", str(checkpoint), "--data", str(labelled_data), "--out", str(tmp_path / "e"),
                         "--test-rotations", "4"])
     assert not (tmp_path / "e").exists()
 
@@ -267,7 +272,7 @@ def test_unlabelled_split_gives_predictions_and_a_clear_note(tmp_path: Path, cap
     data = write_dataset(tmp_path / "data", {"train": ["RT000"], "test": ["RT005"]}, frames=4, unlabelled=("test",))
     ckpt = save_tiny_checkpoint(tmp_path / "tiny.pt", tiny_config())
     out = tmp_path / "eval"
-    code = _run(evaluate, ["--checkpoint", str(ckpt), "--data", str(data), "--out", str(out), "--device", "cpu",
+    code = _run(evaluate_cli, ["--checkpoint", str(ckpt), "--data", str(data), "--out", str(out), "--device", "cpu",
                            "--overlays", "1"])
     assert code == 0
     stdout = capsys.readouterr().out
@@ -290,23 +295,27 @@ def test_predict_command_on_a_flat_folder_with_and_without_boxes(tmp_path: Path)
     ckpt = save_tiny_checkpoint(tmp_path / "tiny.pt", tiny_config())
     common = ["--checkpoint", str(ckpt), "--images", str(flat), "--camera", str(data / "camera.json"),
               "--points", str(data / "points.json"), "--device", "cpu"]
-    assert _run(predict, common + ["--out", str(tmp_path / "tracked.csv")]) == 0
-    tracked = read_predictions_csv(tmp_path / "tracked.csv")
+    assert _run(predict_cli, common + ["--out", str(tmp_path / "tracked")]) == 0
+    tracked = read_predictions_csv(tmp_path / "tracked" / "predictions.csv")
     assert tracked["filename"] == [f"img{i:03d}_RT007.png" for i in range(5)]
     assert set(tracked["sequence"]) == {"frames"}
-    assert (tmp_path / "tracked_keypoints.csv").is_file()
+    assert (tmp_path / "tracked" / "keypoints.csv").is_file()
 
     boxes = tmp_path / "boxes.csv"
     boxes.write_text("filename,bbox_xmin,bbox_ymin,bbox_xmax,bbox_ymax\n"
                      + "".join(f"img{i:03d}_RT007.png,50,30,110,90\n" for i in range(5)))
-    assert _run(predict, common + ["--out", str(tmp_path / "boxed.csv"), "--boxes", str(boxes)]) == 0
-    with open(tmp_path / "boxed_keypoints.csv", newline="") as handle:
+    assert _run(predict_cli, common + ["--out", str(tmp_path / "boxed"), "--boxes", str(boxes)]) == 0
+    with open(tmp_path / "boxed" / "keypoints.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
     assert [float(r["box_xmin"]) for r in rows] == [50.0] * 5  # the file's boxes were used
 
     boxes.write_text("filename,bbox_xmin,bbox_ymin,bbox_xmax\nimg000_RT007.png,1,2,3\n")
     with pytest.raises(DataError, match="bbox_ymax"):
-        _run(predict, common + ["--out", str(tmp_path / "bad.csv"), "--boxes", str(boxes)])
+        _run(predict_cli, common + ["--out", str(tmp_path / "bad"), "--boxes", str(boxes)])
+    boxes.write_text("sequence,filename,bbox_xmin,bbox_ymin,bbox_xmax,bbox_ymax\n"
+                     "frames,img000_RT007.png,50,30,110,90\nframes,img000_RT007.png,50,30,110,90\n")
+    with pytest.raises(DataError, match="row 2: frame frames/img000_RT007.png is listed twice"):
+        _run(predict_cli, common + ["--out", str(tmp_path / "twice"), "--boxes", str(boxes)])
 
 
 def _metrics_file(folder: Path, setup: str, pck10: float, pck5: float, e_t: float, e_q: float, e_p: float,
@@ -327,11 +336,10 @@ def test_compare_builds_table_2_with_the_best_in_bold(tmp_path: Path, capsys: py
     ma = _metrics_file(tmp_path / "ma" / "eval", "paper", 94.05, 84.05, 0.227, 7.57, 0.157)
     nma = _metrics_file(tmp_path / "nma", "n-ma", 92.63, 70.33, 0.375, 8.84, 0.197, failures=5)
     fe = _metrics_file(tmp_path / "fe", "fe", 15.76, 8.37, 4.88, 104.42, 2.37)
-    out = tmp_path / "table.md"
-    code = _run(compare, [str(tmp_path / "ma"), str(nma / "metrics.json"), str(fe), "--names", "MA", "N-MA", "FE",
-                          "--out", str(out)])
+    code = _run(compare_cli, [str(tmp_path / "ma"), str(nma / "metrics.json"), str(fe), "--names", "MA", "N-MA", "FE",
+                              "--out", str(tmp_path / "table")])
     assert code == 0
-    text = out.read_text()
+    text = (tmp_path / "table" / "comparison.md").read_text()
     assert text == capsys.readouterr().out
     lines = [line for line in text.splitlines() if line.startswith("| ")]
     assert lines[0].startswith("| Setup | PCK@10")
@@ -365,34 +373,32 @@ def test_a_checkpoint_evaluates_on_the_published_layouts_with_their_own_camera(l
     assert len(read_predictions_csv(tmp_path / "eval" / "predictions.csv")["filename"]) == frames
 
 
-def test_crop_tracker_uses_file_boxes_then_the_last_pose_then_detection(labelled_data: Path) -> None:
+def test_crop_sources_use_file_boxes_then_the_last_pose_then_nothing(labelled_data: Path) -> None:
     from spacepose.pose import PoseEstimate
 
     dataset = load_dataset(labelled_data)
     first, second = dataset.split("test")
     frames = {f.filename: f for s in (first, second) for f in s.frames}
     file_box = np.array([10.0, 10.0, 60.0, 50.0])
-    tracker = inference.CropTracker(dataset, margin=1.2, boxes={"img000_RT001.png": file_box})
-    box, detect = tracker.box(0, frames["img000_RT001.png"])
-    np.testing.assert_array_equal(box, file_box)
-    assert not detect
-    box, detect = tracker.box(0, frames["img001_RT001.png"])
-    assert detect  # no pose yet: the whole image
+    previous = inference.PreviousPoseCrops(dataset)
+    crops = inference.BoxesFileCrops({("RT001", "img000_RT001.png"): file_box}, previous)
+    choice = crops.box(0, frames["img000_RT001.png"])
+    np.testing.assert_array_equal(choice.box, file_box)
+    assert choice.source == "boxes file" and not choice.rescalable
+    assert crops.box(0, frames["img001_RT001.png"]) is None  # no pose yet: the frame is searched for
     q, t = np.array([0.1, 0.2, 0.0, 0.97]), np.array([0.1, 0.0, 5.0])
 
     def posed(t: np.ndarray, success: bool = True) -> PoseEstimate:
         return PoseEstimate(q, t, success, np.ones(len(POINTS), bool))
 
     none = (np.zeros((len(POINTS), 2)), np.ones(len(POINTS)))
-    tracker.update(0, frames["img000_RT001.png"], posed(t), *none)
-    box, detect = tracker.box(0, frames["img001_RT001.png"])
-    assert not detect
-    np.testing.assert_allclose(box, bounding_box(project_points(q, t, POINTS, CAMERA.K)))
-    assert tracker.box(1, frames["img001_RT002.png"])[1]  # other sequences are tracked separately
-    tracker.update(0, frames["img001_RT001.png"], posed(np.array([50.0, 0.0, 5.0])), *none)  # far outside
-    assert tracker.box(0, frames["img002_RT001.png"])[1]
-    tracker.update(0, frames["img001_RT001.png"], posed(t, success=False), *none)
-    assert tracker.box(0, frames["img002_RT001.png"])[1]
+    crops.update(0, frames["img000_RT001.png"], posed(t), *none)
+    choice = crops.box(0, frames["img001_RT001.png"])
+    assert choice.source == "previous pose" and choice.rescalable
+    np.testing.assert_allclose(choice.box, bounding_box(project_points(q, t, POINTS, CAMERA.K)))
+    assert crops.box(1, frames["img001_RT002.png"]) is None  # other sequences are tracked separately
+    crops.update(0, frames["img001_RT001.png"], posed(np.array([50.0, 0.0, 5.0])), *none)  # far outside
+    assert crops.box(0, frames["img002_RT001.png"]) is None
 
 
 def test_whole_image_detection_crop_covers_the_image() -> None:
@@ -418,7 +424,7 @@ def test_spark_real_and_synthetic_evaluate_apart_through_split_lists(tmp_path: P
     (lists / "syn.txt").write_text("GT000\nGT002\n")
     (lists / "real.txt").write_text("RT001\n")
     ckpt = save_tiny_checkpoint(tmp_path / "tiny.pt", tiny_config())
-    status = _run(evaluate, ["--checkpoint", str(ckpt), "--data", str(root), "--format", "spark", "--splits", str(lists),
+    status = _run(evaluate_cli, ["--checkpoint", str(ckpt), "--data", str(root), "--format", "spark", "--splits", str(lists),
                              "--split", "syn", "--out", str(tmp_path / "eval"), "--device", "cpu", "--overlays", "0"])
     assert status == 0
     result = json.loads((tmp_path / "eval" / "metrics.json").read_text())

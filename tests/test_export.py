@@ -14,20 +14,19 @@ from torch import nn
 ort = pytest.importorskip("onnxruntime")
 onnx = pytest.importorskip("onnx")
 
-from spacepose.checkpoint import CheckpointError, load_model, save_checkpoint  # noqa: E402
 from spacepose.config import Config, config_to_dict, load_config  # noqa: E402
-from spacepose.export import (  # noqa: E402
+from spacepose.models import build_model  # noqa: E402
+from spacepose.models.loading import load_model
+from spacepose.models.onnx import (
     ExportError,
-    temporal_window,
     MissingExportExtra,
     OnnxKeypointNet,
-    add_arguments,
     export_onnx,
     load_onnx_model,
     read_onnx_metadata,
-    run,
+    temporal_window,
 )
-from spacepose.models import build_model  # noqa: E402
+from spacepose.weights.checkpoint import CheckpointError, save_checkpoint
 
 torch.set_num_threads(1)
 
@@ -323,30 +322,28 @@ def test_missing_onnx_names_the_extra(tmp_path, monkeypatch) -> None:
 
 
 def test_cli_exports_and_checks_parity(tmp_path, capsys) -> None:
+    from spacepose.cli import main
+
     cfg = load_config("cpu", SMALL_VIT)
     model = build_model(cfg, load_weights=False)
     checkpoint = tmp_path / "best.pt"
     save_checkpoint(checkpoint, {"model": model.state_dict(), "config": config_to_dict(cfg)})
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    out = tmp_path / "model.onnx"
-    args = parser.parse_args(["--checkpoint", str(checkpoint), "--out", str(out), "--motion-maps"])
-    assert run(args) == 0
+    out = tmp_path / "export"
+    assert main(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--motion-maps"]) == 0
     printed = capsys.readouterr().out
     assert f"outputs {', '.join(output_names(model, cfg))}" in printed and "max abs difference" in printed
-    assert read_onnx_metadata(out)["inputs"][1]["name"] == "flow"
-    args = parser.parse_args(["--checkpoint", str(checkpoint), "--out", str(tmp_path / "b.onnx"), "--opset", "13"])
-    assert run(args) == 2
-    assert "opset >= 16" in capsys.readouterr().err and not (tmp_path / "b.onnx").exists()
-
+    assert read_onnx_metadata(out / "model.onnx")["inputs"][1]["name"] == "flow"
+    assert main(["export", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "b"), "--opset", "13"]) == 2
+    assert "opset >= 16" in capsys.readouterr().err and not (tmp_path / "b" / "model.onnx").exists()
 
 
 @pytest.mark.parametrize("motion_aware", [True, False])
 def test_evaluate_predict_and_track_serve_an_onnx_file_with_the_same_results(motion_aware: bool, tmp_path: Path) -> None:
     """`--checkpoint model.onnx` in evaluate, predict and track: the same keypoints and poses as the
     .pt it was exported from (PCK within 0.1 point, E_q within 0.1 deg)."""
-    from spacepose import evaluate, predict, track
     from test_evaluate import save_tiny_checkpoint, tiny_config, write_dataset
+
+    from spacepose.cli import evaluate, predict, track
 
     data = write_dataset(tmp_path / "data", {"train": ["RT000"], "test": ["RT001"]}, frames=5)
     cfg = tiny_config(motion_aware=motion_aware)
@@ -363,8 +360,9 @@ def test_evaluate_predict_and_track_serve_an_onnx_file_with_the_same_results(mot
     for key in ("pck10_pred", "pck5_pred", "e_q_deg", "e_t"):
         a, b = results["tiny.pt"][key], results["tiny.onnx"][key]
         assert (a is None and b is None) or abs(a - b) <= 0.1, key  # None: no pose (random weights)
-    from spacepose.report import read_predictions_csv
     import csv
+
+    from spacepose.reports.files import read_predictions_csv
 
     def keypoints(name: str) -> np.ndarray:
         with open(tmp_path / f"eval-{name}" / "keypoints.csv") as handle:
@@ -375,7 +373,7 @@ def test_evaluate_predict_and_track_serve_an_onnx_file_with_the_same_results(mot
     assert read_predictions_csv(tmp_path / "eval-tiny.onnx" / "predictions.csv")["filename"] == \
         read_predictions_csv(tmp_path / "eval-tiny.pt" / "predictions.csv")["filename"]
     for module, extra in ((predict, ["--images", str(data / "images"), "--camera", str(data / "camera.json"),
-                                     "--points", str(data / "points.json"), "--out", str(tmp_path / "p.csv")]),
+                                     "--points", str(data / "points.json"), "--out", str(tmp_path / "p")]),
                           (track, ["--data", str(data), "--out", str(tmp_path / "track")])):
         parser = argparse.ArgumentParser()
         module.add_arguments(parser)

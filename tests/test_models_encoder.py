@@ -227,7 +227,7 @@ def test_checkpoint_grid_inference() -> None:
 
 def test_normalisation_comes_from_the_weights_and_is_used():
     from spacepose.config import EncoderConfig
-    from spacepose.models.encoder import ViTEncoder, resolve_normalization
+    from spacepose.models.encoder import resolve_normalization
 
     augreg = resolve_normalization(EncoderConfig(weights="hub:vit_base_patch16_224.augreg_in21k_ft_in1k"))
     assert augreg.pixel_mean == (0.5, 0.5, 0.5) and augreg.pixel_std == (0.5, 0.5, 0.5)  # timm's config, offline

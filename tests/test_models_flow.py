@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 import torchvision.models._api as tv_weights_api
+
 from spacepose.config import FlowConfig
-from spacepose.models.flow import DISFlow, OracleFlow, RAFTFlow, _pad_for_raft, build_flow_estimator
+from spacepose.models.flow import (
+    DISFlow,
+    OracleFlow,
+    RAFTFlow,
+    _pad_for_raft,
+    build_flow_estimator,
+)
 
 torch.set_num_threads(1)
 

@@ -8,7 +8,13 @@ import pytest
 
 from spacepose.geometry import quat_from_axis_angle, quat_multiply
 from spacepose.metrics import rotation_error
-from spacepose.tracking.filter import CHI2_6DOF_999, initial_state, mahalanobis, predict, update
+from spacepose.tracking.filter import (
+    CHI2_6DOF_999,
+    initial_state,
+    mahalanobis,
+    predict,
+    update,
+)
 
 DT = 0.1
 RATE = np.radians(10.0) * np.array([0.3, 0.9, -0.3]) / np.linalg.norm([0.3, 0.9, -0.3])  # 10 deg/s

@@ -22,7 +22,11 @@ from data_fixtures import (
 
 from spacepose.atomic import atomic_write_text
 from spacepose.data import detect_format, load_dataset
-from spacepose.data.neutral import write_dataset_json, write_points_json, write_table_csv
+from spacepose.data.neutral import (
+    write_dataset_json,
+    write_points_json,
+    write_table_csv,
+)
 from spacepose.data.records import FORMAT_TAG, DataError, Frame
 from spacepose.data.spark import official_camera
 from spacepose.data.table import (

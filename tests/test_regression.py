@@ -44,8 +44,7 @@ def _assert_same(name: str, got: np.ndarray, expected: np.ndarray) -> None:
 
 @pytest.mark.parametrize("case", list(make_expected.CASES))
 def test_predictions_are_the_recorded_ones(case: str, data_root: Path) -> None:
-    crop, rotations = make_expected.CASES[case]
-    got = make_expected.as_arrays(make_expected.predictions_for(data_root, crop, rotations), case)
+    got = make_expected.as_arrays(make_expected.predictions_for(data_root, *make_expected.CASES[case]), case)
     assert set(got) == {k for k in EXPECTED.files if k.startswith(case + "/")}
     for key, value in got.items():
         _assert_same(key, value, EXPECTED[key])

@@ -9,9 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from spacepose import report
+from spacepose import atomic
 from spacepose.data.records import Camera, DataError
 from spacepose.geometry import project_points
+from spacepose.reports import figures, tables
+from spacepose.reports import files as report
 
 CAMERA = Camera(K=np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), dist=np.zeros(0), width=320, height=240)
 POINTS = 0.4 * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
@@ -37,15 +39,15 @@ def test_json_and_text_writers_are_atomic_and_nan_safe(tmp_path: Path) -> None:
     path = tmp_path / "sub" / "metrics.json"
     report.write_json(path, {"a": float("nan"), "b": np.float32(1.5), "c": np.arange(2), "d": Path("/x")})
     assert json.loads(path.read_text()) == {"a": None, "b": 1.5, "c": [0, 1], "d": "/x"}
-    report.atomic_write_text(path, "second")
+    atomic.atomic_write_text(path, "second")
     assert path.read_text() == "second"
     assert [p.name for p in path.parent.iterdir()] == ["metrics.json"]
 
 
 def test_markdown_table_bolds_the_best_per_column() -> None:
     rows = [["A", 90.0, 0.5], ["B", 95.0, 0.7], ["C", float("nan"), 0.2]]
-    bold = report.best_cells(rows, {1: "max", 2: "min"})
-    text = report.markdown_table(["setup", "pck", "err"], rows, digits=[0, 1, 2], bold=bold)
+    bold = tables.best_cells(rows, {1: "max", 2: "min"})
+    text = tables.markdown_table(["setup", "pck", "err"], rows, digits=[0, 1, 2], bold=bold)
     lines = text.splitlines()
     assert lines[0] == "| setup | pck | err |"
     assert lines[2] == "| A | 90.0 | 0.50 |"
@@ -55,7 +57,7 @@ def test_markdown_table_bolds_the_best_per_column() -> None:
 
 def test_per_sequence_plot_is_a_png(tmp_path: Path) -> None:
     path = tmp_path / "pck.png"
-    report.plot_per_sequence_pck(["RT001", "RT002", "RT003"], [90.0, 50.0, float("nan")], path, "test")
+    figures.plot_per_sequence_pck(["RT001", "RT002", "RT003"], [90.0, 50.0, float("nan")], path, "test")
     image = cv2.imread(str(path))
     assert image is not None and image.shape[0] > 100 and image.shape[1] > 100
 
@@ -69,20 +71,20 @@ def test_overlay_draws_ground_truth_green_and_estimate_pink() -> None:
     q = np.array([0.2, -0.1, 0.3, 0.93])
     t = np.array([0.1, 0.0, 6.0])
     uv = project_points(q, t, POINTS, CAMERA.K)
-    both = report.draw_overlay(image, CAMERA, POINTS, uv + 1.0, q, t + [0.3, 0, 0], q, t, uv, np.ones(8, bool), "frame")
-    assert both.shape == (report.OVERLAY_SIDE, report.OVERLAY_SIDE, 3) and both.dtype == np.uint8
-    assert _colour_pixels(both, report.GT_COLOUR) > 500
-    assert _colour_pixels(both, report.PRED_COLOUR) > 500
+    both = figures.draw_overlay(image, CAMERA, POINTS, uv + 1.0, q, t + [0.3, 0, 0], q, t, uv, np.ones(8, bool), "frame")
+    assert both.shape == (figures.OVERLAY_SIDE, figures.OVERLAY_SIDE, 3) and both.dtype == np.uint8
+    assert _colour_pixels(both, figures.GT_COLOUR) > 500
+    assert _colour_pixels(both, figures.PRED_COLOUR) > 500
     # A failed estimate (NaN pose) leaves only the ground truth's wireframe and the predicted crosses.
-    failed = report.draw_overlay(image, CAMERA, POINTS, uv + 1.0, np.full(4, np.nan), np.full(3, np.nan), q, t, uv)
-    assert _colour_pixels(failed, report.PRED_COLOUR) < _colour_pixels(both, report.PRED_COLOUR) / 2
+    failed = figures.draw_overlay(image, CAMERA, POINTS, uv + 1.0, np.full(4, np.nan), np.full(3, np.nan), q, t, uv)
+    assert _colour_pixels(failed, figures.PRED_COLOUR) < _colour_pixels(both, figures.PRED_COLOUR) / 2
     # A pose behind the camera is not drawn (and does not crash).
-    behind = report.pose_drawing(q, np.array([0.0, 0.0, -6.0]), POINTS, CAMERA)
+    behind = figures.pose_drawing(q, np.array([0.0, 0.0, -6.0]), POINTS, CAMERA)
     assert behind is None
 
 
 def test_wireframe_is_the_keypoint_box() -> None:
-    corners, edges = report.box_wireframe(POINTS * [1.0, 2.0, 3.0])
+    corners, edges = figures.box_wireframe(POINTS * [1.0, 2.0, 3.0])
     assert corners.shape == (8, 3) and len(edges) == 12
     np.testing.assert_allclose(corners.min(axis=0), [-0.4, -0.8, -1.2])
     lengths = sorted({round(float(np.linalg.norm(corners[a] - corners[b])), 6) for a, b in edges})

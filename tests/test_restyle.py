@@ -131,7 +131,7 @@ def test_unknown_look_and_not_a_dataset_are_one_clear_line(source, tmp_path, cap
 
 
 def test_bad_splits_and_out_are_refused(source, tmp_path):
-    with pytest.raises(DataError, match="--splits"):
+    with pytest.raises(DataError, match="--split"):
         restyle.restyle_dataset(source, tmp_path / "a", "camera", splits="val", progress=False)
     with pytest.raises(DataError, match="--out"):
         restyle.restyle_dataset(source, source / "inside", "camera", progress=False)

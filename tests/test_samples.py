@@ -22,7 +22,14 @@ from spacepose.data.crop import (
     warp_to_crop,
 )
 from spacepose.data.png import decode_png_window, encode_png
-from spacepose.data.records import Camera, Dataset, DataError, Frame, Sequence, extras_path
+from spacepose.data.records import (
+    Camera,
+    DataError,
+    Dataset,
+    Frame,
+    Sequence,
+    extras_path,
+)
 from spacepose.data.samples import TripletDataset, frame_keypoints
 from spacepose.data.triplets import Triplet, sample_triplets, sequence_triplets
 from spacepose.geometry import project_points, quat_from_axis_angle

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from spacepose import geometry
+from spacepose.cli import generate as cli
 from spacepose.data import load_dataset
 from spacepose.data.records import DataError, extras_path
 from spacepose.data.validate import validate_dataset
-from spacepose.synthetic import cli, labels, writer
+from spacepose.synthetic import labels, writer
 from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
 
 
@@ -235,7 +236,7 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 def test_cli_writes_a_dataset(tmp_path, capsys):
     out = tmp_path / "cli"
     args = _parse(
-        ["--out", str(out), "--sequences", "2", "--frames", "2", "--size", "48x32", "--seed", "1", "--splits", "50/50/0",
+        ["--out", str(out), "--sequences", "2", "--frames", "2", "--size", "48x32", "--seed", "1", "--shares", "50/50/0",
          "--background", "space", "--lighting", "hard", "--extras", "depth", "--workers", "1", "--no-progress",
          "--rotation-rate", "2,9"]
     )
@@ -248,7 +249,7 @@ def test_cli_writes_a_dataset(tmp_path, capsys):
     assert "wrote 2 sequences" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("argv", [["--size", "48by32"], ["--splits", "70/30"], ["--extras", "depth,normals"],
+@pytest.mark.parametrize("argv", [["--size", "48by32"], ["--shares", "70/30"], ["--extras", "depth,normals"],
                                   ["--rotation-rate", "9,2"], ["--rotation-rate", "fast"]])
 def test_cli_rejects_malformed_values(tmp_path, argv):
     with pytest.raises(SystemExit):

@@ -10,7 +10,13 @@ from spacepose.data.records import Camera
 from spacepose.synthetic import renderer as rendering
 from spacepose.synthetic import scene as scenes
 from spacepose.synthetic.renderer import Pose, Renderer, RenderingUnavailable
-from spacepose.synthetic.spacecraft import Material, Part, SpacecraftModel, box, concatenate
+from spacepose.synthetic.spacecraft import (
+    Material,
+    Part,
+    SpacecraftModel,
+    box,
+    concatenate,
+)
 
 
 @pytest.fixture(scope="module")

@@ -10,19 +10,18 @@ from pathlib import Path
 import cv2
 import pytest
 import torch
-
-from spacepose import track
-from spacepose.data.records import DataError
-
 from test_evaluate import save_tiny_checkpoint, tiny_config, write_dataset
+
+from spacepose.cli import track as track_cli
+from spacepose.data.records import DataError
 
 torch.set_num_threads(1)
 
 
 def _run(argv: list[str]) -> int:
     parser = argparse.ArgumentParser()
-    track.add_arguments(parser)
-    return track.run(parser.parse_args(argv))
+    track_cli.add_arguments(parser)
+    return track_cli.run(parser.parse_args(argv))
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +66,7 @@ def test_tracker_settings_are_set_on_the_command_line(tracked_data: tuple[Path, 
     assert "note: only" not in capsys.readouterr().out
     assert _run(common + ["track.sure_confidence=1.0"]) == 0  # no frame is that sure: the command says so
     assert "note: only 0 % of frames reach track.sure_confidence 1.0" in capsys.readouterr().out
-    with pytest.raises(ConfigError, match="only track.* keys"):
+    with pytest.raises(ConfigError, match=r"only eval.\*, infer.\*, track.\* keys"):
         _run(common + ["model.num_flow_updates=2"])
     with pytest.raises(ConfigError, match="unknown key 'track.sure'"):
         _run(common + ["track.sure=0.5"])
@@ -121,7 +120,7 @@ def test_refusals_are_clear(tracked_data: tuple[Path, Path], tmp_path: Path) -> 
 
 
 def test_a_causal_window_model_predicts_and_tracks_with_no_look_ahead(tracked_data: tuple[Path, Path], tmp_path: Path) -> None:
-    from spacepose import predict
+    from spacepose.cli import predict as predict_cli
 
     data, _ = tracked_data
     cfg = tiny_config()
@@ -131,7 +130,7 @@ def test_a_causal_window_model_predicts_and_tracks_with_no_look_ahead(tracked_da
     result = json.loads((tmp_path / "t" / "metrics.json").read_text())
     assert "look-ahead 0 frames" in result["window"] and "t-2, t-1, t" in result["window"]
     parser = argparse.ArgumentParser()
-    predict.add_arguments(parser)
-    assert predict.run(parser.parse_args(["--checkpoint", str(checkpoint), "--images", str(data / "images"),
+    predict_cli.add_arguments(parser)
+    assert predict_cli.run(parser.parse_args(["--checkpoint", str(checkpoint), "--images", str(data / "images"),
                                           "--camera", str(data / "camera.json"), "--points", str(data / "points.json"),
-                                          "--out", str(tmp_path / "p.csv")])) == 0
+                                          "--out", str(tmp_path / "p")])) == 0

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 import torch
 
-from spacepose.checkpoint import init_from_checkpoint, load_checkpoint
 from spacepose.config import Config, ConfigError, load_config, preset_names
 from spacepose.data import load_dataset
+from spacepose.data.flow_cache import FlowCache, warp_cached_flow
 from spacepose.data.samples import TripletDataset
 from spacepose.models import build_model, heatmap_loss
+from spacepose.models.loading import init_from_checkpoint
 from spacepose.synthetic import GeneratorOptions, generate_dataset
-from spacepose.data.flow_cache import FlowCache, warp_cached_flow
 from spacepose.train import (
     EpochSampler,
     TrainingError,
@@ -28,6 +28,7 @@ from spacepose.train import (
     validate,
     warm_start_stages,
 )
+from spacepose.weights.checkpoint import load_checkpoint
 
 TINY = [
     "data.input_size=[32,32]", "data.gap=2", "data.workers=0",
@@ -250,7 +251,7 @@ def test_two_gloo_processes_end_identical(tiny_data, tmp_path):
     records = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
     validations = [r for r in records if r["kind"] == "val"]
     assert len(validations) == 2
-    from spacepose.checkpoint import load_model
+    from spacepose.models.loading import load_model
 
     model, cfg = load_model(run / "last.pt")
     dataset = load_dataset(tiny_data)
@@ -285,8 +286,9 @@ def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset,
 def test_windows_train_evaluate_and_refuse_checkpoints_of_another_window(tiny_dataset, tmp_path):
     """A causal [-4, -2] model trains from an N-MA start (cached path) and from the live path with
     the flow cache, records its offsets, evaluates; its checkpoint seeds no model of another window."""
-    from spacepose.checkpoint import CheckpointError, config_of, load_model
-    from spacepose.evaluate import evaluate_model
+    from spacepose.models.loading import load_model
+    from spacepose.pipeline.evaluate import evaluate_model
+    from spacepose.weights.checkpoint import CheckpointError, config_of
 
     single = tmp_path / "n-ma"
     train(tiny_config("train.epochs=1", "model.motion_aware=false"), tiny_dataset, single, progress=False)

@@ -21,11 +21,15 @@ from spacepose.config import ConfigError  # noqa: E402
 from spacepose.data import load_dataset  # noqa: E402
 from spacepose.data.records import DataError, extras_path  # noqa: E402
 from spacepose.data.table import read_points_json  # noqa: E402
-from spacepose.data.validate import validate_dataset  # noqa: E402
+from spacepose.data.validate import validate_dataset
 from spacepose.synthetic import mesh_model  # noqa: E402
 from spacepose.synthetic.appearance import AppearanceRanges, sample_materials  # noqa: E402
 from spacepose.synthetic.mesh_model import Y_UP_TO_Z_UP, load_spacecraft  # noqa: E402
-from spacepose.synthetic.writer import GeneratorOptions, generate_dataset, resolve_target  # noqa: E402
+from spacepose.synthetic.writer import (  # noqa: E402
+    GeneratorOptions,
+    generate_dataset,
+    resolve_target,
+)
 
 # The cpu preset cut down to a test's size (as tests/test_train.py does).
 TINY = [
@@ -373,7 +377,8 @@ def test_generate_train_evaluate_track_export_on_the_mesh(dataset_root, tmp_path
                  "--out", str(tmp_path / "track"), "--device", "cpu"]) == 0
     assert (tmp_path / "track" / "poses.csv").is_file()
     try:
-        import onnx, onnxruntime  # noqa: F401, E401  (the test and export extras)
+        import onnx  # noqa: F401, E401  (the test and export extras)
+        import onnxruntime
     except ImportError:
         return
     assert main(["export", "--checkpoint", str(run / "best.pt"), "--out", str(tmp_path / "craft.onnx")]) == 0
@@ -392,7 +397,8 @@ def test_cli_generate_prints_the_mesh_summary(meshes, tmp_path, capsys):
 
 
 def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
-    from spacepose import demo
+    from spacepose.cli import demo as demo_cli
+    from spacepose.pipeline import demo
     from spacepose.synthetic import writer
 
     captured = []
@@ -411,9 +417,9 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     plans = []
     monkeypatch.setattr(demo, "run_demo", lambda out, plan, progress, minutes: plans.append(plan))
     parser = argparse.ArgumentParser()
-    demo.add_arguments(parser)
-    demo.run(parser.parse_args(["--model", str(meshes["glb"]), "--units", "cm", "--keypoints", "auto:7"]))
+    demo_cli.add_arguments(parser)
+    demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--units", "cm", "--keypoints", "auto:7"]))
     assert (plans[0].model, plans[0].units, plans[0].keypoints, plans[0].shifted_looks) == (
         str(meshes["glb"]), "cm", "auto:7", ("camera",))
     with pytest.raises(ConfigError, match="--model"):
-        demo.run(parser.parse_args(["--units", "cm"]))
+        demo_cli.run(parser.parse_args(["--units", "cm"]))

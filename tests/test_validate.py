@@ -7,10 +7,17 @@ import csv
 
 import numpy as np
 import pytest
-from data_fixtures import write_csv, write_image, write_neutral_fixture, write_spades_fixture, write_spark_fixture
+from data_fixtures import (
+    write_csv,
+    write_image,
+    write_neutral_fixture,
+    write_spades_fixture,
+    write_spark_fixture,
+)
 
+from spacepose.cli.validate_data import add_arguments, run
 from spacepose.data import load_dataset
-from spacepose.data.validate import _sample_indices, add_arguments, run, validate_dataset
+from spacepose.data.validate import _sample_indices, validate_dataset
 
 
 def validate_cli(capsys, *argv: str) -> tuple[int, str]:

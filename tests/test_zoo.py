@@ -7,11 +7,13 @@ import dataclasses
 import pytest
 import torch
 
-from spacepose import zoo
-from spacepose.checkpoint import init_from_checkpoint, load_checkpoint, load_model, save_checkpoint
+from spacepose.cli.zoo import list_entries
 from spacepose.config import config_to_dict, load_config
 from spacepose.models import build_model
-from spacepose.zoo.cli import list_entries, package_weights
+from spacepose.models.loading import init_from_checkpoint, load_model
+from spacepose.pipeline.zoo import package_weights
+from spacepose.weights import zoo
+from spacepose.weights.checkpoint import load_checkpoint, save_checkpoint
 
 TINY = ["data.input_size=[32,32]", "model.encoder.patch_size=8", "model.head.num_deconv=1",
         "model.encoder.embed_dim=32", "model.encoder.depth=1", "model.encoder.num_heads=2",
@@ -75,7 +77,7 @@ def test_the_shipped_entries_exist_match_their_checksums_and_build():
 
 
 def test_reproduce_runs_a_recipe_end_to_end_and_packages_loadable_weights(tmp_path, monkeypatch, capsys):
-    from spacepose.zoo.cli import reproduce
+    from spacepose.pipeline.zoo import reproduce
 
     recipe = zoo.ZooRecipe(
         generate=dict(sequences=4, frames=6, width=128, height=96, seed=5, splits=(2.0, 1.0, 1.0), workers=1),

@@ -71,7 +71,7 @@ class HeatmapConfig:
     motion_threshold: float = 1.0  # heatmap px
     # "motion_aware": H_{t+-g} is t's keypoints drawn as ellipses along the displacement to t+-g.
     # "neighbour": H_{t+-g} is the neighbour frame's plain Gaussian map.
-    neighbour_target: str = "motion_aware"
+    neighbour_target: Literal["motion_aware", "neighbour"] = "motion_aware"
     # Self-occluded keypoints (labelled, not visible): "draw" (drawn like visible ones, as COCO
     # labels "labelled, not visible" points: the network learns where a hidden corner lies, so PnP
     # gets a consistent point instead of an untrained peak), "ignore" (weight 0, ViTPose's rule for
@@ -79,8 +79,8 @@ class HeatmapConfig:
     # where a keypoint is hidden). Fine-tuned from one start, "draw" cut the demo N-MA model's mean
     # E_q by 3.3 and 2.7 deg (two seeds; training.md, "Session 6"). SPARK and SPADES labels carry
     # no self-occlusion: there every keypoint is drawn whatever this says.
-    occluded_targets: str = "draw"
-    decode: str = "dark"  # "argmax" (the paper) or "dark" (sub-pixel refinement)
+    occluded_targets: Literal["ignore", "draw", "empty"] = "draw"
+    decode: Literal["argmax", "dark"] = "dark"  # "argmax" (the paper) or "dark" (sub-pixel refinement)
 
 
 @dataclass
@@ -91,7 +91,7 @@ class DataConfig:
     # The temporal window: non-zero frame offsets of the neighbours, increasing, e.g. [-14, -7]
     # (causal: no future frame, for online use) or [-14, -7, 7, 14] (long). null: [-gap, gap].
     offsets: tuple[int, ...] | None = None
-    edge_policy: str = "clamp"  # "skip" targets missing a neighbour, or "clamp" neighbours to the sequence
+    edge_policy: Literal["skip", "clamp"] = "clamp"  # "skip" targets missing a neighbour, or "clamp" neighbours to the sequence
     target_stride: int = 1  # use every k-th frame as a target per epoch
     input_size: tuple[int, int] = (256, 256)  # (H, W) of the crop fed to the model
     crop_margin: float = 1.2  # crop side = margin * max(bbox width, bbox height)
@@ -162,7 +162,7 @@ class EncoderConfig:
 class FlowConfig:
     """Frozen optical flow from I_t to each neighbour: raft_large, raft_small, dis or oracle."""
 
-    model: str = "raft_large"
+    model: Literal["raft_large", "raft_small", "dis", "oracle"] = "raft_large"
     weights: str | None = None  # local state dict, "hub" (torchvision's), or null (random)
     num_flow_updates: int = 12
     scale: float = 0.05  # flow (crop px) is multiplied by this before the motion embedding
@@ -208,6 +208,15 @@ class LossConfig:
     next: float = 0.5
 
 
+# The validation metrics ``train.best_metric`` may name, each with the direction in which it gets
+# better (``pckK``: PCK@K on the ground-truth box; ``pckK_pred``: on the predicted box; ``e_*``: errors).
+BestMetric = Literal["pck10", "pck5", "pck1", "pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg",
+                     "e_q_deg_median", "e_pose"]
+BEST_METRIC_DIRECTION: dict[str, Literal["higher", "lower"]] = {
+    name: ("lower" if name.startswith("e_") else "higher") for name in typing.get_args(BestMetric)
+}
+
+
 @dataclass
 class TrainConfig:
     epochs: int = 150
@@ -221,9 +230,9 @@ class TrainConfig:
     warmup_steps: int = 500
     min_lr_ratio: float = 0.01  # cosine decays to lr * min_lr_ratio
     grad_clip: float = 1.0
-    amp: str = "bf16"  # "bf16", "fp16" or "none"; used on GPUs only
+    amp: Literal["bf16", "fp16", "none"] = "bf16"  # mixed precision of training, on GPUs only
     val_every: int = 1  # epochs
-    best_metric: str = "pck10"  # a key of the validation metrics, higher is better unless it is an error
+    best_metric: BestMetric = "pck10"  # the validation metric best.pt is chosen by (BEST_METRIC_DIRECTION)
     max_minutes: float = 0.0  # stop after this wall time (0 = no limit); a final checkpoint is kept
     flow_cache: bool = False
     # Initialise the model from another run's checkpoint (fine-tuning, mmpose's ``load_from``):
@@ -238,7 +247,7 @@ class TrainConfig:
     warm_start: float = 0.0
     warm_start_lr_ratio: float = 0.5
     seed: int = 0
-    threads: int = 0  # torch intra-op threads per process; 0 leaves torch's default
+    threads: int = 0  # torch intra-op threads per training process; 0 leaves torch's default
     log_every: int = 10  # steps
 
 
@@ -255,7 +264,7 @@ class EvalConfig:
     ransac_confidence: float = 0.999  # RANSAC's stop: probability that one sample was outlier-free
     # The minimal solver inside cv2.solvePnPRansac: "sqpnp" (a globally optimal solver, robust
     # with few points) or "iterative" (OpenCV's default: DLT/EPnP start + Levenberg-Marquardt).
-    pnp_solver: str = "sqpnp"
+    pnp_solver: Literal["sqpnp", "iterative"] = "sqpnp"
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
     refine: bool = True  # cv2.solvePnPRefineLM on the inliers
     # What is done around cv2.solvePnPRansac (spacepose.pose): "spacepose" drops keypoints under
@@ -270,6 +279,18 @@ class EvalConfig:
     # data.augment.rotation_deg >= 180. Training validation always runs one view (it only ranks
     # checkpoints); evaluate and predict use this.
     test_rotations: int = 1
+
+
+@dataclass
+class InferConfig:
+    """How inference runs (evaluate, predict, track, training's validation aside): its own section,
+    so that how a model was trained (``train.amp``, ``train.threads``) never decides how it infers."""
+
+    device: str = "auto"  # auto (CUDA when available), cpu, cuda or cuda:N; --device overrides it
+    # Autocast of the network's forward on CUDA ("none": fp32). Heatmap decoding and PnP are fp32
+    # whatever this says; bf16 rounds the heatmaps' peaks to 8 bits of mantissa, so it is opt-in.
+    autocast: Literal["none", "bf16", "fp16"] = "none"
+    threads: int = 0  # torch intra-op threads on the CPU; 0 leaves torch's default (capped by the cores)
 
 
 @dataclass
@@ -328,6 +349,22 @@ class TrackConfig:
     # start again from a whole-image detection.
     crop_from_track: bool = True
     redetect_confidence: float = 0.6
+    track_box_enlarge: float = 1.1  # the last keypoints' box, enlarged by this, is the next crop's box
+    # The search for the spacecraft in a frame no earlier frame places (spacepose.inference.search):
+    # the whole image, then the box of its more confident keypoints (enlarged by detection_enlarge)
+    # at detection_scales; the most confident scale's keypoints, their box enlarged by
+    # refine_enlarge, give the crop. Below detection_confidence (mean keypoint confidence) the
+    # spacecraft is looked for in half-overlapping tiles of tile_fractions of the image's shorter
+    # side; a crop from the earlier frames that stays below it is tried again at rescales. A run
+    # of unsure frames searches once, then crops where its last frame was seen, searching again
+    # every search_every frames of the run: an unsure model costs a few passes a frame, not ~50.
+    detection_scales: tuple[float, ...] = (1.0, 1.6, 2.5, 4.0)
+    detection_enlarge: float = 1.25
+    refine_enlarge: float = 1.1
+    detection_confidence: float = 0.75
+    tile_fractions: tuple[float, ...] = (0.5, 0.33)
+    rescales: tuple[float, ...] = (0.7, 1.6)
+    search_every: int = 50
 
 
 @dataclass
@@ -339,6 +376,7 @@ class Config:
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    infer: InferConfig = field(default_factory=InferConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
 
     @property
@@ -525,31 +563,61 @@ def load_config(preset_or_file: str = "cpu", overrides: list[str] | None = None)
     return cfg
 
 
-def _apply_override(cfg: Config, text: str, prefix: str = "") -> None:
-    """Apply one dotted ``key=value`` override to ``cfg``; with ``prefix``, only keys under it."""
+def _apply_override(cfg: Config, text: str, prefixes: tuple[str, ...] = ("",)) -> None:
+    """Apply one dotted ``key=value`` override to ``cfg``; only keys under one of ``prefixes``."""
     key, value = parse_override(text)
-    if not key.startswith(prefix):
-        raise ConfigError(f"override '{text}': only {prefix}* keys can be set here (the model's own "
-                          f"settings are the checkpoint's); e.g. track.sure_confidence=0.6")
+    if not key.startswith(prefixes):
+        raise ConfigError(f"override '{text}': only {', '.join(p + '*' for p in prefixes)} keys can be set here "
+                          "(a checkpoint's model, data and training settings are the ones it was trained with); "
+                          "e.g. eval.pnp_checks=opencv or track.sure_confidence=0.6")
     _apply(cfg, _nest(key, value), "", f"override '{text}'")
 
 
-def with_track_overrides(cfg: Config, overrides: list[str]) -> Config:
-    """A copy of ``cfg`` with dotted ``track.key=value`` overrides applied (the tracker's settings
-    only: a checkpoint's model, data and evaluation settings are what it was trained with)."""
+INFERENCE_SECTIONS = ("eval.", "infer.", "track.")  # what a command that loads a checkpoint may override
+
+
+def with_inference_overrides(cfg: Config, overrides: list[str]) -> Config:
+    """A copy of ``cfg`` with dotted ``eval.*``, ``infer.*`` and ``track.*`` overrides applied (how to
+    infer, evaluate and track; a checkpoint's model, data and training settings stay its own)."""
     cfg = copy.deepcopy(cfg)
     for text in overrides:
-        _apply_override(cfg, text, prefix="track.")
+        _apply_override(cfg, text, INFERENCE_SECTIONS)
     validate_config(cfg)
     return cfg
 
 
 def config_from_dict(data: dict[str, Any], source: str = "config") -> Config:
-    """Rebuild a Config from ``config_to_dict`` output (e.g. the copy saved in a checkpoint)."""
-    cfg = Config()
+    """Rebuild a Config from ``config_to_dict`` output (e.g. the copy saved in a checkpoint).
+
+    A key the dict lacks (a checkpoint of an earlier spacepose) takes its value from the preset the
+    dict names (``name``), never from a default no preset uses; a dict that lacks keys and names no
+    preset is a ConfigError listing them."""
+    missing = _missing_keys(Config(), data)
+    if not missing:
+        cfg = Config()
+    elif isinstance(data, dict) and data.get("name") in preset_names():
+        cfg = load_config(str(data["name"]))
+    else:
+        raise ConfigError(f"{source}: lacks {', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''} and names no "
+                          f"preset to take them from (name = {data.get('name') if isinstance(data, dict) else None!r}); "
+                          "`spacepose upgrade-checkpoint OLD NEW --fill-from PRESET` writes a copy with them")
     _apply(cfg, data, "", source)
     validate_config(cfg)
     return cfg
+
+
+def _missing_keys(obj: Any, data: Any, prefix: str = "") -> list[str]:
+    """Dotted names of the fields of dataclass ``obj`` that the nested dict ``data`` does not set."""
+    if not isinstance(data, dict):
+        return []
+    missing = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.name not in data:
+            missing.append(f"{prefix}{f.name}")
+        elif dataclasses.is_dataclass(value):
+            missing += _missing_keys(value, data[f.name], f"{prefix}{f.name}.")
+    return missing
 
 
 def config_to_dict(cfg: Config) -> dict[str, Any]:
@@ -596,15 +664,23 @@ def check_test_rotations(cfg: Config, rotations: int, key: str) -> None:
 def _check_track(track: TrackConfig) -> None:
     """The tracker's settings in their ranges: counts of frames >= 1, confidences in [0, 1], the
     gate and the noise levels positive."""
-    for name in ("reinit_after", "reinit_after_unsure", "max_coast", "reopen_after"):
+    for name in ("reinit_after", "reinit_after_unsure", "max_coast", "reopen_after", "search_every"):
         if getattr(track, name) < 1:
             raise ConfigError(f"track.{name} = {getattr(track, name)}; expected a number of frames >= 1")
-    for name in ("sure_confidence", "redetect_confidence"):
+    for name in ("sure_confidence", "redetect_confidence", "detection_confidence"):
         if not 0.0 <= getattr(track, name) <= 1.0:
             raise ConfigError(f"track.{name} = {getattr(track, name)}; expected a mean keypoint confidence in [0, 1]")
     for name in ("gate_chi2", "min_keypoint_sigma_px", "fit_clip", "prune_margin", "angular_accel_deg", "linear_accel_m"):
         if not getattr(track, name) > 0.0:
             raise ConfigError(f"track.{name} = {getattr(track, name)}; expected > 0")
+    for name in ("track_box_enlarge", "detection_enlarge", "refine_enlarge"):
+        if not getattr(track, name) >= 1.0:
+            raise ConfigError(f"track.{name} = {getattr(track, name)}; expected a box enlargement >= 1")
+    for name in ("detection_scales", "rescales", "tile_fractions"):
+        values = getattr(track, name)
+        if not values or min(values) <= 0.0 or (name == "tile_fractions" and max(values) > 1.0):
+            raise ConfigError(f"track.{name} = {list(values)}; expected a non-empty list of positive "
+                              f"{'shares of the image side, at most 1' if name == 'tile_fractions' else 'scales'}")
 
 
 # data.augment keys with a bounded range: (low, high, low included, high included, what they are).
@@ -650,13 +726,6 @@ def validate_config(cfg: Config) -> None:
     """Cross-field checks that the types alone cannot express."""
     _check_track(cfg.track)
     _check_augment(cfg.data.augment)
-    _check_choice(cfg.data.edge_policy, ("skip", "clamp"), "data.edge_policy")
-    _check_choice(cfg.data.heatmap.neighbour_target, ("motion_aware", "neighbour"), "data.heatmap.neighbour_target")
-    _check_choice(cfg.data.heatmap.decode, ("argmax", "dark"), "data.heatmap.decode")
-    _check_choice(cfg.data.heatmap.occluded_targets, ("ignore", "draw", "empty"), "data.heatmap.occluded_targets")
-    _check_choice(cfg.model.flow.model, ("raft_large", "raft_small", "dis", "oracle"), "model.flow.model")
-    _check_choice(cfg.train.amp, ("bf16", "fp16", "none"), "train.amp")
-    _check_choice(cfg.eval.pnp_solver, ("sqpnp", "iterative"), "eval.pnp_solver")
     _check_choice(cfg.data.mockup_scale, ("multiply", "divide"), "data.mockup_scale")
     _check_crop_jitter(cfg.data.augment)
     _check_pnp_checks(cfg.eval)

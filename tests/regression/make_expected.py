@@ -4,11 +4,17 @@ Run once, from the repository root, when predictions are meant to change:
 ``python tests/regression/make_expected.py``. The checkpoint is a tiny motion-aware network with
 random weights (seed 0) and DARK decoding; the expected predictions are its keypoints,
 confidences, boxes and PnP poses on the test split of ``test_evaluate.write_dataset``, for
-annotated crops, annotated crops with two turned views, and tracked crops.
+annotated crops, annotated crops with two turned views, and tracked crops (with the search
+budget, and searching every unplaced frame as before the budget existed).
 
-History: recorded before the inference refactoring (issue 17) and reproduced bit for bit after it;
-the tracked case re-recorded once when tracked crops moved to the pose track and detection to a
-confidence scale search (issue 18), a deliberate change of what tracking predicts.
+History: recorded before the inference code was split into modules and reproduced bit for bit
+after it; the tracked case re-recorded when tracked crops moved to the pose track and detection to
+a confidence scale search. When sequence inference became one module with a search budget (a run
+of frames nothing places is searched for once, not on every frame), the earlier tracked record
+became ``tracked_search_every_frame`` (reproduced with ``track.search_every=1``, within the
+tolerances of another CPU) and ``tracked`` was recorded anew: this random-weight network is unsure
+on every frame, exactly the case the budget changes. ``python tests/regression/make_expected.py
+--case NAME`` records one case and keeps the others.
 """
 
 from __future__ import annotations
@@ -27,7 +33,9 @@ from test_evaluate import save_tiny_checkpoint, tiny_config, write_dataset  # no
 
 CHECKPOINT = HERE / "tiny_ma.pt"
 EXPECTED = HERE / "expected.npz"
-CASES = {"annotated": ("annotated", 1), "annotated_2_turns": ("annotated", 2), "tracked": ("tracked", 1)}
+# name: (crop mode, test-time turns, overrides)
+CASES = {"annotated": ("annotated", 1, ()), "annotated_2_turns": ("annotated", 2, ()),
+         "tracked": ("tracked", 1, ()), "tracked_search_every_frame": ("tracked", 1, ("track.search_every=1",))}
 FIELDS = ("keypoints", "confidence", "boxes")
 POSE_FIELDS = ("q", "t", "success", "inliers", "reprojection_px")
 
@@ -39,15 +47,16 @@ def regression_config():
     return cfg
 
 
-def predictions_for(data_root: Path, crop: str, rotations: int):
+def predictions_for(data_root: Path, crop: str, rotations: int, overrides: tuple[str, ...] = ()):
     """The predictions the current code gives for one case."""
-    from spacepose.checkpoint import load_model
+    from spacepose.config import with_inference_overrides
     from spacepose.data import load_dataset
     from spacepose.inference import predict_split, with_test_rotations
+    from spacepose.models.loading import load_model
 
     torch.set_num_threads(1)
     model, cfg = load_model(CHECKPOINT, torch.device("cpu"))
-    cfg = with_test_rotations(cfg, rotations)
+    cfg = with_test_rotations(with_inference_overrides(cfg, list(overrides)), rotations)
     dataset = load_dataset(data_root)
     predictions, _ = predict_split(model, cfg, dataset, "test", torch.device("cpu"), crop=crop, workers=0, progress=False)
     return predictions
@@ -64,7 +73,7 @@ def training_outcome(data_root: Path, run_dir: Path) -> dict[str, np.ndarray]:
     cfg.train.batch_size, cfg.train.micro_batch, cfg.train.steps, cfg.train.warmup_steps = 4, 4, 3, 1
     cfg.data.cache, cfg.train.flow_cache = False, False
     result = train(cfg, load_dataset(data_root), run_dir, progress=False, val_split="test")
-    from spacepose.checkpoint import load_model
+    from spacepose.models.loading import load_model
 
     model, _ = load_model(run_dir / "last.pt", torch.device("cpu"))
     metrics = sorted(result.last_metrics.items())
@@ -79,14 +88,25 @@ def as_arrays(predictions, prefix: str) -> dict[str, np.ndarray]:
     return arrays
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description="record the regression test's expected predictions")
+    parser.add_argument("--case", choices=list(CASES), default=None, help="record this case only, keep the others")
+    args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = write_dataset(Path(tmp) / "data", {"train": ["RT000"], "test": ["RT001", "RT002"]}, frames=8)
         if not CHECKPOINT.exists():
             save_tiny_checkpoint(CHECKPOINT, regression_config(), seed=0)
+        if args.case is not None:
+            arrays = {k: v for k, v in np.load(EXPECTED).items() if not k.startswith(args.case + "/")}
+            arrays.update(as_arrays(predictions_for(root, *CASES[args.case]), args.case))
+            np.savez_compressed(EXPECTED, **arrays)
+            print(f"wrote case {args.case} into {EXPECTED}")
+            return
         arrays: dict[str, np.ndarray] = {}
-        for name, (crop, rotations) in CASES.items():
-            arrays.update(as_arrays(predictions_for(root, crop, rotations), name))
+        for name, case in CASES.items():
+            arrays.update(as_arrays(predictions_for(root, *case), name))
         arrays.update(training_outcome(root, Path(tmp) / "run"))
         arrays["torch_version"] = np.array(torch.__version__)
         arrays["cpu_capability"] = np.array(torch.backends.cpu.get_cpu_capability())

@@ -36,3 +36,5 @@ eval:
   # in-plane turn): +2 to +5 points of PCK@10 and +5 to +8 of PCK@5 for 4x the network time
   # (benchmarks/results/evaluation.md).
   test_rotations: 4
+infer:
+  threads: 2  # the 2-core machines this preset is sized for

@@ -121,3 +121,7 @@ eval:
   refine: false  # OpenCV: solvePnPRansac's answer, nothing after it
   pnp_checks: opencv  # OpenCV: its answer kept as it is (no recount, depth or confidence check)
   test_rotations: 1  # spacepose's choice: no test-time augmentation (the paper mentions none)
+infer:
+  device: auto  # spacepose's choice: a GPU when there is one
+  autocast: none  # spacepose's choice: fp32 inference, whatever train.amp trained in
+  threads: 0  # spacepose's choice: torch's own thread count

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from spacepose.data.records import FORMAT_TAG, Camera, Dataset, DataError
+from spacepose.data.records import FORMAT_TAG, Camera, DataError, Dataset
 
 FORMATS = ("neutral", "spark", "spades")
 

@@ -40,7 +40,13 @@ import torch.utils.data
 
 from spacepose.config import Config, ConfigError
 from spacepose.data.augment import apply_photometric_batch
-from spacepose.data.crop import crop_affine, crop_affine_batch, offset_affine, warp_batch, warp_to_crop
+from spacepose.data.crop import (
+    crop_affine,
+    crop_affine_batch,
+    offset_affine,
+    warp_batch,
+    warp_to_crop,
+)
 from spacepose.data.jitter import sample_crop_jitter_batch_for
 from spacepose.data.samples import TripletDataset, frame_keypoints, frame_pose
 from spacepose.heatmaps import build_codecs, triplet_targets

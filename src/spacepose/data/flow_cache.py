@@ -17,7 +17,6 @@ from torch.utils.data import DataLoader
 from spacepose.progress import progress_bar
 
 
-
 class FlowCache:
     """The frozen flow model's output per training target, computed once on the un-augmented crop.
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spacepose.data.records import Camera, Dataset, DataError, Sequence
+from spacepose.data.records import Camera, DataError, Dataset, Sequence
 from spacepose.data.table import group_sequences, list_images, scan_image_frames
 
 FOLDER_SPLIT = "predict"  # the one split of an image folder's Dataset
@@ -15,10 +15,13 @@ FOLDER_FPS = 10.0  # frame rate assumed for image folders (SPARK-2024's)
 BOX_COLUMNS = ("filename", "bbox_xmin", "bbox_ymin", "bbox_xmax", "bbox_ymax")
 
 
-def read_boxes_csv(path: Path) -> dict[str, np.ndarray]:
-    """``filename, bbox_xmin, bbox_ymin, bbox_xmax, bbox_ymax`` (image px) -> {filename: (4,) box}.
+def read_boxes_csv(path: Path) -> dict[tuple[str, str], np.ndarray]:
+    """``[sequence,] filename, bbox_xmin, bbox_ymin, bbox_xmax, bbox_ymax`` (image px) ->
+    {(sequence, filename): (4,) box}; sequence "" when the file has no sequence column (then a file
+    name stands for that frame in whichever sequence has it).
 
-    DataError naming the file and row for missing columns, non-numbers and empty boxes."""
+    DataError naming the file and row for missing columns, non-numbers, empty boxes and a frame
+    listed twice."""
     path = Path(path)
     try:
         with open(path, newline="", encoding="utf-8") as handle:
@@ -26,7 +29,15 @@ def read_boxes_csv(path: Path) -> dict[str, np.ndarray]:
             missing = [c for c in BOX_COLUMNS if c not in (reader.fieldnames or [])]
             if missing:
                 raise DataError(f"{path}: missing columns {missing}; found {reader.fieldnames}")
-            return {row["filename"]: _box_of_row(path, number, row) for number, row in enumerate(reader, start=1)}
+            with_sequence = "sequence" in (reader.fieldnames or [])
+            boxes: dict[tuple[str, str], np.ndarray] = {}
+            for number, row in enumerate(reader, start=1):
+                key = (row["sequence"] if with_sequence else "", row["filename"])
+                if key in boxes:
+                    raise DataError(f"{path}: row {number}: frame {'/'.join(k for k in key if k)} is listed twice"
+                                    f"{'' if with_sequence else '; add a sequence column to tell sequences apart'}")
+                boxes[key] = _box_of_row(path, number, row)
+            return boxes
     except OSError as exc:
         raise DataError(f"cannot read boxes file {path}: {exc.strerror}") from None
 

@@ -30,7 +30,11 @@ import numpy as np
 import torch
 
 from spacepose.config import AugmentConfig
-from spacepose.data.augment import CropJitter, sample_crop_jitter, sample_crop_jitter_batch
+from spacepose.data.augment import (
+    CropJitter,
+    sample_crop_jitter,
+    sample_crop_jitter_batch,
+)
 
 MMPOSE_SHIFT_PROB = 0.3  # mmpose 0.x TopDownRandomShiftBboxCenter's default prob
 

@@ -58,7 +58,7 @@ from spacepose.data.crop import (
 )
 from spacepose.data.jitter import sample_crop_jitter_for
 from spacepose.data.png import read_image_window
-from spacepose.data.records import Dataset, DataError, Frame, extras_path
+from spacepose.data.records import DataError, Dataset, Frame, extras_path
 from spacepose.data.triplets import Triplet, sample_triplets
 from spacepose.geometry import bounding_box, project_camera_points, transform_points
 from spacepose.heatmaps import build_codecs, triplet_targets
@@ -215,9 +215,11 @@ class TripletDataset(torch.utils.data.Dataset):
             seed = int(torch.randint(0, 2**62, (1,)).item())
         return np.random.default_rng([seed, int(index)])
 
-    def sample(self, index: int, rng: np.random.Generator | None = None) -> dict[str, torch.Tensor]:
+    def sample(self, index: int, rng: np.random.Generator | None = None,
+               box: np.ndarray | None = None) -> dict[str, torch.Tensor]:
         """The sample of triplet ``index``; when training, augmented with draws from ``rng``
-        (no augmentation when ``rng`` is None)."""
+        (no augmentation when ``rng`` is None); ``box``: the (4,) image px box its crop centres on
+        (default ``crop_box``'s)."""
         triplet = self.triplets[index]
         sequence = self.sequences[triplet.sequence_index]
         slots, target_slot = triplet.frames, triplet.target_slot
@@ -227,7 +229,9 @@ class TripletDataset(torch.utils.data.Dataset):
 
         augment = self.augment and rng is not None
         jitter = sample_crop_jitter_for(rng, self.cfg.data.augment) if augment else CropJitter()
-        box = self.crop_box(triplet, target_frame, labels[target_slot][0])
+        if box is None:
+            box = self.crop_box(triplet, target_frame, labels[target_slot][0])
+        box = np.asarray(box, dtype=np.float64).reshape(4)
         try:
             affine = crop_affine(
                 box, self.input_size, self.cfg.data.crop_margin, jitter.scale, jitter.shift, jitter.rotation_deg

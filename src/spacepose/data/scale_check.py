@@ -22,7 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spacepose.data.records import MOCKUP_SCALES, Dataset, Frame, file_keypoints, metric_keypoints
+from spacepose.data.records import (
+    MOCKUP_SCALES,
+    Dataset,
+    Frame,
+    file_keypoints,
+    metric_keypoints,
+)
 from spacepose.geometry import project_points, transform_points
 
 FIT_INSIDE = 0.95  # share of projected keypoints inside the image for a convention to fit

@@ -28,7 +28,7 @@ import os
 import re
 from pathlib import Path
 
-from spacepose.data.records import Camera, Dataset, DataError, Frame
+from spacepose.data.records import Camera, DataError, Dataset, Frame
 from spacepose.data.table import (
     IMAGE_SUFFIXES,
     LabelTable,
@@ -37,8 +37,8 @@ from spacepose.data.table import (
     group_sequences,
     list_images,
     read_camera_json,
-    read_image_size,
     read_dataset_points,
+    read_image_size,
     read_table,
     resolve_split_lists,
     scan_image_frames,

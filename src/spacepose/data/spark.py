@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spacepose.data.records import SPLITS, Camera, Dataset, DataError, Sequence
+from spacepose.data.records import SPLITS, Camera, DataError, Dataset, Sequence
 from spacepose.data.table import (
     assign_splits,
     group_sequences,

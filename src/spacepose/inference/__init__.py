@@ -3,20 +3,32 @@
 The one path from frames to poses that ``spacepose evaluate``, training validation and
 ``spacepose predict`` share::
 
-    crop source          annotated boxes (crops.py via the samples) | the pose tracker (tracked.py)
+    crop source          annotated boxes (annotated.py) | frames in time order (sequence.py): the
+                         boxes file, the pose track (track.py), the whole-image search (search.py)
       -> network views   the crops, turned by eval.test_rotations, heatmaps averaged (views.py)
       -> decoding        argmax or DARK (spacepose.heatmaps), crop px -> image px
       -> PnP             spacepose.pose with the dataset's camera and 3D keypoints
       -> Predictions     predictions.py
 
-Modules: ``options`` (device, autocast, the inference config, checks), ``views``, ``crops``,
-``annotated`` (a DataLoader in batches), ``tracked`` (frames in time order), ``split``
-(``predict_split``, which picks the crop source), ``predictions``. Data flows one way: commands ->
-inference -> models / pose / data; nothing here imports a command.
+Modules: ``options`` (device, autocast, threads, the inference config, checks), ``views``,
+``crops`` (box geometry and the crop sources), ``search``, ``annotated`` (a DataLoader in batches),
+``sequence`` (frames in time order: ``pose_sequences``, the one road of predict, track and
+``evaluate --crop tracked``), ``track`` (the tracking crop source, ``track_split``), ``split``
+(``predict_split``, which picks annotated or sequence inference), ``predictions``. Data flows one way: commands -> inference -> models /
+pose / tracking / data; nothing here imports a command.
 """
 
 from spacepose.inference.annotated import annotated_loader, predict_annotated
-from spacepose.inference.crops import CropTracker, crop_box, detection_box, keypoint_box, pose_box
+from spacepose.inference.crops import (
+    BoxesFileCrops,
+    CropChoice,
+    CropSource,
+    PreviousPoseCrops,
+    crop_box,
+    detection_box,
+    keypoint_box,
+    pose_box,
+)
 from spacepose.inference.options import (
     autocast,
     check_keypoint_count,
@@ -25,14 +37,27 @@ from spacepose.inference.options import (
     window_description,
     with_test_rotations,
 )
-from spacepose.inference.predictions import Predictions, box_diagonals, concatenate_predictions
+from spacepose.inference.predictions import (
+    Predictions,
+    box_diagonals,
+    concatenate_predictions,
+)
 from spacepose.inference.split import CROP_MODES, can_crop_from_labels, predict_split
-from spacepose.inference.tracked import predict_tracked
-from spacepose.inference.views import infer_keypoints, quarter_turns, rotate_flow, turn_averaged_heatmaps
+from spacepose.inference.sequence import SequenceRun, default_crop_source, pose_sequences
+from spacepose.inference.views import (
+    infer_keypoints,
+    quarter_turns,
+    rotate_flow,
+    turn_averaged_heatmaps,
+)
 
 __all__ = [
     "CROP_MODES",
-    "CropTracker",
+    "BoxesFileCrops",
+    "CropChoice",
+    "CropSource",
+    "PreviousPoseCrops",
+    "SequenceRun",
     "Predictions",
     "annotated_loader",
     "autocast",
@@ -48,7 +73,8 @@ __all__ = [
     "pose_box",
     "predict_annotated",
     "predict_split",
-    "predict_tracked",
+    "pose_sequences",
+    "default_crop_source",
     "quarter_turns",
     "resolve_device",
     "rotate_flow",

@@ -1,5 +1,5 @@
-"""Where a frame is cropped when no box is annotated: the boxes file, the previous pose, or a
-detection on the whole image; and the geometry of crop boxes.
+"""Where a frame is cropped when no box is annotated (crop sources: the boxes file, the previous
+pose; the pose track's prediction is ``inference.track``'s), and the geometry of crop boxes.
 
 Boxes are (xmin, ymin, xmax, ymax) in image px; a crop of side ``margin`` x the box's larger side
 is centred on a box (``spacepose.data.crop``).
@@ -7,15 +7,15 @@ is centred on a box (``spacepose.data.crop``).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
+
 import numpy as np
 
 from spacepose.data.crop import crop_to_image
 from spacepose.data.records import Camera, Dataset, Frame
 from spacepose.geometry import bounding_box, project_points
 from spacepose.pose import PoseEstimate
-
-DETECTION_ENLARGE = 1.25  # the detected keypoints' box is enlarged by this before the second pass
-
 
 def at_least(box: np.ndarray, side: float) -> np.ndarray:
     """``box`` grown about its centre to sides of at least ``side`` image px."""
@@ -81,45 +81,79 @@ def plausible_box(box: np.ndarray, camera: Camera) -> bool:
     return bool(overlaps and max(box[2] - box[0], box[3] - box[1]) < 2 * max(camera.width, camera.height))
 
 
-class CropTracker:
-    """Where to crop each sequence's next frame: the boxes file, else the box of the previous
-    frame's estimated pose, else a detection on the whole image.
+# ----------------------------------------------------------------------------------------------
+# Crop sources: where a frame is cropped, from what came before it
 
-    The crop source of ``predict_tracked``: ``box(sequence_index, frame)`` before a frame is read,
-    ``given(frame)`` whether that box came from the boxes file, ``update(sequence_index, frame,
-    estimate, keypoints, confidence)`` once it is posed.
-    """
 
-    def __init__(self, dataset: Dataset, margin: float, boxes: dict[str, np.ndarray] | None = None):
+@dataclass(frozen=True)
+class CropChoice:
+    """A frame's crop box (image px) and where it came from: "boxes file" (the user's: used as it
+    is), "previous pose" or "track" (from the earlier frames: an unsure crop is tried at other scales)."""
+
+    box: np.ndarray
+    source: Literal["boxes file", "previous pose", "track"]
+
+    @property
+    def rescalable(self) -> bool:
+        return self.source != "boxes file"
+
+
+class CropSource(Protocol):
+    """Where to crop each sequence's next frame, and what it learns from the frame's pose.
+
+    ``box`` is asked before a frame is read and answers None when nothing places the frame (the
+    sequence's first frame, a lost track): the frame is then searched for
+    (``spacepose.inference.search``). ``update`` is told of every frame's pose in time order and
+    returns what it made of it for that frame (a tracked pose, or None)."""
+
+    def box(self, sequence_index: int, frame: Frame) -> CropChoice | None: ...
+
+    def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
+               confidence: np.ndarray) -> Any: ...
+
+
+class PreviousPoseCrops:
+    """The box of the 3D keypoints projected with the sequence's previous frame's PnP pose; nothing
+    after a failed or implausible pose."""
+
+    def __init__(self, dataset: Dataset):
         self.camera = dataset.camera
         self.keypoints_3d = dataset.keypoints_3d
-        self.boxes = boxes or {}
-        self.full_image_box = detection_box(dataset.camera, margin)
         self.last_pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def box(self, sequence_index: int, frame: Frame) -> tuple[np.ndarray, bool]:
-        """(crop box, whether it is the whole-image detection box) for a sequence's next frame."""
-        if frame.filename in self.boxes:
-            return np.asarray(self.boxes[frame.filename], dtype=np.float64), False
-        if sequence_index in self.last_pose:
-            return self.pose_box_or_detection(*self.last_pose[sequence_index])
-        return self.full_image_box.copy(), True
-
-    def given(self, frame: Frame) -> bool:
-        """Whether the boxes file gives this frame's box (a box the user chose: never rescaled)."""
-        return frame.filename in self.boxes
-
-    def pose_box_or_detection(self, q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, bool]:
-        """The box of the keypoints under a pose, or the whole image when that box is implausible."""
-        box = pose_box(q, t, self.keypoints_3d, self.camera)
-        if plausible_box(box, self.camera):
-            return box, False
-        return self.full_image_box.copy(), True
+    def box(self, sequence_index: int, frame: Frame) -> CropChoice | None:
+        if sequence_index not in self.last_pose:
+            return None
+        box = pose_box(*self.last_pose[sequence_index], self.keypoints_3d, self.camera)
+        return CropChoice(box, "previous pose") if plausible_box(box, self.camera) else None
 
     def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
                confidence: np.ndarray) -> None:
-        """Remember a frame's pose; a failure makes the next frame re-detect."""
         if estimate.success:
             self.last_pose[sequence_index] = (estimate.q, estimate.t)
         else:
             self.last_pose.pop(sequence_index, None)
+
+
+class BoxesFileCrops:
+    """The boxes file's box where it has the frame (``boxes``: {(sequence, filename): (4,) box};
+    sequence "" for a file without a sequence column), else ``inner``'s choice; every pose goes on
+    to ``inner``."""
+
+    def __init__(self, boxes: dict[tuple[str, str], np.ndarray], inner: CropSource):
+        self.boxes = boxes
+        self.inner = inner
+
+    def given(self, frame: Frame) -> np.ndarray | None:
+        box = self.boxes.get((frame.sequence, frame.filename))
+        return self.boxes.get(("", frame.filename)) if box is None else box
+
+    def box(self, sequence_index: int, frame: Frame) -> CropChoice | None:
+        given = self.given(frame)
+        if given is not None:
+            return CropChoice(np.asarray(given, dtype=np.float64), "boxes file")
+        return self.inner.box(sequence_index, frame)
+
+    def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
+               confidence: np.ndarray) -> Any:
+        return self.inner.update(sequence_index, frame, estimate, keypoints, confidence)

@@ -10,12 +10,14 @@ from pathlib import Path
 import torch
 
 from spacepose.config import Config, ConfigError, check_test_rotations
-from spacepose.data.records import Dataset, DataError
+from spacepose.data.records import DataError, Dataset
+from spacepose.resources import capped_threads
 
 
 def resolve_device(name: str | None) -> torch.device:
-    """"cuda" / "cpu" / None (CUDA when available) -> torch.device; ConfigError for a missing GPU."""
-    if name is None:
+    """"cuda" / "cuda:N" / "cpu" / "auto" or None (CUDA when available) -> torch.device; ConfigError
+    for a missing GPU or a name that is none of these."""
+    if name is None or name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
         device = torch.device(name)
@@ -27,11 +29,22 @@ def resolve_device(name: str | None) -> torch.device:
 
 
 def autocast(device: torch.device, cfg: Config) -> contextlib.AbstractContextManager:
-    """bf16 (or fp16 per ``train.amp``) autocast on CUDA; nothing on the CPU."""
-    if device.type != "cuda" or cfg.train.amp == "none":
+    """The network's autocast on CUDA per ``infer.autocast`` (none: fp32); nothing on the CPU."""
+    if device.type != "cuda" or cfg.infer.autocast == "none":
         return contextlib.nullcontext()
-    dtype = torch.float16 if cfg.train.amp == "fp16" else torch.bfloat16
+    dtype = torch.float16 if cfg.infer.autocast == "fp16" else torch.bfloat16
     return torch.autocast("cuda", dtype=dtype)
+
+
+def inference_device(requested: str | None, cfg: Config) -> torch.device:
+    """The device inference runs on: ``requested`` (a --device flag), else ``infer.device``."""
+    return resolve_device(requested if requested is not None else cfg.infer.device)
+
+
+def set_inference_threads(cfg: Config, device: torch.device) -> None:
+    """torch's intra-op threads on the CPU per ``infer.threads`` (0: left as they are), capped by the cores."""
+    if cfg.infer.threads > 0 and device.type == "cpu":
+        torch.set_num_threads(capped_threads(cfg.infer.threads))
 
 
 def inference_config(cfg: Config) -> Config:
@@ -75,3 +88,18 @@ def check_keypoint_count(dataset: Dataset, cfg: Config, checkpoint: Path | str) 
             f"{dataset.root} has {dataset.num_keypoints}; pass --points with the {cfg.num_keypoints} "
             "3D keypoints the model was trained on"
         )
+
+
+def model_for_inference(checkpoint: Path | str, device: str | None, overrides: list[str] | None = None,
+                        test_rotations: int | None = None) -> tuple[torch.nn.Module, Config, torch.device]:
+    """A checkpoint's model in eval mode on its inference device, its config with the command's
+    ``eval.*`` / ``infer.*`` / ``track.*`` overrides and ``--test-rotations``, torch threads set
+    per ``infer.threads``. CheckpointError and ConfigError name the file or key."""
+    from spacepose.config import with_inference_overrides
+    from spacepose.models.loading import load_model
+
+    model, cfg = load_model(checkpoint, "cpu")
+    cfg = with_test_rotations(with_inference_overrides(cfg, overrides or []), test_rotations)
+    torch_device = inference_device(device, cfg)
+    set_inference_threads(cfg, torch_device)
+    return model.to(torch_device).eval(), cfg, torch_device

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import torch
 
-from spacepose.config import Config
+from spacepose.config import Config, ConfigError
 from spacepose.data.records import Dataset
 from spacepose.inference.annotated import annotated_loader, predict_annotated
 from spacepose.inference.options import inference_config, needs_oracle_flow
 from spacepose.inference.predictions import Predictions
-from spacepose.inference.track import TrackCrops
-from spacepose.inference.tracked import first_frames, predict_tracked
+from spacepose.inference.sequence import first_frames, pose_sequences
 
 CROP_MODES = ("annotated", "tracked")
 
@@ -37,16 +36,16 @@ def predict_split(
 
     crop "annotated": the paper's protocol, crops from the labels (``predict_annotated``);
     "tracked", or a split without labels to crop around: frames in time order, each cropped where
-    the pose track (``inference.track.TrackCrops``) predicts the spacecraft (``predict_tracked``). ``limit_frames``: about that many frames, evenly spaced (annotated) or
-    the first of each sequence (tracked, which needs consecutive frames).
+    the earlier frames place the spacecraft (``inference.sequence.pose_sequences``, the crop
+    source of predict and track). ``limit_frames``: about that many frames, evenly spaced
+    (annotated) or the first of each sequence (tracked, which needs consecutive frames).
     """
     if crop not in CROP_MODES:
-        raise ValueError(f"crop must be one of {CROP_MODES}, got {crop!r}")
+        raise ConfigError(f"--crop {crop!r}: expected one of {', '.join(CROP_MODES)}")
     eval_cfg = inference_config(cfg)
     if crop == "tracked" or not can_crop_from_labels(dataset, split):
         subset = first_frames(dataset, split, limit_frames)
-        crops = TrackCrops(subset, eval_cfg)  # crops where the pose track predicts the spacecraft
-        return predict_tracked(model, eval_cfg, subset, split, device, progress=progress, crops=crops), "tracked"
+        return pose_sequences(model, eval_cfg, subset, split, device, progress=progress).predictions, "tracked"
     loader = annotated_loader(eval_cfg, dataset, split, device, needs_oracle_flow(model, cfg),
                               batch_size, limit_frames, workers)
     return predict_annotated(model, loader, eval_cfg, dataset, split, device, progress=progress), "annotated"

@@ -55,8 +55,8 @@ def infer_keypoints(
 ) -> tuple[np.ndarray, np.ndarray]:
     """uint8 (B, F, 3, H, W) window crops -> keypoints (B, N, 2) crop px and confidence (B, N).
 
-    Runs under ``torch.inference_mode`` and, on CUDA, autocast (bf16 unless ``train.amp`` says fp16
-    or none); heatmaps are averaged over ``cfg.eval.test_rotations`` quarter turns of the crops.
+    Runs under ``torch.inference_mode`` and, on CUDA, autocast per ``infer.autocast``;
+    heatmaps are averaged over ``cfg.eval.test_rotations`` quarter turns of the crops.
     """
     images = images.to(device, non_blocking=True)
     if flow is not None:

@@ -43,6 +43,7 @@ from timm.models.vision_transformer import VisionTransformer, _load_weights
 from torch import nn
 
 from spacepose.config import EncoderConfig
+from spacepose.weights import HubWeights, WeightsError, ZooWeights, parse_weights
 
 logger = logging.getLogger(__name__)
 
@@ -250,17 +251,17 @@ def resolve_normalization(cfg: EncoderConfig) -> EncoderConfig:
     if cfg.pixel_mean is not None and cfg.pixel_std is not None:
         return cfg
     mean, std = IMAGENET_MEAN, IMAGENET_STD
-    weights = cfg.weights or ""
-    if weights.startswith("hub:"):
+    source = parse_weights(cfg.weights) if cfg.weights else None
+    if isinstance(source, HubWeights) and source.name is not None:
         import timm
 
-        pretrained = timm.models.get_pretrained_cfg(weights[len("hub:"):])
+        pretrained = timm.models.get_pretrained_cfg(source.name)
         if pretrained is not None and pretrained.mean is not None and pretrained.std is not None:
             mean, std = tuple(pretrained.mean), tuple(pretrained.std)
-    elif weights.startswith("zoo:"):
-        from spacepose import zoo
+    elif isinstance(source, ZooWeights):
+        from spacepose.weights import zoo
 
-        recorded = zoo.read_zoo_model(weights)["config"]["model"]["encoder"]
+        recorded = zoo.read_zoo_model(source.name)["config"]["model"]["encoder"]
         if recorded.get("pixel_mean") is not None and recorded.get("pixel_std") is not None:
             mean, std = tuple(recorded["pixel_mean"]), tuple(recorded["pixel_std"])
     return dataclasses.replace(cfg, pixel_mean=tuple(float(v) for v in mean), pixel_std=tuple(float(v) for v in std))
@@ -269,21 +270,24 @@ def resolve_normalization(cfg: EncoderConfig) -> EncoderConfig:
 def load_encoder_weights(encoder: ViTEncoder, weights: str) -> WeightsReport:
     """Load ``weights`` (a file or ``hub:<timm name>``) into ``encoder``; log and return the report.
 
-    Raises ValueError naming the file when it cannot be read, holds no state dict or shares no
+    Raises WeightsError naming the file when it cannot be read, holds no state dict or shares no
     parameter with the encoder, and when a hub model cannot be fetched (offline).
     """
-    from spacepose import zoo
+    source = parse_weights(weights)
+    if isinstance(source, HubWeights):
+        if source.name is None:
+            raise WeightsError("model.encoder.weights = hub: name the timm model, e.g. hub:vit_base_patch16_224.augreg_in21k")
+        state_dict = _hub_state_dict(source.name)
+        report = WeightsReport(source=str(source))
+    elif isinstance(source, ZooWeights):
+        from spacepose.weights import zoo
 
-    if weights.startswith("hub:"):
-        state_dict = _hub_state_dict(weights[len("hub:") :])
-        report = WeightsReport(source=weights)
-    elif zoo.is_zoo_name(weights):
-        state_dict = zoo.read_zoo_model(weights)["model"]  # the whole model; the encoder.* keys fit
-        report = WeightsReport(source=weights)
+        state_dict = zoo.read_zoo_model(source.name)["model"]  # the whole model; the encoder.* keys fit
+        report = WeightsReport(source=str(source))
     else:
-        path = Path(weights).expanduser()
+        path = source.path
         if not path.is_file():
-            raise ValueError(f"model.encoder.weights: file {path} does not exist")
+            raise WeightsError(f"model.encoder.weights: file {path} does not exist")
         report = WeightsReport(source=str(path))
         if path.suffix == ".npz":
             state_dict = _npz_state_dict(path, encoder)
@@ -291,7 +295,9 @@ def load_encoder_weights(encoder: ViTEncoder, weights: str) -> WeightsReport:
         else:
             state_dict = _read_state_dict(path)
     _load_into(encoder.vit, state_dict, report)
-    logger.info("%s", report)
+    # A partial load is a warning (Python prints warnings even with no logging configured): a
+    # silently random part of the encoder would look like a poor recipe, not like a wrong file.
+    logger.log(logging.WARNING if report.missing or report.mismatched else logging.INFO, "%s", report)
     return report
 
 
@@ -303,11 +309,11 @@ def _read_state_dict(path: Path) -> dict[str, torch.Tensor]:
         try:
             return load_file(str(path), device="cpu")
         except Exception as exc:  # safetensors raises its own error types
-            raise ValueError(f"{path}: not a readable safetensors file ({exc})") from None
+            raise WeightsError(f"{path}: not a readable safetensors file ({exc})") from None
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
-        raise ValueError(
+        raise WeightsError(
             f"{path}: not a readable torch checkpoint (loaded with weights_only=True): {exc}"
         ) from None
     return _unwrap(obj, path)
@@ -323,7 +329,7 @@ def _unwrap(obj: object, path: Path) -> dict[str, torch.Tensor]:
         if inner is None:
             break
         obj = inner
-    raise ValueError(
+    raise WeightsError(
         f"{path}: expected a state dict (a mapping of parameter names to tensors, possibly under "
         f"'state_dict' or 'model'), got {type(obj).__name__}"
     )
@@ -336,7 +342,7 @@ def _hub_state_dict(name: str) -> dict[str, torch.Tensor]:
     try:
         model = timm.create_model(name, pretrained=True)
     except Exception as exc:  # network, hub and unknown-name errors all end here
-        raise ValueError(
+        raise WeightsError(
             f"model.encoder.weights = 'hub:{name}': could not get the pretrained timm model ({exc}). "
             "Offline, download the checkpoint elsewhere (e.g. the model's .safetensors from the "
             "Hugging Face hub page timm/" + name + ") and set model.encoder.weights to its path."
@@ -368,7 +374,7 @@ def _npz_state_dict(path: Path, encoder: ViTEncoder) -> dict[str, torch.Tensor]:
             errors.append(f"{type(exc).__name__}: {exc}")
             continue
         return twin.state_dict()
-    raise ValueError(
+    raise WeightsError(
         f"{path}: not a big_vision ViT .npz matching this encoder (embed_dim {vit.embed_dim}, depth "
         f"{len(vit.blocks)}): {'; '.join(errors)}"
     )
@@ -472,7 +478,7 @@ def _load_into(vit: VisionTransformer, state_dict: dict[str, torch.Tensor], repo
     mismatched = {key for key, _, _ in report.mismatched}
     report.missing = sorted(k for k in model_state if k not in loadable and k not in mismatched)
     if not loadable:
-        raise ValueError(
+        raise WeightsError(
             f"{report.source}: no parameter matches the ViT encoder (embed_dim {vit.embed_dim}, depth "
             f"{len(vit.blocks)}); checkpoint keys start {sorted(state_dict)[:5]}"
         )

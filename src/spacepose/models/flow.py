@@ -21,6 +21,8 @@ in eval mode through ``model.train()`` (RAFT's context encoder has BatchNorm).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import torch
@@ -28,6 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from spacepose.config import FlowConfig
+from spacepose.weights import FileWeights, HubWeights, WeightsError, parse_weights
 
 RAFT_MIN_SIDE = 128  # torchvision's RAFT weights list min_size (128, 128); below it the flow is NaN
 RAFT_MULTIPLE = 8  # RAFT works at 1/8 resolution
@@ -109,7 +112,12 @@ def _pad_for_raft(image: torch.Tensor) -> torch.Tensor:
 
 def _raft_factory(variant: str):
     """(torchvision builder, its default weights) of a RAFT variant; ValueError for another name."""
-    from torchvision.models.optical_flow import Raft_Large_Weights, Raft_Small_Weights, raft_large, raft_small
+    from torchvision.models.optical_flow import (
+        Raft_Large_Weights,
+        Raft_Small_Weights,
+        raft_large,
+        raft_small,
+    )
 
     if variant == "raft_large":
         return raft_large, Raft_Large_Weights.DEFAULT
@@ -122,43 +130,44 @@ def load_raft_weights(flow: RAFTFlow, weights: str) -> None:
     """Load ``weights`` into ``flow``: "hub" for torchvision's default weights (downloaded, or from
     torch's cache), else the path of a torchvision RAFT state dict. ValueError saying what to do
     when the hub cannot be reached or the file does not fit."""
-    if weights != "hub":
-        _load_raft_file(flow.raft, weights, flow.variant)
+    source = parse_weights(weights)
+    if isinstance(source, FileWeights):
+        _load_raft_file(flow.raft, source.path, flow.variant)
         return
+    if not isinstance(source, HubWeights) or source.name not in (None, flow.variant):
+        raise WeightsError(f"model.flow.weights = {weights}: expected hub (torchvision's {flow.variant} weights) "
+                           "or the path of a torchvision RAFT state dict")
     default = _raft_factory(flow.variant)[1]
     try:
         state_dict = default.get_state_dict(progress=False)
     except Exception as exc:  # URLError, OSError, hash mismatch...
-        raise ValueError(
+        raise WeightsError(
             f"model.flow.weights = hub: could not get torchvision's {flow.variant} weights ({exc}). "
             f"Offline, download {default.url} elsewhere and set model.flow.weights to the file's path."
         ) from None
     flow.raft.load_state_dict(state_dict)
 
 
-def _load_raft_file(model: nn.Module, path_text: str, variant: str) -> None:
-    """Load a torchvision RAFT state dict file into ``model`` (strict), or ValueError naming it."""
-    from pathlib import Path
-
-    path = Path(path_text).expanduser()
+def _load_raft_file(model: nn.Module, path: Path, variant: str) -> None:
+    """Load a torchvision RAFT state dict file into ``model`` (strict), or WeightsError naming it."""
     if not path.is_file():
-        raise ValueError(f"model.flow.weights: file {path} does not exist")
+        raise WeightsError(f"model.flow.weights: file {path} does not exist")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # unpickling errors come in many types
-        raise ValueError(f"{path}: not a readable torch checkpoint (loaded with weights_only=True): {exc}") from None
+        raise WeightsError(f"{path}: not a readable torch checkpoint (loaded with weights_only=True): {exc}") from None
     for key in ("state_dict", "model"):
         if isinstance(obj, dict) and isinstance(obj.get(key), dict):
             obj = obj[key]
     if not isinstance(obj, dict) or not any(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise ValueError(f"{path}: expected a torchvision {variant} state dict, got {type(obj).__name__}")
+        raise WeightsError(f"{path}: expected a torchvision {variant} state dict, got {type(obj).__name__}")
     state_dict = {k.removeprefix("module."): v for k, v in obj.items() if isinstance(v, torch.Tensor)}
     expected = model.state_dict()
     missing = [k for k in expected if k not in state_dict]
     unexpected = [k for k in state_dict if k not in expected]
     mismatched = [k for k in expected if k in state_dict and state_dict[k].shape != expected[k].shape]
     if missing or unexpected or mismatched:
-        raise ValueError(
+        raise WeightsError(
             f"{path}: not a torchvision {variant} state dict: {len(missing)} missing keys "
             f"{missing[:3]}, {len(unexpected)} unexpected {unexpected[:3]}, {len(mismatched)} of another "
             f"shape {mismatched[:3]} (is it the other RAFT variant, model.flow.model?)"

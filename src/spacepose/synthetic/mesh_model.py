@@ -59,7 +59,13 @@ import numpy as np
 from spacepose.config import ConfigError
 from spacepose.data.records import DataError
 from spacepose.synthetic.renderer import MAX_PARTS
-from spacepose.synthetic.spacecraft import Material, Mesh, Part, SpacecraftModel, proba2_model
+from spacepose.synthetic.spacecraft import (
+    Material,
+    Mesh,
+    Part,
+    SpacecraftModel,
+    proba2_model,
+)
 
 Units = Literal["m", "cm", "mm"]
 UpAxis = Literal["y", "z"]

@@ -48,10 +48,8 @@ the bytes depend on neither the number of workers, nor their order, nor the othe
 
 from __future__ import annotations
 
-import argparse
 import colorsys
 import dataclasses
-import json
 import multiprocessing
 import os
 import shutil
@@ -65,7 +63,7 @@ import numpy as np
 
 from spacepose.atomic import atomic_write_bytes
 from spacepose.config import ConfigError
-from spacepose.data.records import Camera, Dataset, DataError, Frame
+from spacepose.data.records import Camera, DataError, Dataset, Frame
 
 Look = Literal["polygons", "polygons-hard", "camera"]
 LOOKS: tuple[str, ...] = get_args(Look)
@@ -510,7 +508,7 @@ def _require_poses(dataset: Dataset, split: str, frames: list[Frame]) -> None:
         raise DataError(
             f"{dataset.root / f'{split}.csv'}: the polygon looks need a pose for every frame, "
             f"{missing[0].sequence}/{missing[0].filename} has none (restyle split '{split}' with --look camera, "
-            "or leave it out of --splits)"
+            "or leave it out of --split)"
         )
 
 
@@ -581,14 +579,14 @@ def copy_unchanged(data: Path, out: Path, skip: set[Path]) -> int:
 
 
 def parse_splits(text: str | list[str] | tuple[str, ...], dataset: Dataset) -> list[str]:
-    """A comma list (or a list) of split names, each a split of ``dataset``; DataError naming --splits."""
+    """A comma list (or a list) of split names, each a split of ``dataset``; DataError naming --split."""
     names = [s.strip() for s in (text.split(",") if isinstance(text, str) else text) if s.strip()]
     available = ", ".join(dataset.splits) or "none"
     if not names:
-        raise DataError(f"--splits: no split named; the dataset has {available}")
+        raise DataError(f"--split: no split named; the dataset has {available}")
     unknown = [s for s in names if s not in dataset.splits]
     if unknown:
-        raise DataError(f"--splits: no split {', '.join(map(repr, unknown))} in {dataset.root}; it has {available}")
+        raise DataError(f"--split: no split {', '.join(map(repr, unknown))} in {dataset.root}; it has {available}")
     return list(dict.fromkeys(names))
 
 
@@ -661,26 +659,3 @@ def restyle_dataset(data: Path, out: Path, look: str, seed: int = 0,
 # -------------------------------------------------------------------------------------------- CLI
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", type=Path, required=True, help="a neutral dataset folder (its dataset.json)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder (must be new or empty)")
-    parser.add_argument("--look", required=True, metavar="LOOK", help=f"one of {', '.join(LOOKS)}")
-    parser.add_argument("--seed", type=int, default=0, help="master seed (>= 0); same seed, same files")
-    parser.add_argument("--splits", default=",".join(DEFAULT_SPLITS), metavar="LIST",
-                        help="comma list of the splits whose images are restyled (default test); "
-                             "the others are copied unchanged")
-    parser.add_argument("--workers", type=int, default=0,
-                        help="worker processes (default 0: one per usable core; 1: this process)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def run(args: argparse.Namespace) -> int:
-    out = restyle_dataset(args.data, args.out, args.look, seed=args.seed, splits=args.splits,
-                          workers=args.workers, progress=not args.no_progress)
-    entry = json.loads((out / "dataset.json").read_text(encoding="utf-8"))["restyle"]
-    if entry.get("points_match_model") is False:
-        print("note: points.json is not the Proba-2-like model's keypoints; the polygon looks draw the "
-              "Proba-2-like mesh at the labelled poses, so the labels describe another spacecraft")
-    print(f"restyled {len(entry['sequences'])} sequence(s) of split(s) {', '.join(entry['splits'])} "
-          f"in look {entry['look']!r} (seed {entry['seed']}) into {out}")
-    return 0

@@ -52,10 +52,23 @@ from spacepose.data.png import encode_png
 from spacepose.data.records import SPLITS, Camera, DataError, Frame, extras_path
 from spacepose.resources import usable_cores
 from spacepose.synthetic import gtflow, labels, scene, trajectories
-from spacepose.synthetic.appearance import APPEARANCES, Appearance, AppearanceRanges, appearance_rng, sample_appearance
+from spacepose.synthetic.appearance import (
+    APPEARANCES,
+    Appearance,
+    AppearanceRanges,
+    appearance_rng,
+    sample_appearance,
+)
 from spacepose.synthetic.camera_effects import apply_camera
 from spacepose.synthetic.mesh_model import DEFAULT_KEYPOINTS, Units, UpAxis
-from spacepose.synthetic.renderer import FAR_M, NEAR_M, Pose, Renderer, RenderingUnavailable, configure_llvmpipe_threads
+from spacepose.synthetic.renderer import (
+    FAR_M,
+    NEAR_M,
+    Pose,
+    Renderer,
+    RenderingUnavailable,
+    configure_llvmpipe_threads,
+)
 from spacepose.synthetic.spacecraft import Part, SpacecraftModel, proba2_model
 
 EXTRAS = ("depth", "mask", "flow")

@@ -22,7 +22,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spacepose.geometry import quat_multiply, quat_normalize, quat_to_matrix, quat_to_rotvec, quat_inverse, rotvec_to_quat
+from spacepose.geometry import (
+    quat_inverse,
+    quat_multiply,
+    quat_normalize,
+    quat_to_matrix,
+    quat_to_rotvec,
+    rotvec_to_quat,
+)
 
 CHI2_6DOF_999 = 22.458  # chi-square quantile, 6 degrees of freedom, p = 0.999
 

@@ -18,7 +18,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from spacepose.geometry import matrix_to_quat, quat_multiply, quat_to_matrix, rotvec_to_quat
+from spacepose.geometry import (
+    matrix_to_quat,
+    quat_multiply,
+    quat_to_matrix,
+    rotvec_to_quat,
+)
 
 
 @dataclass(frozen=True)

@@ -23,15 +23,19 @@ Warm start (``warm_start.py``): a motion-aware model trained from scratch first 
 ``train.warm_start`` of the budget as the single-frame model, then continues from it.
 
 Modules: ``loop`` (``train``: named phases over a ``TrainState``), ``state``, ``schedule`` (sampler,
-learning rate, RNG states), ``distributed``, ``validation``, ``warm_start``, ``cli`` (the command).
+learning rate, RNG states), ``distributed``, ``validation``, ``warm_start``; the command is ``spacepose.cli.train``.
 The flow cache lives with the data (``spacepose.data.flow_cache``).
 
 Resuming (``--resume RUN_DIR``) restores model, optimiser, scheduler, scaler, RNG states and the
 position inside the epoch, so the next step is the one an uninterrupted run would have taken.
 """
 
-from spacepose.train.cli import add_arguments, run
-from spacepose.train.distributed import DistributedContext, batch_plan, init_distributed, parameter_fingerprint
+from spacepose.train.distributed import (
+    DistributedContext,
+    batch_plan,
+    init_distributed,
+    parameter_fingerprint,
+)
 from spacepose.train.loop import run_config, train
 from spacepose.train.schedule import EpochSampler, lr_factor, rng_state, set_rng_state
 from spacepose.train.state import TrainingError, TrainResult, TrainState
@@ -44,13 +48,11 @@ __all__ = [
     "TrainResult",
     "TrainState",
     "TrainingError",
-    "add_arguments",
     "batch_plan",
     "init_distributed",
     "lr_factor",
     "parameter_fingerprint",
     "rng_state",
-    "run",
     "run_config",
     "set_rng_state",
     "train",

@@ -14,7 +14,6 @@ import torch.distributed as dist
 from spacepose.config import Config, ConfigError
 
 
-
 @dataclass(frozen=True)
 class DistributedContext:
     """Where this process sits: rank among world_size processes, its device, and whether DDP is on."""

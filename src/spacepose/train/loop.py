@@ -18,19 +18,37 @@ from torch.utils.data import DataLoader
 
 from spacepose import models
 from spacepose.atomic import atomic_write_text
-from spacepose.checkpoint import export_safetensors, init_from_checkpoint, load_checkpoint, save_checkpoint
 from spacepose.config import Config, ConfigError, config_to_dict, save_config
 from spacepose.data.cache import CachedTriplets, MaterializedSamples
 from spacepose.data.flow_cache import FlowCache, cached_flow_for, fill_flow_cache
 from spacepose.data.records import DataError, Dataset
 from spacepose.data.samples import TripletDataset
+from spacepose.models.loading import export_safetensors, init_from_checkpoint
 from spacepose.progress import progress_bar
 from spacepose.resources import capped_threads, capped_workers
-from spacepose.train.distributed import DistributedContext, batch_plan, check_ranks_agree, init_distributed
-from spacepose.train.schedule import BUDGET_TRAIN_SHARE, EpochSampler, rng_state, seed_everything, set_rng_state
-from spacepose.train.state import RunClock, TrainingError, TrainResult, TrainState, scheduled_lr_factor
+from spacepose.train.distributed import (
+    DistributedContext,
+    batch_plan,
+    check_ranks_agree,
+    init_distributed,
+)
+from spacepose.train.schedule import (
+    BUDGET_TRAIN_SHARE,
+    EpochSampler,
+    rng_state,
+    seed_everything,
+    set_rng_state,
+)
+from spacepose.train.state import (
+    RunClock,
+    TrainingError,
+    TrainResult,
+    TrainState,
+    scheduled_lr_factor,
+)
 from spacepose.train.validation import metric_improves, validate, validation_shard
 from spacepose.train.warm_start import WARM_START_DIR, single_frame_warm_start
+from spacepose.weights.checkpoint import load_checkpoint, save_checkpoint
 
 
 def train(

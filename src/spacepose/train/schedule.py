@@ -10,8 +10,10 @@ import numpy as np
 import torch
 from torch.utils.data import Sampler
 
-from spacepose.checkpoint import numpy_state_as_plain_data, numpy_state_from_plain_data
-
+from spacepose.weights.plain import (
+    numpy_state_as_plain_data,
+    numpy_state_from_plain_data,
+)
 
 # Reproducible sampling that can restart mid-epoch
 

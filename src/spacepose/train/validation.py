@@ -12,7 +12,12 @@ from torch.utils.data import DataLoader
 from spacepose import metrics
 from spacepose.config import Config
 from spacepose.data.records import Dataset
-from spacepose.inference import Predictions, concatenate_predictions, predict_annotated, with_test_rotations
+from spacepose.inference import (
+    Predictions,
+    concatenate_predictions,
+    predict_annotated,
+    with_test_rotations,
+)
 from spacepose.train.distributed import DistributedContext
 
 POSE_KEYS = ("pose_failures", "failure_rate", "posed_frames", "e_t", "e_t_median", "e_t_rel", "e_q_deg",

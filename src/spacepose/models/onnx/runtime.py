@@ -1,6 +1,6 @@
 """ONNX Runtime behind the torch network's call contract: ``OnnxKeypointNet``, ``load_onnx_model``.
 
-Reads files written by ``spacepose export`` (``spacepose.export``, whose docstring states the
+Reads files written by ``spacepose export`` (``writer.py`` beside it, whose docstring states the
 file's contract: inputs ``images`` uint8 (B, F, 3, H, W) [and ``flow`` float32 (B, F-1, 2, H, W)],
 outputs ``final`` [and the motion-aware maps], metadata ``metadata_props["spacepose"]``). A file
 without that metadata is refused (CheckpointError). onnx and onnxruntime are optional
@@ -18,8 +18,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from spacepose.checkpoint import CheckpointError
 from spacepose.config import Config, ConfigError, config_from_dict, window_of
+from spacepose.weights.checkpoint import CheckpointError
 
 FORMAT_VERSION = 1
 METADATA_KEY = "spacepose"

@@ -1,62 +1,229 @@
-"""``spacepose evaluate``: a checkpoint on a dataset split -> metrics, tables, plots and overlays.
-
-Works for any reader's dataset (neutral, SPADES-RGB, SPARK-2024): a model trained on one can be
-tested on another without fine-tuning, as the paper does; PnP always uses the evaluated dataset's
-own camera (K and distortion). The dataset's 3D keypoints must match the checkpoint's count.
-
-Protocol. Every frame of the split is a target (neighbours at the config's gap, clamped at the
-sequence edges). Crops come from the annotated boxes, as in the paper (``crop="annotated"``: the
-frame's bbox, else the box of its ground-truth keypoints), or from tracking (``crop="tracked"``,
-``spacepose.inference.predict_tracked``), which is also used when a split has neither poses nor
-boxes. Keypoints are decoded with the config's codec, mapped back to image px through the crop
-affine and handed to PnP (``spacepose.pose``); metrics are in ``spacepose.metrics``.
-
-Files written to the output folder (each atomically, temp file + rename):
-metrics.json, report.md, predictions.csv (SPARK submission schema), keypoints.csv,
-per_sequence.csv, per_sequence_pck.png (Figure 4), pck_filtering.csv (Table 3), by_distance.csv
-and overlays/*.png (Figure 3). Without labels only predictions, keypoints, overlays, report.md and
-metrics.json (with the note that no metrics could be computed) are written.
-"""
+"""Everything ``spacepose evaluate`` writes for one evaluation (``write_evaluation``): metrics.json,
+report.md (header, metrics, per-sequence, per-distance and filtering tables, overlays, the files
+written), predictions.csv (SPARK submission schema), keypoints.csv, per_sequence.csv,
+per_sequence_pck.png (the paper's Figure 4), pck_filtering.csv (Table 3), by_distance.csv and
+overlays/*.png (Figure 3). Without labels only predictions, keypoints, overlays, report.md and
+metrics.json (with the note that no metrics could be computed) are written; metrics.json last,
+its presence marking a complete folder."""
 
 from __future__ import annotations
 
-import argparse
 import datetime
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from spacepose import __version__, metrics
-from spacepose.config import Config, ConfigError, config_to_dict
-from spacepose.data.records import Dataset, DataError
-from spacepose.inference import (
-    CROP_MODES,
-    Predictions,
-    check_keypoint_count,
-    predict_split,
-    quarter_turns,
-    resolve_device,
-    window_description,
-    with_test_rotations,
-)
-from spacepose.resources import capped_threads
-from spacepose.report import (
-    atomic_write_text,
+from spacepose.atomic import atomic_write_text
+from spacepose.config import Config, config_to_dict
+from spacepose.data.records import Dataset
+from spacepose.inference import Predictions, quarter_turns, window_description
+from spacepose.reports.figures import (
     draw_overlay,
-    evaluation_report_md,
     plot_per_sequence_pck,
     read_rgb,
+    write_png,
+)
+from spacepose.reports.files import (
     write_dict_rows,
     write_json,
     write_keypoints_csv,
-    write_png,
     write_predictions,
 )
+from spacepose.reports.tables import format_number, markdown_table
 
-__all__ = ["evaluate_checkpoint", "evaluate_model", "write_evaluation"]
+
+def _main_table(summary: dict[str, Any]) -> str:
+    """The paper's Table 1 layout, one row per PCK normalisation."""
+    rows = []
+    for norm, label in (("pred", "predicted-keypoint box (the paper)"), ("gt", "ground-truth keypoint box")):
+        rows.append(
+            [
+                label,
+                summary.get(f"pck10_{norm}"),
+                summary.get(f"pck5_{norm}"),
+                summary.get(f"pck1_{norm}"),
+                summary.get("e_t"),
+                summary.get("e_q_deg"),
+                summary.get("e_pose"),
+            ]
+        )
+    return markdown_table(
+        ["PCK normalisation", "PCK@10 (%)", "PCK@5 (%)", "PCK@1 (%)", "E_t (m)", "E_q (deg)", "E_P"],
+        rows,
+        digits=[0, 2, 2, 2, 4, 2, 4],
+    )
+
+
+def _pose_table(summary: dict[str, Any], failure_reasons: dict[str, int]) -> str:
+    reasons = ", ".join(f"{k}: {v}" for k, v in sorted(failure_reasons.items())) or "none"
+    rows = [
+        ["E_t mean / median (m)", f"{format_number(summary.get('e_t'), 4)} / {format_number(summary.get('e_t_median'), 4)}"],
+        ["E_t / ‖t‖ mean", format_number(summary.get("e_t_rel"), 5)],
+        [
+            "E_q mean / median (deg)",
+            f"{format_number(summary.get('e_q_deg'), 3)} / {format_number(summary.get('e_q_deg_median'), 3)}",
+        ],
+        ["E_q mean (rad)", format_number(summary.get("e_q_rad"), 5)],
+        ["E_P", format_number(summary.get("e_pose"), 5)],
+        [
+            "all frames, a failure at 180 deg and E_t = ‖t‖: E_t / E_q mean / E_q median / E_P",
+            f"{format_number(summary.get('e_t_all'), 4)} / {format_number(summary.get('e_q_deg_all'), 3)} / "
+            f"{format_number(summary.get('e_q_deg_median_all'), 3)} / {format_number(summary.get('e_pose_all'), 5)}",
+        ],
+        ["SPEED+ score, no thresholds (= E_P)", format_number(summary.get("speed_score"), 5)],
+        ["SPEED+ score, with precision thresholds", format_number(summary.get("speed_score_thresholded"), 5)],
+        [
+            "PnP failures",
+            f"{summary.get('pose_failures', 0)} of {summary.get('frames', 0)} "
+            f"({format_number(100.0 * float(summary.get('failure_rate') or 0.0), 2)} %); {reasons}",
+        ],
+    ]
+    return markdown_table(["quantity", "value"], rows)
+
+
+_HEADER_LINES = (
+    ("setup", "Setup (config)"),
+    ("checkpoint", "Checkpoint"),
+    ("dataset", "Dataset"),
+    ("format", "Format / source"),
+    ("split", "Split"),
+    ("sequences", "Sequences"),
+    ("frames", "Frames evaluated"),
+    ("views", "Network views"),
+    ("window", "Temporal window"),
+    ("camera", "Camera used for PnP"),
+    ("created", "Written"),
+)
+
+
+def _header_section(info: dict[str, Any], notes: list[str]) -> list[str]:
+    lines = [f"# {info.get('title', 'spacepose evaluation')}", ""]
+    lines += [f"- {label}: {info[key]}" for key, label in _HEADER_LINES if key in info]
+    lines.append("")
+    for note in notes:
+        lines += [f"> **Note.** {note}", ""]
+    return lines
+
+
+def _summary_section(summary: dict[str, Any] | None, failure_reasons: dict[str, int]) -> list[str]:
+    if summary is None:
+        failed = sum(failure_reasons.values())
+        reasons = ", ".join(f"{k}: {v}" for k, v in sorted(failure_reasons.items())) or "none"
+        return ["## Predictions", "", f"PnP found no pose for {failed} frames ({reasons}).", ""]
+    return [
+        "## Keypoints and pose",
+        "",
+        "PCK@k counts a labelled keypoint as correct when its error is below k % of the diagonal of a",
+        "keypoint bounding box: the box of the predicted keypoints (as the paper states) or of the",
+        "ground-truth keypoints (common practice). PCK is pooled over all labelled keypoints; pose",
+        "errors are means over the frames with a pose (PnP failures are counted separately).",
+        "",
+        _main_table(summary),
+        "",
+        "Mean of per-frame PCK@10: "
+        f"{format_number(summary.get('pck10_pred_frame_mean'), 2)} % (predicted box), "
+        f"{format_number(summary.get('pck10_gt_frame_mean'), 2)} % (ground-truth box).",
+        "",
+        "## Pose errors",
+        "",
+        _pose_table(summary, failure_reasons),
+        "",
+    ]
+
+
+def _rows_table(rows: list[dict[str, Any]], columns: list[tuple[str, str, int]]) -> str:
+    """A markdown table of dict rows; columns: (key, header, digits)."""
+    return markdown_table([h for _, h, _ in columns], [[r[k] for k, _, _ in columns] for r in rows],
+                          digits=[d for _, _, d in columns])
+
+
+def _sequence_section(rows: list[dict[str, Any]]) -> list[str]:
+    columns = [("sequence", "sequence", 0), ("frames", "frames", 0), ("pck10_pred", "PCK@10 pred (%)", 2),
+               ("pck10_gt", "PCK@10 gt (%)", 2), ("pck5_pred", "PCK@5 pred (%)", 2), ("e_t", "E_t (m)", 4),
+               ("e_q_deg", "E_q (deg)", 2), ("e_pose", "E_P", 4), ("pose_failures", "failures", 0)]
+    return ["## Per-sequence PCK@10 (the paper's Figure 4)", "", "![per-sequence PCK@10](per_sequence_pck.png)", "",
+            _rows_table(rows, columns), ""]
+
+
+def _filtering_section(rows: list[dict[str, Any]]) -> list[str]:
+    columns = [("setup", "Setup", 0), ("data_pct", "Data (%)", 2), ("frames", "frames", 0), ("pck10", "PCK@10 (%)", 2),
+               ("e_t", "E_t (m)", 4), ("e_q_deg", "E_q (deg)", 2), ("e_pose", "E_P", 4)]
+    return ["## PCK filtering (the paper's Table 3)", "",
+            "Metrics on the frames whose per-frame PCK@10 (predicted-keypoint box) exceeds a threshold.", "",
+            _rows_table(rows, columns), ""]
+
+
+def _distance_section(rows: list[dict[str, Any]]) -> list[str]:
+    columns = [("bin", "bin", 0), ("range_m", "range (m)", 0), ("frames", "frames", 0), ("data_pct", "Data (%)", 2),
+               ("pck10_pred", "PCK@10 pred (%)", 2), ("pck10_gt", "PCK@10 gt (%)", 2), ("e_t", "E_t (m)", 4),
+               ("e_t_rel", "E_t/‖t‖", 5), ("e_q_deg", "E_q (deg)", 2), ("e_pose", "E_P", 4),
+               ("failure_rate", "failure rate", 3)]
+    return ["## Errors against distance", "", "Bins of the ground-truth range ‖t‖ in metres.", "",
+            _rows_table(rows, columns), ""]
+
+
+def _overlay_section(overlay_files: list[str]) -> list[str]:
+    lines = [
+        "## Qualitative results (the paper's Figure 3)",
+        "",
+        "Ground truth in green, the estimate in pink: the projected box of the 3D keypoints, the body",
+        "axes and the keypoints (dots: ground truth, rings where occluded; crosses: predictions, tilted where",
+        "PnP rejected them).",
+        "",
+    ]
+    return lines + [f"![{Path(f).stem}]({f})" for f in overlay_files] + [""]
+
+
+def _files_section(with_tables: bool, with_overlays: bool) -> list[str]:
+    lines = [
+        "## Files",
+        "",
+        "- `metrics.json`: every number above, with dataset, split and checkpoint",
+        "- `predictions.csv`: poses in the SPARK submission schema (nan where PnP failed)",
+        "- `keypoints.csv`: predicted keypoints (image px), confidences and PnP inliers per frame",
+    ]
+    if with_tables:
+        lines += [
+            "- `per_sequence.csv`, `per_sequence_pck.png`: per-sequence metrics",
+            "- `pck_filtering.csv`: the PCK filtering table",
+            "- `by_distance.csv`: errors against distance",
+        ]
+    if with_overlays:
+        lines.append("- `overlays/`: qualitative overlays")
+    return lines
+
+
+def evaluation_report_md(
+    info: dict[str, Any],
+    summary: dict[str, Any] | None,
+    failure_reasons: dict[str, int],
+    sequence_rows: list[dict[str, Any]],
+    filtering_rows: list[dict[str, Any]],
+    distance_rows: list[dict[str, Any]],
+    overlay_files: list[str],
+    notes: list[str],
+) -> str:
+    """The text of report.md: every table in markdown, the figures linked by relative path.
+
+    info: {"title", "checkpoint", "setup", "dataset", "format", "source", "split", "frames",
+    "sequences", "views", "camera", "created"}; summary: ``metrics.summarize`` output (None when there are no
+    labels); the row lists as written to the CSV files; overlay_files: paths relative to report.md.
+    """
+    lines = _header_section(info, notes) + _summary_section(summary, failure_reasons)
+    if sequence_rows:
+        lines += _sequence_section(sequence_rows)
+    if filtering_rows:
+        lines += _filtering_section(filtering_rows)
+    if distance_rows:
+        lines += _distance_section(distance_rows)
+    if overlay_files:
+        lines += _overlay_section(overlay_files)
+    lines += _files_section(bool(sequence_rows), bool(overlay_files))
+    return "\n".join(lines) + "\n"
+
 
 SEQUENCE_COLUMNS = (
     "frames", "labelled_frames", "pose_failures", "failure_rate",
@@ -270,142 +437,3 @@ def write_evaluation(
     write_json(out_dir / "metrics.json", result)
     return result
 
-
-def evaluate_model(
-    model: torch.nn.Module,
-    cfg: Config,
-    dataset: Dataset,
-    split: str,
-    out_dir: Path,
-    device: torch.device | str | None = None,
-    batch_size: int | None = None,
-    limit_frames: int | None = None,
-    overlays: int = 12,
-    crop: str = "annotated",
-    distance_edges: tuple[float, ...] = metrics.DISTANCE_EDGES,
-    info: dict[str, Any] | None = None,
-    workers: int | None = None,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Evaluate an in-memory model on ``dataset.split(split)`` and write the report to ``out_dir``.
-
-    Returns the content of metrics.json. ``info`` may carry "checkpoint", "format" and "setup" (the
-    row name in reports and ``spacepose compare``; default the config's name).
-    """
-    device = device if isinstance(device, torch.device) else resolve_device(device)
-    check_keypoint_count(dataset, cfg, (info or {}).get("checkpoint", "(in memory)"))
-    dataset = dataset.with_mockup_scale(cfg.data.mockup_scale)  # points.json read as the model was trained
-    model = model.to(device).eval()
-    predictions, crop_used = predict_split(model, cfg, dataset, split, device, crop, batch_size, limit_frames, workers, progress)
-    info = {**(info or {}), "crop": crop_used, "limit_frames": limit_frames, "device": str(device)}
-    return write_evaluation(out_dir, predictions, dataset, split, cfg, info, overlays, distance_edges)
-
-
-def evaluate_checkpoint(
-    checkpoint: Path | str,
-    data: Path | str,
-    out_dir: Path | str,
-    split: str = "test",
-    format: str = "auto",
-    camera: Path | None = None,
-    points: Path | None = None,
-    device: str | None = None,
-    batch_size: int | None = None,
-    limit_frames: int | None = None,
-    overlays: int = 12,
-    crop: str = "annotated",
-    distance_edges: tuple[float, ...] = metrics.DISTANCE_EDGES,
-    workers: int | None = None,
-    progress: bool = True,
-    test_rotations: int | None = None,
-    splits: Path | None = None,
-) -> dict[str, Any]:
-    """Load a checkpoint and a dataset, then ``evaluate_model``; returns the metrics.json content.
-
-    ``test_rotations`` overrides the checkpoint config's ``eval.test_rotations`` (None: keep it).
-    ``splits``: a folder of ``<split>.txt`` sequence lists regrouping the dataset's sequences (e.g.
-    SPARK's real and synthetic ones, docs/datasets.md). points.json is read under the checkpoint
-    config's ``data.mockup_scale``.
-    """
-    from spacepose.checkpoint import CheckpointError, load_model
-    from spacepose.data import detect_format, load_dataset
-
-    torch_device = resolve_device(device)
-    try:
-        model, cfg = load_model(Path(checkpoint), torch_device)
-    except CheckpointError as exc:
-        raise DataError(str(exc)) from None
-    cfg = with_test_rotations(cfg, test_rotations)
-    resolved_format = detect_format(Path(data)) if format == "auto" else format
-    dataset = load_dataset(data, format=resolved_format, camera=camera, points=points, splits=splits,
-                           mockup_scale=cfg.data.mockup_scale)
-    if cfg.train.threads > 0 and torch_device.type == "cpu":
-        torch.set_num_threads(capped_threads(cfg.train.threads))
-    return evaluate_model(
-        model, cfg, dataset, split, Path(out_dir), torch_device, batch_size, limit_frames, overlays, crop,
-        distance_edges, info={"checkpoint": str(checkpoint), "format": resolved_format}, workers=workers, progress=progress,
-    )
-
-
-def _summary_lines(result: dict[str, Any], out_dir: Path) -> list[str]:
-    m = result["metrics"]
-    lines = [f"spacepose evaluate: {result['evaluation']['frames']} frames of {result['dataset']['root']} / {result['dataset']['split']}"]
-    lines.append(f"  window: {result['evaluation']['window']}")
-    for note in result["notes"]:
-        lines.append(f"note: {note}")
-    if m:
-        lines.append(
-            f"  PCK@10/5/1 {m['pck10_pred']:.2f} / {m['pck5_pred']:.2f} / {m['pck1_pred']:.2f} % (predicted box), "
-            f"{m['pck10_gt']:.2f} / {m['pck5_gt']:.2f} / {m['pck1_gt']:.2f} % (ground-truth box)"
-        )
-        lines.append(
-            f"  E_t {m['e_t']:.4f} m  E_q {m['e_q_deg']:.3f} deg  E_P {m['e_pose']:.4f}  "
-            f"SPEED+ {m['speed_score_thresholded']:.4f} (thresholded)"
-        )
-    lines.append(f"  PnP failures: {result['failures']['count']} ({100 * (result['failures']['rate'] or 0):.2f} %)")
-    lines.append(f"  report: {out_dir / 'report.md'}")
-    return lines
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file or run folder (best.pt, else last.pt)")
-    parser.add_argument("--data", type=Path, required=True, help="dataset folder")
-    parser.add_argument("--format", default="auto", help="auto, neutral, spark or spades")
-    parser.add_argument("--split", default="test", help="split to evaluate (default test)")
-    parser.add_argument("--splits", type=Path, default=None,
-                        help="folder of <split>.txt sequence lists regrouping the sequences (e.g. real.txt, syn.txt)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder for the report")
-    parser.add_argument("--camera", type=Path, default=None, help="camera.json overriding the dataset's")
-    parser.add_argument("--points", type=Path, default=None, help="points.json overriding (or, for SPARK, supplying) the 3D keypoints")
-    parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    parser.add_argument("--batch-size", type=int, default=None, help="default: the config's eval.batch_size")
-    parser.add_argument("--limit-frames", type=int, default=None, help="evaluate about N evenly spaced frames")
-    parser.add_argument("--overlays", type=int, default=12, help="number of qualitative overlays (0: none)")
-    parser.add_argument("--crop", choices=CROP_MODES, default="annotated",
-                        help="crops from annotated boxes (the paper) or tracked from the model's predictions")
-    parser.add_argument("--distance-bins", type=float, nargs="+", default=list(metrics.DISTANCE_EDGES),
-                        metavar="M", help="range bin edges in metres (default 5 8: close < 5 <= mid < 8 <= far)")
-    parser.add_argument("--workers", type=int, default=None, help="DataLoader workers (default: the config's data.workers)")
-    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
-                        help="average the heatmaps over this many quarter turns of each crop "
-                             "(default: the config's eval.test_rotations)")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        edges = tuple(args.distance_bins)
-        metrics.distance_bins(edges)
-    except ValueError as exc:
-        raise ConfigError(f"--distance-bins: {exc}") from None
-    for name in ("batch_size", "limit_frames"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
-    result = evaluate_checkpoint(
-        args.checkpoint, args.data, args.out, split=args.split, format=args.format, camera=args.camera,
-        points=args.points, device=args.device, batch_size=args.batch_size, limit_frames=args.limit_frames,
-        overlays=args.overlays, crop=args.crop, distance_edges=edges, workers=args.workers,
-        test_rotations=args.test_rotations, splits=args.splits,
-    )
-    print("\n".join(_summary_lines(result, Path(args.out))))
-    return 0

@@ -1,6 +1,5 @@
-"""``spacepose zoo``: list the shipped weights, or rebuild one entry from its recipe.
+"""Rebuilding a zoo entry from its recipe (``spacepose zoo reproduce``).
 
-    spacepose zoo list
     spacepose zoo reproduce cpu-single-frame --out runs/zoo   # generate, train, evaluate, package
 
 ``reproduce`` writes ``OUT/data`` (the recipe's generator plan), ``OUT/run`` (``spacepose train``
@@ -13,28 +12,12 @@ count; the metrics agree within run-to-run noise elsewhere.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from spacepose.zoo import ENTRIES, ZooEntry, file_sha256, zoo_entry
+from spacepose.weights.zoo import ZooEntry, file_sha256
 
 HEADLINE_METRICS = ("pck10_pred", "pck5_pred", "e_t", "e_q_deg", "e_q_deg_median", "e_pose")
-
-
-def list_entries() -> str:
-    """The zoo as text: one paragraph per entry."""
-    lines = []
-    for entry in ENTRIES:
-        size = f"{entry.path.stat().st_size / 2**20:.1f} MiB" if entry.path.is_file() else "missing"
-        metrics = ", ".join(f"{k} {v:.3g}" for k, v in entry.held_out.items())
-        lines += [f"zoo:{entry.name}  ({size}, sha256 {entry.sha256[:16]}...)",
-                  f"  {entry.summary}",
-                  f"  recipe: preset {entry.recipe.preset} + {' '.join(entry.recipe.overrides)} "
-                  f"({entry.recipe.steps:,} steps), data {json.dumps(entry.recipe.generate)}",
-                  f"  held-out test: {metrics or 'not recorded'}; record: {entry.record}", ""]
-    return "\n".join(lines).rstrip() + "\n"
-
 
 def package_weights(entry: ZooEntry, checkpoint: Path, metrics: dict[str, float], out: Path) -> str:
     """Write ``checkpoint``'s model as the zoo file ``out`` (config, recipe, metrics as metadata);
@@ -45,7 +28,7 @@ def package_weights(entry: ZooEntry, checkpoint: Path, metrics: dict[str, float]
 
     from spacepose import __version__
     from spacepose.atomic import atomic_output
-    from spacepose.checkpoint import load_checkpoint
+    from spacepose.weights.checkpoint import load_checkpoint
 
     state = load_checkpoint(checkpoint)
     tensors = {k: v.detach().cpu().contiguous() for k, v in state["model"].items()}
@@ -61,10 +44,10 @@ def reproduce(entry: ZooEntry, out: Path, progress: bool = True) -> dict[str, fl
     """Run ``entry``'s recipe into ``out``; returns the held-out metrics of the new weights."""
     import torch
 
-    from spacepose.checkpoint import load_model
     from spacepose.config import load_config
     from spacepose.data import load_dataset
-    from spacepose.evaluate import evaluate_model
+    from spacepose.models.loading import load_model
+    from spacepose.pipeline.evaluate import evaluate_model
     from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
     from spacepose.train import train
 
@@ -89,18 +72,3 @@ def reproduce(entry: ZooEntry, out: Path, progress: bool = True) -> dict[str, fl
     return metrics
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="zoo_command", required=True, metavar="ACTION")
-    sub.add_parser("list", help="the shipped weights, their recipes and held-out metrics")
-    rebuild = sub.add_parser("reproduce", help="rebuild an entry from its recipe (generate, train, evaluate, package)")
-    rebuild.add_argument("name", help="entry name, e.g. cpu-single-frame")
-    rebuild.add_argument("--out", type=Path, required=True, help="folder for the data, run, evaluation and weights")
-    rebuild.add_argument("--no-progress", action="store_true")
-
-
-def run(args: argparse.Namespace) -> int:
-    if args.zoo_command == "list":
-        print(list_entries(), end="")
-        return 0
-    reproduce(zoo_entry(args.name), args.out, progress=not args.no_progress)
-    return 0

@@ -1,52 +1,38 @@
-"""``spacepose track``: sequence-level pose, per-frame PnP filtered on SE(3) with look-alike hypotheses.
-
-    spacepose track --checkpoint CK --data DIR --split test --out OUT [--smooth]     # labelled
-    spacepose track --checkpoint CK --images DIR --camera camera.json --points points.json --out OUT
-    spacepose track --checkpoint CK --video FILE --camera camera.json --points points.json --out OUT
-
-Frames are processed in time order (``spacepose.inference.track``): each frame is cropped where the
-track predicts the spacecraft (a whole-image pass when there is no track), posed by PnP, and the
-pose, with its look-alikes, goes to the sequence's filter (``spacepose.tracking``). Online by
-default: frame t's tracked pose uses no frame after t + the model's look-ahead (printed), over
-which it is smoothed (a fixed lag: the network waits for those frames anyway); ``--smooth`` adds
-an offline forward-backward (RTS) pass over whole sequences.
-
-Writes to OUT: ``poses.csv`` (the SPARK submission schema plus the filtered angular velocity
-wx, wy, wz in deg/s, camera axes, and velocity vx, vy, vz in m/s; the smoothed track with
-``--smooth``, the online one in ``poses_online.csv``), ``frame_poses.csv`` (the per-frame PnP poses,
-SPARK schema), ``keypoints.csv``; with labels ``metrics.json`` and ``report.md`` (per-frame against
-tracked: E_t, E_q mean and median, E_P, frames > 90 deg off, jitter); ``overlay_<sequence>.mp4``
-(truth green, estimate pink, body axes) and ``trajectory_<sequence>.png`` for the first sequence.
+"""What ``spacepose track`` writes (``write_outputs``): ``poses.csv`` (the SPARK submission schema
+plus the filtered angular velocity wx, wy, wz in deg/s, camera axes, velocity vx, vy, vz in m/s
+and ``supported``; the smoothed track with smoothing, the online one then in ``poses_online.csv``),
+``frame_poses.csv`` (the per-frame PnP poses, SPARK schema), ``keypoints.csv``; with labels the
+per-frame against tracked comparison (E_t, E_q mean and median, E_P, frames > 90 deg off, jitter)
+in ``metrics.json`` and ``report.md``; ``overlay_<sequence>.mp4`` (truth green, estimate pink,
+body axes) and ``trajectory_<sequence>.png`` for the first sequence. metrics.json is written last:
+its presence marks a complete folder.
 """
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import datetime
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from spacepose import __version__, metrics
-from spacepose.config import Config, config_to_dict, with_track_overrides
-from spacepose.data.records import DataError, Dataset
-from spacepose.inference import check_keypoint_count, resolve_device, window_description, with_test_rotations
-from spacepose.inference.track import TrackedPoses, TrackRun, track_split
-from spacepose.report import (
+from spacepose.atomic import atomic_write_text
+from spacepose.config import Config, config_to_dict
+from spacepose.data.records import Dataset
+from spacepose.geometry import matrix_to_quat, quat_to_rotvec
+from spacepose.inference import window_description
+from spacepose.inference.track import TrackedPoses, TrackRun
+from spacepose.reports.figures import draw_overlay, read_rgb, save_figure
+from spacepose.reports.files import (
     PREDICTION_COLUMNS,
-    atomic_write_text,
-    draw_overlay,
-    markdown_table,
-    read_rgb,
     write_csv,
     write_json,
     write_keypoints_csv,
     write_predictions,
 )
-from spacepose.resources import capped_threads
+from spacepose.reports.tables import markdown_table
 from spacepose.tracking.tracker import sure_frames
 
 TRACK_COLUMNS = PREDICTION_COLUMNS + ("wx_deg_s", "wy_deg_s", "wz_deg_s", "vx", "vy", "vz", "supported")
@@ -59,16 +45,6 @@ def write_track_csv(path: Path, run: TrackRun, poses: TrackedPoses) -> None:
     rows = ([p.filename[i], p.sequence[i], *poses.t[i], *poses.q[i], *np.degrees(poses.w[i]), *poses.v[i],
              int(poses.supported[i])] for i in range(len(p)))
     write_csv(path, TRACK_COLUMNS, rows, digits=10)
-
-
-def check_time_order(dataset: Dataset, split: str) -> None:
-    """DataError naming the sequence when its frames' timestamps do not increase with their numbers."""
-    for sequence in dataset.split(split):
-        times = [float(f.timestamp) for f in sequence.frames]
-        for a, b, frame in zip(times, times[1:], sequence.frames[1:]):
-            if not b > a:
-                raise DataError(f"sequence {sequence.name}: frame {frame.filename} is at {b} s, not after the "
-                                f"previous frame's {a} s; tracking needs frames in time order")
 
 
 def comparison(run: TrackRun) -> dict[str, dict[str, float]]:
@@ -145,8 +121,6 @@ def sure_frames_pct(run: TrackRun, cfg: Config) -> float:
 
 
 def _rotvec(rotation: np.ndarray) -> np.ndarray:
-    from spacepose.geometry import matrix_to_quat, quat_to_rotvec
-
     return quat_to_rotvec(matrix_to_quat(rotation))
 
 
@@ -156,8 +130,6 @@ def write_trajectory_plot(path: Path, run: TrackRun, sequence: str) -> None:
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
-
-    from spacepose.report import _save_figure
 
     p = run.predictions
     rows = np.flatnonzero(p.sequence == sequence)
@@ -184,7 +156,7 @@ def write_trajectory_plot(path: Path, run: TrackRun, sequence: str) -> None:
         axes[0].legend(fontsize=7, loc="best")
         axes[3].legend(fontsize=7, loc="best")
         axes[0].set_title(f"{sequence}: estimated and true trajectory and attitude", fontsize=10)
-        _save_figure(fig, path)
+        save_figure(fig, path)
     finally:
         plt.close(fig)
 
@@ -193,8 +165,6 @@ def write_overlay_video(path: Path, run: TrackRun, dataset: Dataset, sequence: s
     """An MP4 of one sequence's overlays (truth green, tracked estimate pink, body axes); the file
     name written, or None when no video encoder is available (the other outputs stand). Written
     to a partial file first (OpenCV picks the container by its extension), then renamed."""
-    import os
-
     import cv2
 
     p = run.predictions
@@ -225,96 +195,3 @@ def write_overlay_video(path: Path, run: TrackRun, dataset: Dataset, sequence: s
             writer.release()
         partial.unlink(missing_ok=True)
 
-
-# ----------------------------------------------------------------------------------------------
-# Command line
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file, run folder or zoo:NAME")
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--data", type=Path, help="a labelled dataset folder (neutral, SPADES-RGB or SPARK layout)")
-    source.add_argument("--images", type=Path, help="an image sequence: DIR/<sequence>/<file> or a flat folder, in time order")
-    source.add_argument("--video", type=Path, help="a video file (read with OpenCV's VideoCapture)")
-    parser.add_argument("--split", default="test", help="the split of --data to track (default test)")
-    parser.add_argument("--format", default="auto", help="--data format: auto, neutral, spades, spark")
-    parser.add_argument("--camera", type=Path, help="camera.json (required with --images and --video)")
-    parser.add_argument("--points", type=Path, help="points.json: the model's 3D keypoints (required with --images / --video)")
-    parser.add_argument("--fps", type=float, default=None, help="frame rate of --images (default 10) or --video (default: its own)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--smooth", action="store_true", help="add the offline forward-backward (RTS) pass")
-    parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
-    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=None,
-                        help="test-time quarter turns (default: the config's eval.test_rotations)")
-    parser.add_argument("overrides", nargs="*", metavar="track.KEY=VALUE",
-                        help="tracker settings (config.TrackConfig), e.g. track.sure_confidence=0.6")
-
-
-def _unlabelled_dataset(args: argparse.Namespace) -> tuple[Dataset, str]:
-    from spacepose.data.folders import FOLDER_FPS, FOLDER_SPLIT, extract_video_frames, first_image, image_folder_dataset, video_fps
-    from spacepose.data.table import read_camera_json, read_dataset_points, read_image_size
-
-    if args.camera is None or args.points is None:
-        raise DataError("--images and --video need --camera camera.json and --points points.json")
-    images, fps = args.images, args.fps or FOLDER_FPS
-    if args.video is not None:
-        fps = args.fps or video_fps(args.video) or FOLDER_FPS
-        images = extract_video_frames(args.video, args.out / "frames")
-    if not Path(images).is_dir():
-        raise DataError(f"--images {images}: folder not found")
-    keypoints_3d, names, ratio = read_dataset_points(args.points, "multiply")  # track_dataset turns it to the model's
-    first = first_image(Path(images))
-    camera = read_camera_json(args.camera, default_size=read_image_size(first) if first else None)
-    dataset = image_folder_dataset(images, camera, keypoints_3d, names, fps=fps)
-    return dataclasses.replace(dataset, mockup_scale_ratio=ratio, mockup_scale="multiply"), FOLDER_SPLIT
-
-
-def track_dataset(checkpoint: Path | str, dataset: Dataset, split: str, out: Path, smooth: bool = False,
-                  device: str | None = None, test_rotations: int | None = None, setup: str | None = None,
-                  progress: bool = True, overrides: list[str] | None = None) -> dict:
-    """Track a split of a loaded dataset with a checkpoint and write every output to ``out``
-    (checked first: keypoint count, split, time order); ``overrides``: ``track.key=value`` settings
-    over the checkpoint's. Returns the metrics.json content."""
-    from spacepose.checkpoint import CheckpointError, load_model
-
-    torch_device = resolve_device(device)
-    try:
-        model, cfg = load_model(checkpoint, torch_device)
-    except CheckpointError as exc:
-        raise DataError(str(exc)) from None
-    cfg = with_track_overrides(with_test_rotations(cfg, test_rotations), overrides or [])
-    if split not in dataset.splits:
-        raise DataError(f"--split {split}: {dataset.root} has splits {', '.join(dataset.splits)}")
-    check_keypoint_count(dataset, cfg, checkpoint)
-    dataset = dataset.with_mockup_scale(cfg.data.mockup_scale)  # points.json read as the model was trained
-    check_time_order(dataset, split)
-    if cfg.train.threads > 0 and torch_device.type == "cpu":
-        torch.set_num_threads(capped_threads(cfg.train.threads))
-    if progress:
-        print(f"spacepose track: {window_description(cfg, dataset.fps)}; "
-              f"{'online + offline smoothing' if smooth else 'online'}", flush=True)
-    run_result = track_split(model, cfg, dataset, split, torch_device, smooth=smooth, progress=progress)
-    return write_outputs(out, run_result, cfg, dataset, split, {"checkpoint": str(checkpoint), "setup": setup})
-
-
-def run(args: argparse.Namespace) -> int:
-    from spacepose.data import load_dataset
-
-    if args.data is not None:
-        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points)
-        split = args.split
-    else:
-        dataset, split = _unlabelled_dataset(args)
-    result = track_dataset(args.checkpoint, dataset, split, args.out, smooth=args.smooth, device=args.device,
-                           test_rotations=args.test_rotations, overrides=args.overrides)
-    for name, row in result["comparison"].items():
-        print(f"  {name:20s} E_t {row['e_t']:.4f} m  E_q {row['e_q_deg']:.2f} / {row['e_q_deg_median']:.2f} deg "
-              f"(mean / median)  > 90 deg {row['far_pct']:.2f} %  jitter {row['jitter_deg']:.3f} deg")
-    print(f"spacepose track: {result['frames']} frames; filter {result['filter_ms_per_frame']:.3f} ms/frame; "
-          f"report {args.out / 'report.md'}")
-    sure = result["config"]["track"]["sure_confidence"]
-    if result["frames"] and result["sure_frames_pct"] < 50.0:
-        print(f"note: only {result['sure_frames_pct']:.0f} % of frames reach track.sure_confidence {sure}; an "
-              f"unsure frame never re-initialises a track (it waits track.max_coast frames): for a model this "
-              f"unsure, consider track.sure_confidence below {sure}")
-    return 0

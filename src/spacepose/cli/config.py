@@ -16,7 +16,13 @@ from typing import Any
 
 import yaml
 
-from spacepose.config import _layers, _resolve_source, config_to_dict, load_config, parse_override
+from spacepose.config import (
+    _layers,
+    _resolve_source,
+    config_to_dict,
+    load_config,
+    parse_override,
+)
 
 
 def _leaves(data: dict[str, Any], prefix: str = "") -> list[str]:

@@ -2,14 +2,14 @@
 
 The paper starts from ImageNet weights. None can be downloaded where spacepose is meant to run
 first (offline machines, CPUs), so the project makes its own: each entry is a safetensors file in
-this folder with its SHA-256, the preset whose architecture it has, and the recipe that made it
+``weights/zoo_files/`` with its SHA-256, the preset whose architecture it has, and the recipe that made it
 (generator plan, training overrides, optimiser steps), recorded with its held-out metrics in
 ``benchmarks/results/zoo.md``. ``spacepose zoo reproduce NAME`` reruns that recipe.
 
 Where weights are accepted, ``zoo:NAME`` names an entry:
 
-- ``train.init_from=zoo:NAME`` (and ``--checkpoint zoo:NAME`` for evaluate / predict): the whole
-  model, read through ``spacepose.checkpoint.load_checkpoint``;
+- ``train.init_from=zoo:NAME`` (and ``--checkpoint zoo:NAME`` for evaluate / predict / track): the
+  whole model, read through ``spacepose.weights.checkpoint.load_checkpoint``;
 - ``model.encoder.weights=zoo:NAME``: its encoder only.
 
 An unknown name is refused with the list of entries; a file whose checksum differs from the
@@ -25,9 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from spacepose.config import ConfigError
+from spacepose.weights import ZOO_PREFIX as PREFIX
 
-ZOO_DIR = Path(__file__).parent
-PREFIX = "zoo:"
+ZOO_DIR = Path(__file__).parent / "zoo_files"
 
 
 class ZooError(ConfigError):
@@ -115,11 +115,6 @@ CPU_SINGLE_FRAME_DR = ZooEntry(
 )
 
 ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR)
-
-
-def is_zoo_name(text: str | Path | None) -> bool:
-    """Whether ``text`` is a ``zoo:NAME`` reference."""
-    return text is not None and str(text).startswith(PREFIX)
 
 
 def zoo_entry(name: str) -> ZooEntry:

@@ -7,30 +7,24 @@ import json
 import os
 from pathlib import Path
 
-import torch.distributed as dist
-
-from spacepose.atomic import atomic_write_text
-from spacepose.checkpoint import config_of, load_checkpoint
+from spacepose.cli import common
 from spacepose.config import ConfigError, load_config
 from spacepose.data.records import DataError
-from spacepose.train.loop import train
-from spacepose.train.warm_start import WARM_START_DIR
+
+WARM_START_DIR = "warm-start"  # spacepose.train.warm_start.WARM_START_DIR (checked by a test)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="cpu", help="preset name (cpu, paper, n-ma, fe) or a YAML file")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. train.epochs=5")
-    parser.add_argument("--data", type=Path, help="dataset folder (neutral, SPADES-RGB or SPARK-2024 layout)")
-    parser.add_argument("--format", default="auto", help="dataset format: auto, neutral, spades, spark")
-    parser.add_argument("--camera", type=Path, help="camera.json overriding the dataset's")
-    parser.add_argument("--points", type=Path, help="points.json with the 3D keypoints")
-    parser.add_argument("--splits", type=Path, help="folder of split lists ({train,val,test}.txt)")
-    parser.add_argument("--out", type=Path, help="run folder to create")
-    parser.add_argument("--resume", type=Path, help="run folder to continue exactly where it stopped")
-    parser.add_argument("--device", help="cpu or cuda (default: cuda when available)")
-    parser.add_argument("--train-split", default="train")
-    parser.add_argument("--val-split", default="val")
-    parser.add_argument("--no-progress", action="store_true")
+    common.add_dataset(parser, required=False)
+    common.add_out_folder(parser, "the run to create (checkpoints, config, logs)", required=False)
+    parser.add_argument("--resume", type=Path, metavar="DIR", help="run folder to continue exactly where it stopped")
+    parser.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: cuda when available)")
+    parser.add_argument("--train-split", default="train", help="the split to train on (default train)")
+    parser.add_argument("--val-split", default=None,
+                        help="the split validated after each epoch (default: val when the dataset has one)")
+    common.add_no_progress(parser)
 
 
 DATA_RECORD = "data.json"  # in the run folder: what --data and its options were, for --resume
@@ -69,7 +63,12 @@ def _resume_data(args: argparse.Namespace, run_dir: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch.distributed as dist
+
+    from spacepose.atomic import atomic_write_text
     from spacepose.data import load_dataset
+    from spacepose.train.loop import train
+    from spacepose.weights.checkpoint import config_of, load_checkpoint
 
     if args.resume is not None:
         _resume_data(args, args.resume)
@@ -101,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             f"the dataset has {dataset.num_keypoints} keypoints but num_keypoints = {cfg.num_keypoints}; "
             f"add num_keypoints={dataset.num_keypoints}"
         )
-    val_split = args.val_split if args.val_split in dataset.splits else None
+    val_split = _val_split(args.val_split, args.train_split, dataset)
     if args.resume is None and int(os.environ.get("RANK", "0")) == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(run_dir / DATA_RECORD, json.dumps(_data_arguments(args), indent=1))
@@ -113,3 +112,15 @@ def run(args: argparse.Namespace) -> int:
     if dist.is_initialized():
         dist.destroy_process_group()
     return 0
+
+
+def _val_split(requested: str | None, train_split: str, dataset) -> str | None:
+    """The split to validate on: the one asked for (ConfigError naming it when the dataset lacks it),
+    else ``val`` when the dataset has one, else none."""
+    if train_split not in dataset.splits:
+        raise ConfigError(f"--train-split {train_split}: {dataset.root} has splits {', '.join(dataset.splits)}")
+    if requested is None:
+        return "val" if "val" in dataset.splits else None
+    if requested not in dataset.splits:
+        raise ConfigError(f"--val-split {requested}: {dataset.root} has splits {', '.join(dataset.splits)}")
+    return requested

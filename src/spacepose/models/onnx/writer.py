@@ -1,4 +1,4 @@
-"""ONNX export of the keypoint networks, and an ONNX Runtime stand-in for the torch network.
+"""ONNX export of the keypoint networks (the writer; ``runtime.py`` beside it reads the files).
 
 Contract of an exported file (``export_onnx``; ``spacepose export --checkpoint CK --out F.onnx``):
 
@@ -40,12 +40,10 @@ inside the functions that need them.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import json
 import re
-import sys
 import warnings
 from dataclasses import replace
 from pathlib import Path
@@ -54,32 +52,18 @@ from typing import Any, Iterator
 import torch
 from torch import nn
 
-from spacepose.models.onnx import (  # noqa: F401  (re-exported: the runtime side of the file's contract)
-    EXTRA_MESSAGE,
+from spacepose.config import Config, config_to_dict
+from spacepose.models.onnx.runtime import (
     FLOW_OUTSIDE,
     FORMAT_VERSION,
     METADATA_KEY,
     MIN_OPSET,
-    PARITY_TOLERANCE,
     ExportError,
     GraphSpec,
-    MissingExportExtra,
     OnnxKeypointNet,
     _optional,
-    load_onnx_model,
-    read_onnx_metadata,
-    spec_of_metadata,
     temporal_window,
 )
-from spacepose.config import Config, config_to_dict
-
-# The runtime side of the file's contract lives in spacepose.models.onnx; these names are re-exported
-# so that one import gives the exporter and what reads its files.
-__all__ = [
-    "EXTRA_MESSAGE", "ExportError", "GraphSpec", "MissingExportExtra", "OnnxKeypointNet", "add_arguments",
-    "build_metadata", "example_inputs", "export_onnx", "graph_spec", "load_onnx_model", "read_onnx_metadata",
-    "run", "spec_of_metadata", "temporal_window", "verify_onnx",
-]
 
 # ----------------------------------------------------------------------------------------------
 # What the graph takes and gives
@@ -397,36 +381,3 @@ def verify_onnx(path: Path | str, model: nn.Module, batch: int = 2, seed: int = 
 # spacepose export
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", required=True,
-                        help="a checkpoint file, a run folder (best.pt, else last.pt) or zoo:NAME")
-    parser.add_argument("--out", type=Path, required=True, help="the ONNX file to write (e.g. model.onnx)")
-    parser.add_argument("--motion-maps", action="store_true",
-                        help="also output the motion-aware maps of the neighbours (motion-aware models)")
-    parser.add_argument("--opset", type=int, default=17, help=f"ONNX opset (>= {MIN_OPSET}; default 17)")
-    parser.add_argument("--flow-input", action="store_true",
-                        help="keep RAFT flow outside the graph as an input (DIS and oracle flow always are)")
-
-
-def run(args: argparse.Namespace) -> int:
-    """Load the checkpoint on the CPU, export it, check ORT against torch on a random batch of 2."""
-    from spacepose.checkpoint import load_model
-
-    try:
-        model, cfg = load_model(args.checkpoint, torch.device("cpu"))
-        metadata = export_onnx(model, cfg, args.out, motion_maps=args.motion_maps, opset=args.opset,
-                               flow_input=True if args.flow_input else None)
-        differences = verify_onnx(args.out, model)
-        worst = max(differences.values())
-        shown = ", ".join(f"{name} {value:.2e}" for name, value in differences.items())
-        if worst > PARITY_TOLERANCE:
-            args.out.unlink(missing_ok=True)
-            raise ExportError(f"ONNX Runtime and PyTorch disagree on a random batch of 2 (max abs difference "
-                              f"{shown}; tolerance {PARITY_TOLERANCE:g}); {args.out} was removed")
-    except ExportError as exc:  # printed as one line, like the errors spacepose.cli handles
-        print(f"spacepose export: error: {exc}", file=sys.stderr)
-        return 2
-    inputs = ", ".join(f"{i['name']} {i['dtype']} {tuple(i['shape'])}" for i in metadata["inputs"])
-    print(f"wrote {args.out}: inputs {inputs}; outputs {', '.join(metadata['outputs'])}")
-    print(f"parity on a random batch of 2 (max abs difference, ORT vs PyTorch): {shown}")
-    return 0

@@ -18,7 +18,13 @@ from pathlib import Path
 
 from spacepose.synthetic.appearance import APPEARANCES, AppearanceRanges
 from spacepose.synthetic.renderer import RenderingUnavailable
-from spacepose.synthetic.writer import BACKGROUND_CHOICES, EXTRAS, LIGHTING_CHOICES, GeneratorOptions, generate_dataset
+from spacepose.synthetic.writer import (
+    BACKGROUND_CHOICES,
+    EXTRAS,
+    LIGHTING_CHOICES,
+    GeneratorOptions,
+    generate_dataset,
+)
 
 _DEFAULTS = GeneratorOptions()
 
@@ -89,7 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=parse_size, default=(d.width, d.height), metavar="WxH",
                         help=f"image size (default {d.width}x{d.height})")
     parser.add_argument("--seed", type=int, default=d.seed, help="master seed; same seed, same files")
-    parser.add_argument("--splits", type=parse_splits, default=d.splits, metavar="TRAIN/VAL/TEST",
+    parser.add_argument("--shares", type=parse_splits, default=d.splits, metavar="TRAIN/VAL/TEST",
                         help="shares of sequences per split (default 70/15/15)")
     parser.add_argument("--background", choices=BACKGROUND_CHOICES, default=d.background)
     parser.add_argument("--lighting", choices=LIGHTING_CHOICES, default=d.lighting)
@@ -138,7 +144,7 @@ def options_from_args(args: argparse.Namespace) -> GeneratorOptions:
         width=width,
         height=height,
         seed=args.seed,
-        splits=tuple(args.splits),
+        splits=tuple(args.shares),
         background=args.background,
         lighting=args.lighting,
         extras=tuple(args.extras),

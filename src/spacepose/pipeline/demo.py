@@ -34,7 +34,6 @@ Output folder:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import shutil
@@ -42,8 +41,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
-
-import torch
 
 from spacepose.config import Config, ConfigError, load_config
 
@@ -205,7 +202,7 @@ def track_long_sequences(out: Path, plan: DemoPlan, progress: bool) -> dict | No
     """MA tracked over the long sequences (crops from the track, online and smoothed) against its
     per-frame poses on annotated crops; writes ``out / "track-ma"`` and returns its comparison."""
     from spacepose.data import load_dataset
-    from spacepose.track import track_dataset
+    from spacepose.pipeline.track import track_dataset
 
     if plan.long_sequences < 1:
         return None
@@ -232,9 +229,11 @@ def shifted_data(out: Path, plan: DemoPlan, look: str, progress: bool) -> Path:
 
 def evaluate_shifted(out: Path, plan: DemoPlan, progress: bool) -> dict[str, dict[str, dict]]:
     """MA and N-MA on the test split in each of ``plan.shifted_looks``: {look: {label: metrics.json}}."""
-    from spacepose.checkpoint import load_model
+    import torch
+
     from spacepose.data import load_dataset
-    from spacepose.evaluate import evaluate_model
+    from spacepose.models.loading import load_model
+    from spacepose.pipeline.evaluate import evaluate_model
 
     results: dict[str, dict[str, dict]] = {}
     for look in plan.shifted_looks:
@@ -299,6 +298,8 @@ class StageCost:
 def measure_step_seconds(cfg: Config, dataset, steps: int = 3) -> tuple[float, float]:
     """(seconds per optimiser step, seconds to decode one training sample) of ``cfg``'s model on real
     training batches: the median of ``steps`` steps after one warm-up."""
+    import torch
+
     from spacepose.data.samples import TripletDataset
     from spacepose.models import build_model, heatmap_loss
     from spacepose.resources import capped_threads
@@ -399,8 +400,10 @@ def train_stages(plan: DemoPlan, stages: list[Stage], dataset, out: Path, progre
 
 def evaluate_arms(out: Path, dataset, progress: bool) -> dict[str, dict]:
     """Evaluate MA and N-MA on the test split (their best.pt); returns {label: metrics.json content}."""
-    from spacepose.checkpoint import load_model
-    from spacepose.evaluate import evaluate_model
+    import torch
+
+    from spacepose.models.loading import load_model
+    from spacepose.pipeline.evaluate import evaluate_model
 
     results = {}
     for label, folder in (("MA", "ma"), ("N-MA", "n-ma")):
@@ -478,7 +481,7 @@ def _clear_products(out: Path, stages: list[Stage]) -> None:
 
 def tracking_table(tracking: dict) -> str:
     """The "MA + tracking" rows: per-frame and tracked poses on the long sequences."""
-    from spacepose.report import markdown_table
+    from spacepose.reports.tables import markdown_table
 
     keys = ("e_t", "e_q_deg", "e_q_deg_median", "e_pose", "far_pct", "jitter_deg")
     headers = ["MA on the long sequences", "E_t (m)", "E_q mean (deg)", "E_q median (deg)", "E_P", "> 90 deg (%)",
@@ -493,7 +496,7 @@ def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timin
                    tracking: dict | None = None, shifted: dict | None = None) -> dict:
     """comparison.md and summary.json; prints the table and each arm's cost."""
     from spacepose.atomic import atomic_write_text
-    from spacepose.compare import collect, comparison_table
+    from spacepose.reports.comparison import collect, comparison_table
 
     table = comparison_table(collect([out / "eval-ma", out / "eval-n-ma"], names=["MA", "N-MA"]))
     if shifted:
@@ -530,49 +533,3 @@ def _write_summary(out: Path, plan: DemoPlan, results: dict, record: dict, timin
     return summary
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    d = DemoPlan()
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default runs/demo)")
-    parser.add_argument("--seed", type=int, default=d.seed, help="data and training draws (the zoo's data use 1000)")
-    parser.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps of each arm (default {d.steps})")
-    parser.add_argument("--sequences", type=int, default=d.sequences,
-                        help=f"sequences to generate; {d.val_sequences} val and {d.test_sequences} test ones are held out "
-                             f"(default {d.sequences})")
-    parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
-    parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
-    parser.add_argument("--start", default=d.start, help=f"the arms' initialisation (default {d.start})")
-    parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
-                        help="train the single-frame start from random weights first (3,800 steps unless given)")
-    parser.add_argument("--whole-start", dest="encoder_only", action="store_false",
-                        help="start the arms from the whole start model (decoders too), not only its encoder")
-    parser.add_argument("--minutes", type=float, default=None,
-                        help="fit this many minutes on this machine by cutting steps (printed); default: the full plan")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (default: the preset's, capped by the cores)")
-    parser.add_argument("--model", default=None, metavar="FILE",
-                        help="run the plan on your own spacecraft's mesh (as spacepose generate --model); "
-                             "the shifted looks are then the camera look only")
-    parser.add_argument("--units", choices=("m", "cm", "mm"), default=d.units,
-                        help="the mesh's length unit (default m)")
-    parser.add_argument("--up", choices=("y", "z"), default=d.up,
-                        help="the mesh's up axis (default: y for .gltf/.glb, z otherwise)")
-    parser.add_argument("--keypoints", default=d.keypoints, metavar="auto:N|points.json",
-                        help=f"the mesh's keypoints (default {d.keypoints})")
-    parser.add_argument("--no-progress", action="store_true")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        width, height = (int(v) for v in args.size.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"--size {args.size!r}: expected WxH, e.g. 640x480") from None
-    target = {}
-    if args.model is not None:
-        target = {"model": args.model, "units": args.units, "up": args.up, "keypoints": args.keypoints,
-                  "shifted_looks": ("camera",)}
-    elif (args.units, args.up, args.keypoints) != ("m", None, DemoPlan().keypoints):
-        raise ConfigError("--units, --up and --keypoints describe a mesh file: give --model FILE")
-    plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
-                    steps=args.steps, start=args.start, scratch_steps=args.from_scratch, threads=args.threads,
-                    encoder_only=args.encoder_only, **target)
-    run_demo(args.out, plan, progress=not args.no_progress, minutes=args.minutes)
-    return 0

@@ -8,7 +8,6 @@ Row names come from ``--names`` or else from each evaluation's config name.
 
 from __future__ import annotations
 
-import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 
 from spacepose.config import ConfigError
 from spacepose.data.records import DataError
-from spacepose.report import atomic_write_text, best_cells, markdown_table
+from spacepose.reports.tables import best_cells, markdown_table
 
 METRICS_FILE = "metrics.json"
 
@@ -109,19 +108,3 @@ def comparison_table(evaluations: list[Evaluation], normalisation: str = "pred")
     return "\n".join(lines) + "\n"
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("evaluations", nargs="+", type=Path, metavar="RUN_OR_REPORT",
-                        help="evaluation folders, metrics.json files or run folders with eval/")
-    parser.add_argument("--names", nargs="+", default=None, help="row names, one per evaluation (e.g. MA N-MA FE)")
-    parser.add_argument("--pck", choices=("pred", "gt"), default="pred",
-                        help="PCK normalisation: predicted-keypoint box (the paper, default) or ground-truth box")
-    parser.add_argument("--out", type=Path, default=None, help="also write the table to this markdown file")
-
-
-def run(args: argparse.Namespace) -> int:
-    evaluations = collect(args.evaluations, args.names)
-    text = comparison_table(evaluations, args.pck)
-    print(text, end="")
-    if args.out is not None:
-        atomic_write_text(args.out, text)
-    return 0

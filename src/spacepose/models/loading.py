@@ -1,0 +1,99 @@
+"""Models from weights: a checkpoint, a run folder, a zoo entry or an ONNX file -> a model in eval
+mode and its config; warm starts from another checkpoint; the safetensors form of a model.
+
+The checkpoint file format is ``spacepose.weights.checkpoint``'s; building a network from a config
+is ``spacepose.models.network.build_model``'s. This module joins the two.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from spacepose.atomic import atomic_output
+from spacepose.config import Config
+from spacepose.models.network import build_model
+from spacepose.weights.checkpoint import (
+    CheckpointError,
+    check_offsets,
+    config_of,
+    load_checkpoint,
+)
+
+
+def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, Config]:
+    """Rebuild the model of a checkpoint (or a run folder: best.pt, else last.pt) in eval mode.
+
+    Weights named in the saved config (encoder ImageNet init, RAFT) are not re-read: the state
+    dict holds every parameter, so a checkpoint is self-contained. A ``.onnx`` file exported by
+    ``spacepose export`` loads as an ``OnnxKeypointNet`` (ONNX Runtime behind the same call
+    contract; the CPU provider, CUDA's where onnxruntime has it) with the config in its metadata.
+    """
+
+
+    if str(path).endswith(".onnx"):
+        from spacepose.models.onnx import load_onnx_model
+
+        return load_onnx_model(path)
+
+    state = load_checkpoint(path, map_location="cpu")
+    cfg = config_of(state, path)
+    model = build_model(cfg, load_weights=False)
+    result = model.load_state_dict(state["model"], strict=False)
+    if result.missing_keys or result.unexpected_keys:
+        raise CheckpointError(
+            f"{path}: weights do not fit the model of its config "
+            f"(missing {result.missing_keys[:5]}, unexpected {result.unexpected_keys[:5]})"
+        )
+    return model.to(device).eval(), cfg
+
+
+def export_safetensors(model: torch.nn.Module, cfg: Config, path: Path) -> None:
+    """Write the model's weights as safetensors with the config as JSON metadata (atomic)."""
+    import json
+
+    from safetensors.torch import save_file
+
+    from spacepose.config import config_to_dict
+
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    with atomic_output(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"config": json.dumps(config_to_dict(cfg))})
+
+
+def init_from_checkpoint(model: torch.nn.Module, path: Path) -> dict[str, list[str]]:
+    """Copy into ``model`` the parameters and buffers of checkpoint ``path`` that fit it.
+
+    A tensor is copied when the model has one of the same name and shape. One renaming rule
+    lets a single-frame (N-MA) run seed a motion-aware one: its ``decoder.*`` also fills every
+    ``decoders.<i>.*`` (the pair decoders have the single-frame decoder's architecture). Returns
+    {"loaded": names filled, "skipped": checkpoint names not used, "missing": model names left at
+    their initialisation}; CheckpointError when nothing fits (a checkpoint of another model) and
+    when a motion-aware checkpoint's window is not the model's (``check_offsets``).
+    """
+    state = load_checkpoint(path)
+    if getattr(model, "offsets", None) is not None:
+        check_offsets(state, path, model.offsets)
+    source = state["model"]
+    target = model.state_dict()
+    mapped: dict[str, torch.Tensor] = {}
+    used: set[str] = set()
+    for name, tensor in source.items():
+        candidates = [name]
+        if name.startswith("decoder."):
+            rest = name[len("decoder."):]
+            candidates += [key for key in target if key.startswith("decoders.") and key.split(".", 2)[2] == rest]
+        for candidate in candidates:
+            if candidate in target and tuple(target[candidate].shape) == tuple(tensor.shape):
+                mapped[candidate] = tensor
+                used.add(name)
+    if not mapped:
+        raise CheckpointError(f"train.init_from = {path}: no tensor of the checkpoint fits this model")
+    model.load_state_dict({**target, **mapped})
+    return {
+        "loaded": sorted(mapped),
+        "skipped": sorted(set(source) - used),
+        "missing": sorted(set(target) - set(mapped)),
+    }
+
