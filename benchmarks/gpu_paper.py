@@ -202,7 +202,7 @@ def export_and_check(checkpoint: Path, data: Path, out: Path, entry: dict, frame
     except ImportError as exc:
         entry["skipped"] = f"onnx/onnxruntime not installed ({exc}); pip install 'spacepose[export]'"
         return
-    run_spacepose("export", "--checkpoint", checkpoint, "--out", out / "model.onnx")
+    run_spacepose("export", "--checkpoint", checkpoint, "--out", out)  # writes out/model.onnx
     entry["onnx_mb"] = (out / "model.onnx").stat().st_size / 2**20
     start = time.perf_counter()
     metrics = _evaluate(out / "model.onnx", data, out / "eval-onnx", ["--limit-frames", str(frames)])

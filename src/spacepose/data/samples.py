@@ -58,7 +58,7 @@ from spacepose.data.crop import (
 )
 from spacepose.data.jitter import sample_crop_jitter_for
 from spacepose.data.png import read_image_window
-from spacepose.data.records import DataError, Dataset, Frame, extras_path
+from spacepose.data.records import Camera, DataError, Dataset, Frame, extras_path
 from spacepose.data.triplets import Triplet, sample_triplets
 from spacepose.geometry import bounding_box, project_camera_points, transform_points
 from spacepose.heatmaps import build_codecs, triplet_targets
@@ -186,13 +186,13 @@ class TripletDataset(torch.utils.data.Dataset):
             if self.epoch_seed is not None:
                 rng = np.random.default_rng([self.epoch_seed, int(index)])
             else:
-                rng = self._generator(index, torch.utils.data.get_worker_info())
+                rng = augmentation_rng(index, torch.utils.data.get_worker_info())
         return self.sample(index, rng)
 
     def set_epoch_seed(self, seed: int | None) -> None:
         """Seed augmentation by (seed, index) alone: independent of workers and batch order, so a
         training run resumed mid-epoch draws the same augmentations (the training loop sets it
-        per epoch). None returns to the per-worker seeding of ``_generator``."""
+        per epoch). None returns to the per-worker seeding of ``augmentation_rng``."""
         self.epoch_seed = None if seed is None else int(seed)
 
     def base_affine(self, index: int) -> np.ndarray:
@@ -201,19 +201,6 @@ class TripletDataset(torch.utils.data.Dataset):
         frame = self.sequences[triplet.sequence_index].frames[triplet.target]
         box = self.crop_box(triplet, frame, frame_keypoints(frame, self.dataset)[0])
         return crop_affine(box, self.input_size, self.cfg.data.crop_margin)
-
-    @staticmethod
-    def _generator(index: int, info: object | None) -> np.random.Generator:
-        """A Generator seeded by (torch's per-worker seed, index): new each epoch (the DataLoader
-        draws new worker seeds from its generator), the same for the same generator seed and
-        number of workers."""
-        if info is not None:
-            seed = int(info.seed)
-        else:
-            # Main process: a fresh draw from torch's global generator, so torch.manual_seed
-            # fixes the whole run and each epoch still gets new augmentations.
-            seed = int(torch.randint(0, 2**62, (1,)).item())
-        return np.random.default_rng([seed, int(index)])
 
     def sample(self, index: int, rng: np.random.Generator | None = None,
                box: np.ndarray | None = None) -> dict[str, torch.Tensor]:
@@ -265,7 +252,7 @@ class TripletDataset(torch.utils.data.Dataset):
             "sample_index": torch.tensor(index, dtype=torch.int64),
         }
         if self.with_flow:
-            flow, valid = self._flow(sequence.frames, triplet, affine)
+            flow, valid = oracle_flow(self.dataset, sequence.frames, triplet, affine, self.input_size)
             sample["flow"] = torch.from_numpy(flow)
             sample["flow_valid"] = torch.from_numpy(valid)
         return sample
@@ -296,7 +283,7 @@ class TripletDataset(torch.utils.data.Dataset):
         """Decode one frame (at 1 / ``factor`` with the matching reduced ``flag``): uint8 (H, W, 3)
         BGR; DataError naming the file unless its size is the camera's."""
         image = read_image(frame.image_path, flag)
-        self._check_size(frame, image.shape[1], image.shape[0], factor)
+        check_image_size(self.dataset.camera, frame, image.shape[1], image.shape[0], factor)
         return image
 
     def read_frame_window(
@@ -317,16 +304,8 @@ class TripletDataset(torch.utils.data.Dataset):
         )
         if is_png and not windowed:
             self._try_png_windows = False  # PNGs of another writer: decode them in full from now on
-        self._check_size(frame, width, height, 1)
+        check_image_size(self.dataset.camera, frame, width, height, 1)
         return window, offset
-
-    def _check_size(self, frame: Frame, width: int, height: int, factor: int) -> None:
-        camera = self.dataset.camera
-        if abs(height * factor - camera.height) >= factor or abs(width * factor - camera.width) >= factor:
-            raise DataError(
-                f"{frame.image_path}: image is {width * factor}x{height * factor} px but the camera "
-                f"is {camera.width}x{camera.height}"
-            )
 
     def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray],
                  target_slot: int) -> tuple[np.ndarray, np.ndarray]:
@@ -337,42 +316,63 @@ class TripletDataset(torch.utils.data.Dataset):
                                         occluded=heatmap.occluded_targets, target_slot=target_slot)
         return np.stack(maps), np.stack(weights)
 
-    def _flow(self, frames: list[Frame], triplet: Triplet, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Oracle flow from t to each neighbour in crop px: (K, 2, H, W) float32 and (K, H, W) bool.
 
-        The extras are named by the actual frame distance, which is below the offset at clamped
-        edges; a neighbour that is t itself has zero flow, valid everywhere.
-        """
-        out_h, out_w = self.input_size
-        neighbours = triplet.neighbours
-        flows = np.zeros((len(neighbours), 2, out_h, out_w), dtype=np.float32)
-        valids = np.ones((len(neighbours), out_h, out_w), dtype=bool)
-        target = frames[triplet.target]
-        for slot, neighbour in enumerate(neighbours):
-            distance = abs(neighbour - triplet.target)
-            if distance == 0:
-                continue
-            direction = "prev" if neighbour < triplet.target else "next"
-            path = extras_path(self.dataset.extras_root, target, "flow", distance, direction)
-            flow, valid = self._read_flow(path)
-            flows[slot], valids[slot] = warp_flow(flow, valid, affine, self.input_size)
-        return flows, valids
+def oracle_flow(dataset: Dataset, frames: list[Frame], triplet: Triplet, affine: np.ndarray,
+                input_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth flow from t to each neighbour in crop px: (K, 2, H, W) float32 and (K, H, W) bool.
 
-    def _read_flow(self, path: Path) -> tuple[np.ndarray, np.ndarray]:
-        camera = self.dataset.camera
-        try:
-            with np.load(path) as data:
-                flow = np.asarray(data["flow"], dtype=np.float32)
-                valid = np.asarray(data["valid"], dtype=bool)
-        except FileNotFoundError:
-            raise DataError(
-                f"{path}: ground-truth flow missing (generate flow extras for this gap, or use data.edge_policy=skip)"
-            ) from None
-        except (OSError, ValueError, KeyError) as exc:
-            raise DataError(f"{path}: not a flow file with arrays 'flow' (H, W, 2) and 'valid' (H, W): {exc}") from None
-        expected = (camera.height, camera.width)
-        if flow.shape != expected + (2,) or valid.shape != expected:
-            raise DataError(
-                f"{path}: flow {flow.shape} / valid {valid.shape}; expected {expected + (2,)} / {expected}"
-            )
-        return flow, valid
+    The extras are named by the actual frame distance, which is below the offset at clamped
+    edges; a neighbour that is t itself has zero flow, valid everywhere.
+    """
+    out_h, out_w = input_size
+    neighbours = triplet.neighbours
+    flows = np.zeros((len(neighbours), 2, out_h, out_w), dtype=np.float32)
+    valids = np.ones((len(neighbours), out_h, out_w), dtype=bool)
+    target = frames[triplet.target]
+    for slot, neighbour in enumerate(neighbours):
+        distance = abs(neighbour - triplet.target)
+        if distance == 0:
+            continue
+        direction = "prev" if neighbour < triplet.target else "next"
+        path = extras_path(dataset.extras_root, target, "flow", distance, direction)
+        flow, valid = read_flow(path, dataset.camera)
+        flows[slot], valids[slot] = warp_flow(flow, valid, affine, input_size)
+    return flows, valids
+
+
+def read_flow(path: Path, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """One flow extra: (H, W, 2) float32 px and (H, W) bool at the camera's size; DataError naming it."""
+    try:
+        with np.load(path) as data:
+            flow = np.asarray(data["flow"], dtype=np.float32)
+            valid = np.asarray(data["valid"], dtype=bool)
+    except FileNotFoundError:
+        raise DataError(
+            f"{path}: ground-truth flow missing (generate flow extras for this gap, or use data.edge_policy=skip)"
+        ) from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise DataError(f"{path}: not a flow file with arrays 'flow' (H, W, 2) and 'valid' (H, W): {exc}") from None
+    expected = (camera.height, camera.width)
+    if flow.shape != expected + (2,) or valid.shape != expected:
+        raise DataError(f"{path}: flow {flow.shape} / valid {valid.shape}; expected {expected + (2,)} / {expected}")
+    return flow, valid
+
+
+def augmentation_rng(index: int, info: object | None) -> np.random.Generator:
+    """A Generator seeded by (torch's per-worker seed, index): new each epoch (the DataLoader draws
+    new worker seeds from its generator), the same for the same generator seed and number of
+    workers; ``info``: ``torch.utils.data.get_worker_info()`` (None in the main process)."""
+    if info is not None:
+        seed = int(info.seed)
+    else:
+        # Main process: a fresh draw from torch's global generator, so torch.manual_seed
+        # fixes the whole run and each epoch still gets new augmentations.
+        seed = int(torch.randint(0, 2**62, (1,)).item())
+    return np.random.default_rng([seed, int(index)])
+
+
+def check_image_size(camera: Camera, frame: Frame, width: int, height: int, factor: int) -> None:
+    """DataError naming the image unless (width, height) x ``factor`` (a reduced decode) is the camera's size."""
+    if abs(height * factor - camera.height) >= factor or abs(width * factor - camera.width) >= factor:
+        raise DataError(f"{frame.image_path}: image is {width * factor}x{height * factor} px but the camera "
+                        f"is {camera.width}x{camera.height}")

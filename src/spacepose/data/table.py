@@ -311,7 +311,6 @@ def table_to_frames(
     Raises DataError naming the file and row for a bad number, a NaN or zero quaternion, a partial
     pose, a duplicate file name or frame number in a sequence, or an image file that doesn't exist.
     """
-    images_root = Path(images_root)
     n = table.num_rows
     if filenames is None:
         names = table.strings("filename")
@@ -332,25 +331,31 @@ def table_to_frames(
     _check_unique(table, sequences, names, "file name")
     _check_unique(table, sequences, [str(k) for k in numbers], "frame number")
     stamps = np.where(np.isfinite(timestamps), timestamps, np.asarray(numbers, dtype=np.float64) / fps).tolist()
-    # Resolve each sequence folder once: resolving 180k image paths one by one costs seconds.
-    folders = {name: images_root.resolve() / name for name in set(sequences)}
-    listing = _FolderListing()
     frames = []
-    missing = []
-    for i in range(n):
-        folder = folders[sequences[i]]
-        path = folder / names[i]
-        if not listing.contains(folder, names[i]):
-            missing.append((i + 1, path))
+    for i, path in enumerate(_image_paths(table, Path(images_root), sequences, names)):
         q, t = (None, None) if poses is None else poses[i]
         kp, vis = (None, None) if keypoints is None else keypoints[i]
         box = None if boxes is None else boxes[i]
         frames.append(Frame(path, sequences[i], numbers[i], stamps[i], q, t, kp, vis, box, (table.path, i + 1)))
+    return frames
+
+
+def _image_paths(table: LabelTable, images_root: Path, sequences: list[str], names: list[str]) -> list[Path]:
+    """``images_root/<sequence>/<filename>`` of every row; DataError listing the missing files."""
+    # Resolve each sequence folder once: resolving 180k image paths one by one costs seconds.
+    folders = {name: images_root.resolve() / name for name in set(sequences)}
+    listing = _FolderListing()
+    paths, missing = [], []
+    for i, (sequence, name) in enumerate(zip(sequences, names)):
+        path = folders[sequence] / name
+        if not listing.contains(folders[sequence], name):
+            missing.append((i + 1, path))
+        paths.append(path)
     if missing:
         shown = "; ".join(f"row {r}: {p}" for r, p in missing[:_MISSING_SHOWN])
         more = f" (and {len(missing) - _MISSING_SHOWN} more)" if len(missing) > _MISSING_SHOWN else ""
         raise DataError(f"{table.path}: {len(missing)} image file(s) listed but missing: {shown}{more}")
-    return frames
+    return paths
 
 
 def _sequence_column(table: LabelTable, names: list[str], sequence: str | None) -> list[str]:

@@ -120,6 +120,42 @@ def _to_int(points: np.ndarray, x0: float, y0: float, scale: float) -> np.ndarra
     return np.round((points - [x0, y0]) * scale * 8.0).astype(np.int32)
 
 
+def _draw_poses(canvas: np.ndarray, gt: dict | None, pred: dict | None, view: tuple[float, float, float]) -> None:
+    """The poses' keypoint boxes and body axes on the zoomed canvas, in place. Ground truth drawn
+    wider underneath, so it still shows where the estimate coincides with it."""
+    x0, y0, scale = view
+    for drawing, colour, width in ((gt, GT_COLOUR, 4), (pred, PRED_COLOUR, 2)):
+        if drawing is None:
+            continue
+        for path in drawing["edges"]:
+            cv2.polylines(canvas, [_to_int(path, x0, y0, scale)], False, colour, width, cv2.LINE_AA, shift=3)
+        for name, axis in zip("xyz", drawing["axes"]):
+            pts = _to_int(axis, x0, y0, scale)
+            cv2.arrowedLine(canvas, tuple(pts[0]), tuple(pts[1]), colour, width, cv2.LINE_AA, shift=3, tipLength=0.12)
+            tip = (pts[1] / 8.0).astype(int)
+            cv2.putText(canvas, name, (int(tip[0]) + 4, int(tip[1]) - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
+
+
+def _draw_keypoints(canvas: np.ndarray, view: tuple[float, float, float], pred_keypoints: np.ndarray,
+                    gt_keypoints: np.ndarray | None, gt_visibility: np.ndarray | None, inliers: np.ndarray | None) -> None:
+    """Ground-truth keypoints as green dots (rings where occluded), predicted ones as pink crosses
+    (PnP outliers tilted), in place."""
+    x0, y0, scale = view
+    if gt_keypoints is not None:
+        for i, point in enumerate(np.asarray(gt_keypoints, dtype=np.float64).reshape(-1, 2)):
+            if np.all(np.isfinite(point)):
+                centre = tuple(int(v) for v in _to_int(point[None], x0, y0, scale)[0])
+                occluded = gt_visibility is not None and not bool(gt_visibility[i])
+                cv2.circle(canvas, centre, 5 * 8, GT_COLOUR, 2 if occluded else -1, cv2.LINE_AA, shift=3)
+    for i, point in enumerate(np.asarray(pred_keypoints, dtype=np.float64).reshape(-1, 2)):
+        if not np.all(np.isfinite(point)):
+            continue
+        centre = ((point - [x0, y0]) * scale).round().astype(int)
+        outlier = inliers is not None and not bool(inliers[i])
+        marker = cv2.MARKER_TILTED_CROSS if outlier else cv2.MARKER_CROSS
+        cv2.drawMarker(canvas, (int(centre[0]), int(centre[1])), PRED_COLOUR, marker, 14, 2, cv2.LINE_AA)
+
+
 def draw_overlay(
     image: np.ndarray,
     camera: Camera,
@@ -157,33 +193,9 @@ def draw_overlay(
     canvas = cv2.warpAffine(image, warp, (OVERLAY_SIDE, OVERLAY_SIDE), flags=cv2.INTER_LINEAR)
     canvas = np.ascontiguousarray(canvas)
 
-    # Ground truth drawn wider underneath, so it still shows where the estimate coincides with it.
-    for drawing, colour, width in ((gt, GT_COLOUR, 4), (pred, PRED_COLOUR, 2)):
-        if drawing is None:
-            continue
-        for path in drawing["edges"]:
-            cv2.polylines(canvas, [_to_int(path, x0, y0, scale)], False, colour, width, cv2.LINE_AA, shift=3)
-        for name, axis in zip("xyz", drawing["axes"]):
-            pts = _to_int(axis, x0, y0, scale)
-            cv2.arrowedLine(canvas, tuple(pts[0]), tuple(pts[1]), colour, width, cv2.LINE_AA, shift=3, tipLength=0.12)
-            tip = (pts[1] / 8.0).astype(int)
-            cv2.putText(canvas, name, (int(tip[0]) + 4, int(tip[1]) - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
-
-    if gt_keypoints is not None:
-        for i, point in enumerate(np.asarray(gt_keypoints, dtype=np.float64).reshape(-1, 2)):
-            if np.all(np.isfinite(point)):
-                centre = tuple(int(v) for v in _to_int(point[None], x0, y0, scale)[0])
-                occluded = gt_visibility is not None and not bool(gt_visibility[i])
-                cv2.circle(canvas, centre, 5 * 8, GT_COLOUR, 2 if occluded else -1, cv2.LINE_AA, shift=3)
-    pred_keypoints = np.asarray(pred_keypoints, dtype=np.float64).reshape(-1, 2)
-    for i, point in enumerate(pred_keypoints):
-        if not np.all(np.isfinite(point)):
-            continue
-        centre = ((point - [x0, y0]) * scale).round().astype(int)
-        outlier = inliers is not None and not bool(inliers[i])
-        marker = cv2.MARKER_TILTED_CROSS if outlier else cv2.MARKER_CROSS
-        cv2.drawMarker(canvas, (int(centre[0]), int(centre[1])), PRED_COLOUR, marker, 14, 2, cv2.LINE_AA)
-
+    view = (x0, y0, scale)
+    _draw_poses(canvas, gt, pred, view)
+    _draw_keypoints(canvas, view, pred_keypoints, gt_keypoints, gt_visibility, inliers)
     if caption:
         cv2.rectangle(canvas, (0, 0), (OVERLAY_SIDE, 22), (0, 0, 0), -1)
         cv2.putText(canvas, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)

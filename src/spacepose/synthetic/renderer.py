@@ -36,14 +36,21 @@ import numpy as np
 
 from spacepose import geometry
 from spacepose.data.records import Camera
-from spacepose.synthetic import shaders
+from spacepose.synthetic import gl_passes
 from spacepose.synthetic.appearance import SpotLight
+from spacepose.synthetic.gl_passes import MAX_PARTS
+from spacepose.synthetic.gl_resources import (
+    FAR_M,
+    NEAR_M,
+    GlResources,
+    mat_bytes,
+    projection_matrix,
+    set_uniform,
+    write_uniform,
+)
 from spacepose.synthetic.scene import Scene, SceneTextures, make_textures
 from spacepose.synthetic.spacecraft import Material, SpacecraftModel
 
-NEAR_M = 0.25
-FAR_M = 100.0
-MAX_PARTS = 16
 # Rotated-grid supersampling offsets (pixels) used for anti-aliasing.
 JITTER_RGSS = ((0.125, 0.375), (0.375, -0.125), (-0.125, -0.375), (-0.375, 0.125))
 
@@ -84,31 +91,6 @@ def create_context():
     return ctx
 
 
-def projection_matrix(
-    K: np.ndarray,
-    width: int,
-    height: int,
-    near: float = NEAR_M,
-    far: float = FAR_M,
-    jitter: tuple[float, float] = (0.0, 0.0),
-) -> np.ndarray:
-    """(4, 4) float64 camera-frame -> clip matrix for OpenCV intrinsics K (skew allowed).
-
-    A camera point p with pixel (u, v) = project(K, p) lands at window (u + 0.5 + jx, v + 0.5 + jy)
-    for jitter (jx, jy) pixels; window y grows with v (image rows top-down in memory).
-    Depth: z = near -> NDC -1, z = far -> +1.
-    """
-    fx, s, cx = K[0]
-    fy, cy = K[1, 1], K[1, 2]
-    jx, jy = jitter
-    P = np.zeros((4, 4))
-    P[0] = [2.0 * fx / width, 2.0 * s / width, 2.0 * (cx + 0.5 + jx) / width - 1.0, 0.0]
-    P[1] = [0.0, 2.0 * fy / height, 2.0 * (cy + 0.5 + jy) / height - 1.0, 0.0]
-    P[2] = [0.0, 0.0, (far + near) / (far - near), -2.0 * far * near / (far - near)]
-    P[3] = [0.0, 0.0, 1.0, 0.0]
-    return P
-
-
 def light_matrices(sun_dir: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Orthographic Sun view of the sphere (centre, radius), camera frame.
 
@@ -127,23 +109,6 @@ def light_matrices(sun_dir: np.ndarray, centre: np.ndarray, radius: float) -> tu
     ndc[:3, 3] = -rows @ centre
     to_tex = np.array([[0.5, 0, 0, 0.5], [0, 0.5, 0, 0.5], [0, 0, 0.5, 0.5], [0, 0, 0, 1.0]])
     return ndc, to_tex @ ndc
-
-
-def _mat_bytes(m: np.ndarray) -> bytes:
-    """A row-major NumPy matrix as GLSL's column-major float32 bytes."""
-    return np.ascontiguousarray(np.asarray(m, dtype=np.float64).T, dtype=np.float32).tobytes()
-
-
-def _set(program, name: str, value) -> None:
-    """Set a uniform; GL compilers drop uniforms a shader variant does not use, so skip those."""
-    if name in program:
-        program[name].value = value
-
-
-def _write(program, name: str, data: bytes) -> None:
-    """Write raw bytes to a uniform (matrices, arrays), skipping uniforms the compiler dropped."""
-    if name in program:
-        program[name].write(data)
 
 
 def auto_shadow_map_size(width: int, height: int) -> int:
@@ -173,6 +138,11 @@ class Pose:
 
     q: np.ndarray
     t: np.ndarray
+
+
+def _viewport(rect: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) -> GL's (x, y, width, height)."""
+    return rect[0], rect[1], rect[2] - rect[0], rect[3] - rect[1]
 
 
 def _union(a: tuple[int, int, int, int] | None, b: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
@@ -214,9 +184,6 @@ class Renderer:
         self._near, self._far = float(near_m), float(far_m)
         self.ctx = context if context is not None else create_context()
         self._owns_context = context is None
-        import moderngl  # importable: create_context checked it
-
-        self._mgl = moderngl
         self.model = model
         self.camera = camera
         self.width, self.height = int(camera.width), int(camera.height)
@@ -230,135 +197,22 @@ class Renderer:
         self._scene: Scene | None = None
         self._spot: SpotLight | None = None
         self._noise = False
-        self._noise_seed = 0
         self._dirty: tuple[int, int, int, int] | None = None
         try:
-            self._build_programs()
-            self._upload_model()
-            self._upload_textures(textures if textures is not None else make_textures(0))
-            self._build_targets()
+            self.gl = GlResources(self.ctx, model, self.K, self.width, self.height, self._near, self._far,
+                                  self.shadow_map_size, textures if textures is not None else make_textures(0))
+            self.set_materials(None)
             self.set_scene(None)
         except BaseException:
             self.close()
             raise
-
-    # ----------------------------------------------------------------- setup
-
-    def _program(self, vertex: str, fragment: str):
-        return self.ctx.program(vertex_shader=vertex, fragment_shader=fragment)
-
-    def _build_programs(self) -> None:
-        ctx = self.ctx
-        self._model_prog = self._program(shaders.MODEL_VERTEX, shaders.MODEL_FRAGMENT)
-        self._shadow_prog = self._program(shaders.SHADOW_VERTEX, shaders.SHADOW_FRAGMENT)
-        self._background_prog = self._program(shaders.FULLSCREEN_VERTEX, shaders.BACKGROUND_FRAGMENT)
-        self._star_prog = self._program(shaders.STAR_VERTEX, shaders.STAR_FRAGMENT)
-        self._accumulate_prog = self._program(shaders.FULLSCREEN_VERTEX, shaders.ACCUMULATE_FRAGMENT)
-        self._composite_prog = self._program(shaders.FULLSCREEN_VERTEX, shaders.COMPOSITE_FRAGMENT)
-        self._background_vao = ctx.vertex_array(self._background_prog, [])
-        self._accumulate_vao = ctx.vertex_array(self._accumulate_prog, [])
-        self._composite_vao = ctx.vertex_array(self._composite_prog, [])
-        self._noise_prog = self._program(shaders.FULLSCREEN_VERTEX, shaders.NOISE_FRAGMENT)
-        self._noise_vao = ctx.vertex_array(self._noise_prog, [])
-        _set(self._noise_prog, "u_source", 6)
-        self._proj = projection_matrix(self.K, self.width, self.height, self._near, self._far)
-        _write(self._model_prog, "u_proj", _mat_bytes(self._proj))
-        # Stars are points 50 m away, whatever the target's clip planes: their own default planes.
-        _write(self._star_prog, "u_proj", _mat_bytes(projection_matrix(self.K, self.width, self.height)))
-        _write(self._background_prog, "u_K_inv", _mat_bytes(np.linalg.inv(self.K)))
-        _set(self._background_prog, "u_atmosphere", 60.0 / 6371.0)
-        self.set_materials(None)
-        # Texture units: 0 shadow map, 1 detail noise, 2 Earth base, 3 source layer, 4 background,
-        # 5 MLI crinkles, 6 image to add noise to.
-        _set(self._model_prog, "u_shadow_map", 0)
-        _set(self._model_prog, "u_crinkle", 5)
-        _set(self._background_prog, "u_detail", 1)
-        _set(self._background_prog, "u_base", 2)
-        _set(self._accumulate_prog, "u_source", 3)
-        _set(self._composite_prog, "u_layer", 3)
-        _set(self._composite_prog, "u_background", 4)
-        _set(self._background_prog, "u_linear", 1)
-        _set(self._star_prog, "u_linear", 1)
-        _set(self._composite_prog, "u_linear", 0)
-
-    def _upload_model(self) -> None:
-        mesh = self.model.mesh
-        data = np.concatenate([mesh.positions, mesh.normals, mesh.part_ids[:, None].astype(np.float32)], axis=1)
-        self._model_vbo = self.ctx.buffer(data.astype(np.float32).tobytes())
-        self._model_vao = self.ctx.vertex_array(
-            self._model_prog, [(self._model_vbo, "3f 3f 1f", "in_position", "in_normal", "in_part")]
-        )
-        self._shadow_vao = self.ctx.vertex_array(self._shadow_prog, [(self._model_vbo, "3f 16x", "in_position")])
-
-    def _upload_textures(self, textures: SceneTextures) -> None:
-        mgl = self._mgl
-        base = textures.base
-        self._base_tex = self.ctx.texture((base.shape[1], base.shape[0]), 4, np.ascontiguousarray(base).tobytes())
-        self._base_tex.build_mipmaps()
-        self._base_tex.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
-        self._base_tex.repeat_x, self._base_tex.repeat_y = True, False
-        detail = textures.detail
-        self._detail_tex = self.ctx.texture3d(detail.shape[:3], 4, np.ascontiguousarray(detail).tobytes())
-        self._detail_tex.build_mipmaps()
-        self._detail_tex.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
-        crinkle = textures.crinkle
-        self._crinkle_tex = self.ctx.texture(crinkle.shape[1::-1], 4, np.ascontiguousarray(crinkle).tobytes())
-        self._crinkle_tex.build_mipmaps()
-        self._crinkle_tex.filter = (mgl.LINEAR_MIPMAP_LINEAR, mgl.LINEAR)
-
-    def _build_targets(self) -> None:
-        ctx, size = self.ctx, (self.width, self.height)
-        mgl = self._mgl
-        self._shadow_tex = ctx.depth_texture((self.shadow_map_size,) * 2)
-        self._shadow_tex.compare_func = "<="
-        self._shadow_tex.filter = (mgl.LINEAR, mgl.LINEAR)
-        self._shadow_tex.repeat_x = self._shadow_tex.repeat_y = False
-        self._shadow_fbo = ctx.framebuffer(depth_attachment=self._shadow_tex)
-        self._rgb_tex = ctx.texture(size, 4, dtype="f1")
-        self._depth_rb = ctx.depth_renderbuffer(size)
-        self._gt_fbo = ctx.framebuffer(
-            color_attachments=[self._rgb_tex, ctx.texture(size, 1, dtype="f4"), ctx.texture(size, 1, dtype="f1")],
-            depth_attachment=self._depth_rb,
-        )
-        self._gt_rgb_fbo = ctx.framebuffer(color_attachments=[self._rgb_tex], depth_attachment=self._depth_rb)
-        self._gt_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        self._bg_linear_tex = ctx.texture(size, 4, dtype="f2")
-        self._bg_linear_fbo = ctx.framebuffer(color_attachments=[self._bg_linear_tex])
-        self._bg_display_fbo = ctx.framebuffer(color_attachments=[ctx.texture(size, 4, dtype="f1")])
-        self._final_fbo = ctx.framebuffer(color_attachments=[ctx.texture(size, 4, dtype="f1")])
-        self._final_tex = self._final_fbo.color_attachments[0]
-        self._layer_tex = None  # supersampling / motion-blur targets, made on first use
-        self._noisy_fbo = None
-
-    def _ensure_layer_targets(self) -> None:
-        if self._layer_tex is not None:
-            return
-        ctx, size = self.ctx, (self.width, self.height)
-        self._layer_tex = ctx.texture(size, 4, dtype="f2")
-        self._layer_fbo = ctx.framebuffer(color_attachments=[self._layer_tex], depth_attachment=ctx.depth_renderbuffer(size))
-        self._accum_tex = ctx.texture(size, 4, dtype="f4")
-        self._accum_fbo = ctx.framebuffer(color_attachments=[self._accum_tex])
 
     # ----------------------------------------------------------------- per sequence
 
     def set_materials(self, materials: dict[int, Material] | None, pattern_strength: float = 1.0) -> None:
         """Materials by part id for the frames that follow (None: the model's own; a part missing
         from ``materials`` keeps its own); ``pattern_strength`` scales the MLI crinkles (1 = as made)."""
-        albedo = np.zeros((MAX_PARTS, 3), dtype=np.float32)
-        specular = np.zeros((MAX_PARTS, 3), dtype=np.float32)
-        shininess = np.ones(MAX_PARTS, dtype=np.float32)
-        pattern = np.zeros(MAX_PARTS, dtype=np.int32)
-        for pid, part in self.model.parts.items():
-            material = part.material if materials is None else materials.get(pid, part.material)
-            albedo[pid] = material.albedo
-            specular[pid] = material.specular
-            shininess[pid] = material.shininess
-            pattern[pid] = material.pattern
-        _write(self._model_prog, "u_albedo", albedo.tobytes())
-        _write(self._model_prog, "u_specular", specular.tobytes())
-        _write(self._model_prog, "u_shininess", shininess.tobytes())
-        _write(self._model_prog, "u_pattern", pattern.tobytes())
-        _set(self._model_prog, "u_pattern_strength", float(pattern_strength))
+        gl_passes.write_materials(self.gl, self.model, materials, pattern_strength)
 
     def set_scene(self, scene: Scene | None) -> None:
         """Lighting, background and stars for the frames that follow (None: a neutral test scene:
@@ -366,86 +220,20 @@ class Renderer:
         self._scene = scene
         sun = np.array([0.0, 0.0, -1.0]) if scene is None else np.asarray(scene.sun_dir, dtype=np.float64)
         self._sun = sun / np.linalg.norm(sun)
-        sun = tuple(self._sun)
-        exposure = 1.0 if scene is None else scene.exposure
-        intensity = 1.0 if scene is None else scene.sun_intensity
         self._noise = bool(scene is not None and scene.noise)
-        model, background = self._model_prog, self._background_prog
-        _set(model, "u_sun_dir", sun)
-        _set(model, "u_sun_intensity", intensity)
-        _set(model, "u_sun_colour", (1.0, 1.0, 1.0) if scene is None else tuple(float(c) for c in scene.sun_colour))
-        self._set_spot(None if scene is None else scene.spot)
-        _set(model, "u_ambient", 0.05 if scene is None else scene.ambient)
-        _set(model, "u_specular_scale", 1.0 if scene is None else scene.specular_scale)
-        _set(model, "u_shadows", int(self.shadows))
-        earth = None if scene is None else scene.earth
-        # Earthshine grows with the fraction of the Earth's visible disc that is sunlit.
-        lit_fraction = 0.0 if earth is None else 0.5 + 0.5 * float(np.dot(-earth.centre_dir, self._sun))
-        _set(model, "u_earth_dir", (0.0, 0.0, 1.0) if earth is None else tuple(earth.centre_dir))
-        _set(model, "u_earthshine", (0.12 if scene is None else scene.earthshine) * lit_fraction)
-        for prog in (model, self._composite_prog):
-            _set(prog, "u_exposure", exposure)
-        _set(self._noise_prog, "u_read_noise", 0.0 if scene is None else scene.read_noise)
-        _set(self._noise_prog, "u_shot_noise", 0.0 if scene is None else scene.shot_noise)
-        _set(background, "u_has_earth", int(earth is not None))
-        _set(background, "u_sun_dir", sun)
-        _set(background, "u_sun_intensity", intensity)
-        _set(self._star_prog, "u_has_earth", int(earth is not None))
-        if earth is not None:
-            _set(background, "u_earth_centre", tuple(earth.centre))
-            _set(self._star_prog, "u_earth_centre", tuple(earth.centre))
-            _write(background, "u_earth_R", _mat_bytes(earth.rotation))
-        self._render_background(scene)
-
-    def _set_spot(self, spot: SpotLight | None) -> None:
-        self._spot = spot
-        model = self._model_prog
-        _set(model, "u_spot", int(spot is not None))
-        if spot is not None:
-            _set(model, "u_spot_pos", tuple(spot.position))
-            _set(model, "u_spot_dir", tuple(spot.direction))
-            _set(model, "u_spot_cos_outer", float(np.cos(np.radians(spot.cone_deg))))
-            _set(model, "u_spot_cos_inner", float(np.cos(np.radians(0.8 * spot.cone_deg))))
-            _set(model, "u_spot_reference", float(spot.reference_distance))
-
-    def _render_background(self, scene: Scene | None) -> None:
-        """The linear background layer (Earth, stars, or the scene's own image) and its finished,
-        noise-free display copy."""
-        mgl, ctx = self._mgl, self.ctx
-        self._bg_linear_fbo.use()
-        self._bg_linear_fbo.clear(0.0, 0.0, 0.0, 0.0)
-        ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE | mgl.BLEND)
-        if scene is not None and scene.background_image is not None:
-            image = np.asarray(scene.background_image, dtype=np.float32)
-            if image.shape != (self.height, self.width, 3):
-                raise ValueError(f"background image {image.shape}; expected ({self.height}, {self.width}, 3)")
-            rgba = np.concatenate([image, np.zeros(image.shape[:2] + (1,), np.float32)], axis=2)
-            self._bg_linear_tex.write(rgba.astype(np.float16).tobytes())
-        if scene is not None and scene.earth is not None:
-            self._detail_tex.use(1)
-            self._base_tex.use(2)
-            self._background_vao.render(mgl.TRIANGLES, vertices=3)
-        if scene is not None and len(scene.star_dirs):
-            stars = np.concatenate([scene.star_dirs, scene.star_flux[:, None]], axis=1).astype(np.float32)
-            vbo = ctx.buffer(stars.tobytes())
-            vao = ctx.vertex_array(self._star_prog, [(vbo, "3f 1f", "in_dir", "in_flux")])
-            ctx.enable(mgl.BLEND)
-            ctx.blend_func = mgl.ONE, mgl.ONE
-            vao.render(mgl.POINTS)
-            ctx.disable(mgl.BLEND)
-            vao.release()
-            vbo.release()
-        self._composite(self._bg_display_fbo, rect=(0, 0, 0, 0))
+        self._spot = None if scene is None else scene.spot
+        gl_passes.write_lighting(self.gl, scene, self._sun, self.shadows)
+        gl_passes.render_background(self.gl, scene, self.width, self.height)
 
     # ----------------------------------------------------------------- per frame
 
     def _set_pose(self, pose: Pose) -> None:
         R = geometry.quat_to_matrix(pose.q)
         t = np.asarray(pose.t, dtype=np.float64)
-        rot = _mat_bytes(R)
-        for prog in (self._model_prog, self._shadow_prog):
-            _write(prog, "u_R", rot)
-            _set(prog, "u_t", tuple(t))
+        rot = mat_bytes(R)
+        for prog in (self.gl.model_prog, self.gl.shadow_prog):
+            write_uniform(prog, "u_R", rot)
+            set_uniform(prog, "u_t", tuple(t))
         light = self._sun
         if self._spot is not None:  # shadows cast away from the lamp, a parallel projection per frame
             light = np.asarray(self._spot.position, dtype=np.float64) - t
@@ -453,9 +241,11 @@ class Renderer:
         ndc, tex = light_matrices(light, t, self._radius)
         texel = 2.0 * self._radius / self.shadow_map_size
         tex[2, 3] -= 1.0 * texel / (2.0 * self._radius)  # one texel of constant depth bias
-        _write(self._shadow_prog, "u_light_ndc", _mat_bytes(ndc))
-        _write(self._model_prog, "u_shadow_matrix", _mat_bytes(tex))
-        _set(self._model_prog, "u_normal_offset", 1.5 * texel)
+        write_uniform(self.gl.shadow_prog, "u_light_ndc", mat_bytes(ndc))
+        write_uniform(self.gl.model_prog, "u_shadow_matrix", mat_bytes(tex))
+        set_uniform(self.gl.model_prog, "u_normal_offset", 1.5 * texel)
+        if self.shadows:
+            gl_passes.shadow_pass(self.gl)
 
     def _screen_rect(self, pose: Pose, margin: int = 2) -> tuple[int, int, int, int]:
         """Window pixels (x0, y0, x1, y1), end exclusive, that the model can cover at ``pose``."""
@@ -469,143 +259,69 @@ class Renderer:
         x1, y1 = min(x1, self.width), min(y1, self.height)
         return (x0, y0, max(x1, x0), max(y1, y0))
 
-    @staticmethod
-    def _viewport(rect: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
-        return rect[0], rect[1], rect[2] - rect[0], rect[3] - rect[1]
-
-    def _shadow_pass(self) -> None:
-        if not self.shadows:
-            return
-        mgl = self._mgl
-        self._shadow_fbo.use()
-        self._shadow_fbo.clear(depth=1.0)
-        self.ctx.enable(mgl.DEPTH_TEST)
-        self.ctx.disable(mgl.CULL_FACE | mgl.BLEND)  # thin parts: both sides cast
-        self._shadow_vao.render(mgl.TRIANGLES)
-
-    def _draw_model(self, fbo, linear: bool) -> None:
-        mgl, ctx = self._mgl, self.ctx
-        self._shadow_tex.use(0)
-        self._crinkle_tex.use(5)
-        _set(self._model_prog, "u_linear", int(linear))
-        fbo.use()
-        ctx.disable(mgl.BLEND)
-        ctx.enable(mgl.DEPTH_TEST | mgl.CULL_FACE)
-        ctx.front_face = "cw"  # outward CCW triangles turn clockwise in window space (y grows down the image)
-        ctx.cull_face = "back"
-        self._model_vao.render(mgl.TRIANGLES)
-
-    def _composite(self, target, rect: tuple[int, int, int, int], scissor: tuple[int, int, int, int] | None = None) -> None:
-        """target <- finish(layer inside rect over the linear background), within ``scissor``."""
-        mgl, ctx = self._mgl, self.ctx
-        if self._layer_tex is not None:
-            self._accum_tex.use(3)
-        self._bg_linear_tex.use(4)
-        _set(self._composite_prog, "u_rect", rect)
-        target.scissor = scissor
-        target.use()
-        ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE | mgl.BLEND)
-        self._composite_vao.render(mgl.TRIANGLES, vertices=3)
-        target.scissor = None
-
     def _ground_truth_pass(self, pose: Pose, rect: tuple[int, int, int, int], with_background: bool) -> None:
         """Depth, part ids and (when ``with_background``) the plain image into the MRT target."""
         # Outside the union of this frame's and the last frame's rectangles the targets still hold
         # their cleared values, so only that union needs clearing (a full clear costs ~2.5 ms/Mpx).
-        self._gt_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=self._viewport(_union(self._dirty, rect)))
+        self.gl.gt_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=_viewport(_union(self._dirty, rect)))
         self._dirty = rect
         if with_background:
-            self.ctx.copy_framebuffer(self._gt_rgb_fbo, self._bg_display_fbo)
-        self._draw_model(self._gt_fbo, linear=False)
+            self.ctx.copy_framebuffer(self.gl.gt_rgb_fbo, self.gl.bg_display_fbo)
+        gl_passes.draw_model(self.gl, self.gl.gt_fbo, linear=False)
 
-    def _supersampled_image(self, samples: list[tuple[Pose, tuple[float, float]]]) -> np.ndarray:
-        """Average of linear spacecraft layers at (pose, jitter) samples, over the background."""
-        self._ensure_layer_targets()
-        mgl, ctx = self._mgl, self.ctx
+    def _supersampled_image(self, samples: list[tuple[Pose, tuple[float, float]]]) -> None:
+        """Average of linear spacecraft layers at (pose, jitter) samples, over the background,
+        into the final target."""
+        gl = self.gl
+        gl.layer_targets()
         rect = None
         for pose, _ in samples:
             rect = _union(rect, self._screen_rect(pose, margin=3))
-        viewport = self._viewport(rect)
-        self._accum_fbo.clear(0.0, 0.0, 0.0, 0.0, viewport=viewport)
+        viewport = _viewport(rect)
+        gl.accum_fbo.clear(0.0, 0.0, 0.0, 0.0, viewport=viewport)
         previous = None
         for pose, jitter in samples:
             if pose is not previous:
                 self._set_pose(pose)
-                self._shadow_pass()
                 previous = pose
             jittered = projection_matrix(self.K, self.width, self.height, self._near, self._far, jitter=jitter)
-            _write(self._model_prog, "u_proj", _mat_bytes(jittered))
-            self._layer_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=viewport)
-            self._draw_model(self._layer_fbo, linear=True)
-            self._layer_tex.use(3)
-            self._accum_fbo.scissor = viewport
-            self._accum_fbo.use()
-            ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE)
-            ctx.enable(mgl.BLEND)
-            ctx.blend_func = mgl.ONE, mgl.ONE
-            _set(self._accumulate_prog, "u_weight", 1.0 / len(samples))
-            self._accumulate_vao.render(mgl.TRIANGLES, vertices=3)
-            ctx.disable(mgl.BLEND)
-            self._accum_fbo.scissor = None
-        _write(self._model_prog, "u_proj", _mat_bytes(self._proj))
+            write_uniform(gl.model_prog, "u_proj", mat_bytes(jittered))
+            gl.layer_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0, viewport=viewport)
+            gl_passes.draw_model(gl, gl.layer_fbo, linear=True)
+            gl_passes.accumulate_layer(gl, viewport, 1.0 / len(samples))
+        write_uniform(gl.model_prog, "u_proj", mat_bytes(gl.proj))
         # The display background is already finished; only the rectangle needs compositing.
-        ctx.copy_framebuffer(self._final_fbo, self._bg_display_fbo)
-        self._composite(self._final_fbo, rect, scissor=viewport)
+        self.ctx.copy_framebuffer(gl.final_fbo, gl.bg_display_fbo)
+        gl_passes.composite(gl, gl.final_fbo, rect, scissor=viewport)
 
-    def _add_noise(self, source_tex) -> None:
-        """self._noisy_fbo <- source + sensor noise (full screen)."""
-        if self._noisy_fbo is None:
-            self._noisy_fbo = self.ctx.framebuffer(color_attachments=[self.ctx.texture((self.width, self.height), 4)])
-        mgl = self._mgl
-        source_tex.use(6)
-        _set(self._noise_prog, "u_noise_seed", self._noise_seed)
-        self._noisy_fbo.use()
-        self.ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE | mgl.BLEND)
-        self._noise_vao.render(mgl.TRIANGLES, vertices=3)
-
-    def _read_rgba(self, fbo) -> np.ndarray:
-        # Reading four components is ~6x faster than three on llvmpipe (no repacking).
-        rgba = np.empty((self.height, self.width, 4), dtype=np.uint8)
-        fbo.read_into(rgba, components=4, attachment=0)
-        return rgba
-
-    def render(
-        self,
-        q: np.ndarray,
-        t: np.ndarray,
-        *,
-        noise_seed: int = 0,
-        blur_poses: list[Pose] | None = None,
-    ) -> RenderOutput:
+    def render(self, q: np.ndarray, t: np.ndarray, *, noise_seed: int = 0,
+               blur_poses: list[Pose] | None = None) -> RenderOutput:
         """Render one frame at pose (q (4,) xyzw, t (3,) m).
 
         noise_seed: selects the sensor-noise pattern (when the scene has noise); blur_poses:
         sub-frame poses over the exposure, whose average is the image (ground truth stays at
         (q, t)). With ``antialias`` every sub-frame (or the single pose) is supersampled.
         """
-        self._noise_seed = int(noise_seed) & 0x7FFFFFFF
         centre = Pose(np.asarray(q, dtype=np.float64), np.asarray(t, dtype=np.float64))
         self._set_pose(centre)
-        self._shadow_pass()
         plain = not blur_poses and not self.antialias
         self._ground_truth_pass(centre, self._screen_rect(centre), with_background=plain)
         depth = np.empty((self.height, self.width), dtype=np.float32)
         part = np.empty((self.height, self.width), dtype=np.uint8)
-        self._gt_fbo.read_into(depth, components=1, attachment=1, dtype="f4")
-        self._gt_fbo.read_into(part, components=1, attachment=2, dtype="f1")
+        self.gl.gt_fbo.read_into(depth, components=1, attachment=1, dtype="f4")
+        self.gl.gt_fbo.read_into(part, components=1, attachment=2, dtype="f1")
         if plain:
-            image_fbo, image_tex = self._gt_fbo, self._rgb_tex
+            image_fbo, image_tex = self.gl.gt_fbo, self.gl.rgb_tex
         else:
             poses = list(blur_poses) if blur_poses else [centre]
             jitters = JITTER_RGSS if self.antialias else ((0.0, 0.0),)
             count = max(len(poses), len(jitters))
             samples = [(poses[k * len(poses) // count], jitters[k % len(jitters)]) for k in range(count)]
             self._supersampled_image(samples)
-            image_fbo, image_tex = self._final_fbo, self._final_tex
+            image_fbo, image_tex = self.gl.final_fbo, self.gl.final_tex
         if self._noise:
-            self._add_noise(image_tex)
-            image_fbo = self._noisy_fbo
-        return RenderOutput(rgba=self._read_rgba(image_fbo), depth=depth, part_id=part)
+            image_fbo = gl_passes.add_noise(self.gl, image_tex, int(noise_seed) & 0x7FFFFFFF)
+        return RenderOutput(rgba=gl_passes.read_rgba(image_fbo, self.width, self.height), depth=depth, part_id=part)
 
     def close(self) -> None:
         """Release the GL context (if this renderer made it)."""
