@@ -8,7 +8,7 @@ the data loader is out of the measurement; benchmarks/bench_loader.py measures i
 
     python benchmarks/bench_training.py --preset cpu --batch 32 --steps 20            # this machine
     python benchmarks/bench_training.py --preset paper --batch 128 --steps 50 --device cuda --amp bf16
-                                                                                       # issue 6's GPU check
+                                                                                       # the GPU check
 
 The recorded results are in benchmarks/results/training.md.
 """

@@ -5,11 +5,12 @@ sequence's other frames can resolve them.
     python benchmarks/half_turns.py --checkpoint runs/demo/ma/best.pt --data runs/demo/data --split train --sequences 160
 
 The demo's mean E_q is dominated by frames whose pose is off by about half a turn
-(benchmarks/results/evaluation.md, "Session 6"). For every frame of the split this script runs the
-checkpoint (its ``eval.test_rotations``, crops from the labelled boxes as ``spacepose evaluate``
-does), decodes the keypoints and solves the pose with the evaluation's PnP, then forms the three
-*half-turn hypotheses* R(q) R_a(180 deg) for the body axes a = x, y, z (t kept: the body origin is
-where the keypoints' fit puts it) and prints E_q (deg; a PnP failure counts 180):
+(benchmarks/results/evaluation.md, "the E_q tail is whole sequences turned half a turn"). For every
+frame of the split this script runs the checkpoint (its ``eval.test_rotations``, crops from the
+labelled boxes as ``spacepose evaluate`` does), decodes the keypoints and solves the pose with the
+evaluation's PnP, then forms the three *half-turn hypotheses* R(q) R_a(180 deg) for the body axes
+a = x, y, z (t kept: the body origin is where the keypoints' fit puts it) and prints E_q (deg; a
+PnP failure counts 180):
 
 - as evaluated;
 - best of the four hypotheses, chosen with the ground truth: the most any half-turn resolver

@@ -1,4 +1,4 @@
-"""Tracking against per-frame poses on long sequences (issue #18's targets).
+"""Tracking against per-frame poses on long sequences (the targets: benchmarks/results/tracking.md).
 
     python benchmarks/tracking.py --out runs/tracking --checkpoint zoo:cpu-single-frame \
         --checkpoint runs/windows/seed0/paper/best.pt

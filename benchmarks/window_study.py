@@ -1,4 +1,4 @@
-"""The temporal-window study (issue #19): which neighbours should a pose for frame t see?
+"""The temporal-window study: which neighbours should a pose for frame t see?
 
     python benchmarks/window_study.py --out runs/windows            # the recorded study
     python benchmarks/window_study.py --out runs/w --steps 20 --seeds 0 --sequences 30   # a smoke run

@@ -77,8 +77,9 @@ class HeatmapConfig:
     # gets a consistent point instead of an untrained peak), "ignore" (weight 0, ViTPose's rule for
     # unlabelled points) or "empty" (an empty map at weight 1: the network learns to lower its peak
     # where a keypoint is hidden). Fine-tuned from one start, "draw" cut the demo N-MA model's mean
-    # E_q by 3.3 and 2.7 deg (two seeds; training.md, "Session 6"). SPARK and SPADES labels carry
-    # no self-occlusion: there every keypoint is drawn whatever this says.
+    # E_q by 3.3 and 2.7 deg (two seeds; training.md, "self-occluded keypoints in the targets").
+    # SPARK and SPADES labels carry no self-occlusion: there every keypoint is drawn whatever this
+    # says.
     occluded_targets: Literal["ignore", "draw", "empty"] = "draw"
     decode: Literal["argmax", "dark"] = "dark"  # "argmax" (the paper) or "dark" (sub-pixel refinement)
 

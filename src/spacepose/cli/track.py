@@ -37,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
     from spacepose.pipeline.track import footage_dataset, track_dataset
 
     if args.data is not None:
-        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points, splits=args.splits)
+        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points, splits=args.splits,
+                               images_of=[args.split])
         split = args.split
     else:
         dataset, split = footage_dataset(args.images, args.video, args.camera, args.points, args.fps, args.out / "frames")

@@ -28,7 +28,8 @@ train:
   # From scratch, the first 60 % of the budget trains the single-frame model (an MA step costs
   # ~2.4 N-MA steps here), the motion-aware model then starts from it: 81-86 % held-out PCK@10
   # in 10 min on 4,800 1280x720 frames on a quiet machine (68-80 % when the shared VM was ~35 %
-  # slower), where MA from scratch reached 63 % (training.md, "Session 5").
+  # slower), where MA from scratch reached 63 % (training.md, "the spread is the machine's
+  # speed").
   warm_start: 0.6
   warm_start_lr_ratio: 0.5
 eval:

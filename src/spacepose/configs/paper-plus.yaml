@@ -23,8 +23,8 @@ train:
   min_lr_ratio: 0.01  # spacepose's choice: a cosine floor, so the last epochs still learn (the cpu preset's; not measured here)
 eval:
   # Keypoint errors scale with the crop, so the inlier threshold does too: a fixed 5 px failed 64 %
-  # of 1280x720 validation frames (training.md, "Session 4"); on 256x192 frames it is within
-  # +-0.15 deg of OpenCV's 8 px.
+  # of 1280x720 validation frames (training.md, "memorisation, run-to-run noise, and the PnP
+  # threshold"); on 256x192 frames it is within +-0.15 deg of OpenCV's 8 px.
   ransac_reprojection_px: 5.0
   ransac_reprojection_crop: 0.05
   # SQPnP (a globally optimal solver) inside RANSAC: E_t 0.178 -> 0.173 m and 0.389 -> 0.354 m on

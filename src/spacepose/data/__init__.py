@@ -12,6 +12,7 @@ before use, as ``spacepose.geometry`` does.
 from __future__ import annotations
 
 import json
+from collections.abc import Collection
 from pathlib import Path
 
 from spacepose.data.records import FORMAT_TAG, Camera, DataError, Dataset
@@ -73,6 +74,7 @@ def load_dataset(
     points: Path | None = None,
     splits: Path | dict[str, list[str]] | None = None,
     mockup_scale: str = "multiply",
+    images_of: Collection[str] | None = None,
 ) -> Dataset:
     """Read a dataset folder into records.
 
@@ -81,9 +83,19 @@ def load_dataset(
     the keypoints. splits: a folder of ``<split>.txt`` sequence lists or a dict {split: [sequence]}.
     mockup_scale: "multiply" or "divide", how points.json's ``mockup_scale_ratio`` turns its
     keypoints into metres (``table.read_points_json``; config key ``data.mockup_scale``).
-    Raises DataError naming the file (and row or key) at fault.
+    images_of: the splits whose image files must exist (default every split): evaluating the test
+    split needs no train images on disk. Raises DataError naming the file (and row or key) at fault.
     """
-    root = Path(path)
+    from spacepose.data.table import require_images
+
+    dataset = _read(Path(path), format, camera, points, splits, mockup_scale)
+    wanted = dataset.splits if images_of is None else [s for s in images_of if s in dataset.splits]
+    require_images([f for split in wanted for sequence in dataset.split(split) for f in sequence.frames])
+    return dataset
+
+
+def _read(root: Path, format: str, camera: Path | Camera | None, points: Path | None,
+          splits: Path | dict[str, list[str]] | None, mockup_scale: str) -> Dataset:
     if format == "auto":
         format = detect_format(root)
     if format == "neutral":

@@ -309,7 +309,8 @@ def table_to_frames(
     Quaternions are kept as stored (consumers normalise; validate-data reports their norms).
 
     Raises DataError naming the file and row for a bad number, a NaN or zero quaternion, a partial
-    pose, a duplicate file name or frame number in a sequence, or an image file that doesn't exist.
+    pose, or a duplicate file name or frame number in a sequence. Whether the image files exist is
+    ``require_images``'s check (the readers run it on the splits asked for).
     """
     n = table.num_rows
     if filenames is None:
@@ -341,21 +342,25 @@ def table_to_frames(
 
 
 def _image_paths(table: LabelTable, images_root: Path, sequences: list[str], names: list[str]) -> list[Path]:
-    """``images_root/<sequence>/<filename>`` of every row; DataError listing the missing files."""
+    """``images_root/<sequence>/<filename>`` of every row (their existence: ``require_images``)."""
     # Resolve each sequence folder once: resolving 180k image paths one by one costs seconds.
     folders = {name: images_root.resolve() / name for name in set(sequences)}
+    return [folders[sequence] / name for sequence, name in zip(sequences, names)]
+
+
+def require_images(frames: list[Frame]) -> None:
+    """DataError naming the label file and rows of the frames whose image file is missing (the
+    first label file with any; one directory listing per folder)."""
     listing = _FolderListing()
-    paths, missing = [], []
-    for i, (sequence, name) in enumerate(zip(sequences, names)):
-        path = folders[sequence] / name
-        if not listing.contains(folders[sequence], name):
-            missing.append((i + 1, path))
-        paths.append(path)
-    if missing:
-        shown = "; ".join(f"row {r}: {p}" for r, p in missing[:_MISSING_SHOWN])
-        more = f" (and {len(missing) - _MISSING_SHOWN} more)" if len(missing) > _MISSING_SHOWN else ""
-        raise DataError(f"{table.path}: {len(missing)} image file(s) listed but missing: {shown}{more}")
-    return paths
+    missing: dict[Path, list[tuple[int, Path]]] = {}
+    for frame in frames:
+        if not listing.contains(frame.image_path.parent, frame.image_path.name):
+            label, row = frame.label_row if frame.label_row is not None else (frame.image_path.parent, 0)
+            missing.setdefault(label, []).append((row, frame.image_path))
+    for label, rows in missing.items():
+        shown = "; ".join(f"row {r}: {p}" for r, p in rows[:_MISSING_SHOWN])
+        more = f" (and {len(rows) - _MISSING_SHOWN} more)" if len(rows) > _MISSING_SHOWN else ""
+        raise DataError(f"{label}: {len(rows)} image file(s) listed but missing: {shown}{more}")
 
 
 def _sequence_column(table: LabelTable, names: list[str], sequence: str | None) -> list[str]:

@@ -97,7 +97,7 @@ def evaluate_checkpoint(
     model, cfg, torch_device = model_for_inference(checkpoint, device, overrides, test_rotations)
     resolved_format = detect_format(Path(data)) if format == "auto" else format
     dataset = load_dataset(data, format=resolved_format, camera=camera, points=points, splits=splits,
-                           mockup_scale=cfg.data.mockup_scale)
+                           mockup_scale=cfg.data.mockup_scale, images_of=[split])
     return evaluate_model(
         model, cfg, dataset, split, Path(out_dir), torch_device, batch_size, limit_frames, overlays, crop,
         distance_edges, info={"checkpoint": str(checkpoint), "format": resolved_format}, workers=workers, progress=progress,

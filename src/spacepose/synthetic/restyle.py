@@ -544,8 +544,12 @@ def read_source(data: Path) -> tuple[Dataset, dict]:
     data = Path(data)
     if not data.is_dir():
         raise DataError(f"--data {data}: not a folder")
+    from spacepose.data.table import require_images
+
     try:
-        return neutral.read_neutral(data), neutral.read_dataset_json(data)
+        dataset = neutral.read_neutral(data)
+        require_images([f for split in dataset.splits for s in dataset.split(split) for f in s.frames])
+        return dataset, neutral.read_dataset_json(data)
     except DataError as exc:
         raise DataError(f"--data {data}: not a usable neutral dataset: {exc}") from None
 

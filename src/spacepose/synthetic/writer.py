@@ -1,5 +1,6 @@
-"""``generate_dataset``: write synthetic sequences in the neutral format (DESIGN.md), of the built-in
-Proba-2-like model or of the user's mesh (``GeneratorOptions.model``, ``synthetic.mesh_model``).
+"""``generate_dataset``: write synthetic sequences in the neutral format (docs/datasets.md), of the
+built-in Proba-2-like model or of the user's mesh (``GeneratorOptions.model``,
+``synthetic.mesh_model``).
 
 Layout written under ``out``::
 
