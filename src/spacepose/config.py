@@ -574,6 +574,15 @@ def _apply_override(cfg: Config, text: str, prefixes: tuple[str, ...] = ("",)) -
     _apply(cfg, _nest(key, value), "", f"override '{text}'")
 
 
+def with_overrides(cfg: Config, overrides: list[str]) -> Config:
+    """A copy of ``cfg`` with dotted ``key=value`` overrides of any key applied, then checked."""
+    cfg = copy.deepcopy(cfg)
+    for text in overrides:
+        _apply_override(cfg, text)
+    validate_config(cfg)
+    return cfg
+
+
 INFERENCE_SECTIONS = ("eval.", "infer.", "track.")  # what a command that loads a checkpoint may override
 
 

@@ -16,6 +16,7 @@ import argparse
 import sys
 
 from spacepose.cli import (
+    adapt,
     compare,
     config,
     demo,
@@ -40,6 +41,7 @@ COMMANDS = (
     ("evaluate", "evaluate a checkpoint on a labelled split and write a report", evaluate),
     ("predict", "predict poses for unlabelled image sequences", predict),
     ("track", "track poses over image sequences: per-frame PnP filtered on SE(3), look-alike hypotheses", track),
+    ("adapt", "adapt a model to your own unlabelled footage: self-training through the tracker, or tta", adapt),
     ("compare", "compare evaluations side by side (the paper's Table 2)", compare),
     ("demo", "generate data, fine-tune MA and N-MA from the zoo on the CPU, evaluate and compare", demo),
     ("export", "export a checkpoint to ONNX and check ONNX Runtime against PyTorch", export),

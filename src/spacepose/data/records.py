@@ -84,10 +84,13 @@ class Frame:
 
 @dataclass
 class Sequence:
-    """Frames of one trajectory, sorted by ``Frame.index``."""
+    """Frames of one trajectory, sorted by ``Frame.index``. ``camera``: the camera of these frames
+    when it is not their dataset's (a dataset that joins a synthetic set and a user's footage, as
+    ``spacepose adapt`` trains on); None: the dataset's."""
 
     name: str
     frames: list[Frame]
+    camera: Camera | None = None
 
     def __len__(self) -> int:
         return len(self.frames)

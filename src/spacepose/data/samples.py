@@ -159,6 +159,7 @@ class TripletDataset(torch.utils.data.Dataset):
         self.dataset = dataset
         self.split = split
         self.sequences = dataset.split(split)
+        self._cameras = {s.name: s.camera for s in self.sequences if s.camera is not None}
         self.cfg = cfg
         self.train = train
         self.augment = train and cfg.data.augment.enabled
@@ -279,11 +280,15 @@ class TripletDataset(torch.utils.data.Dataset):
         window, offset = self.read_frame_window(frame, [affine], self.input_size)
         return warp_to_crop(window, offset_affine(affine, offset), self.input_size)
 
+    def camera_of(self, frame: Frame) -> Camera:
+        """The camera of a frame: its sequence's own (``Sequence.camera``) or the dataset's."""
+        return self._cameras.get(frame.sequence) or self.dataset.camera
+
     def read_frame(self, frame: Frame, flag: int = cv2.IMREAD_COLOR, factor: int = 1) -> np.ndarray:
         """Decode one frame (at 1 / ``factor`` with the matching reduced ``flag``): uint8 (H, W, 3)
         BGR; DataError naming the file unless its size is the camera's."""
         image = read_image(frame.image_path, flag)
-        check_image_size(self.dataset.camera, frame, image.shape[1], image.shape[0], factor)
+        check_image_size(self.camera_of(frame), frame, image.shape[1], image.shape[0], factor)
         return image
 
     def read_frame_window(
@@ -304,7 +309,7 @@ class TripletDataset(torch.utils.data.Dataset):
         )
         if is_png and not windowed:
             self._try_png_windows = False  # PNGs of another writer: decode them in full from now on
-        check_image_size(self.dataset.camera, frame, width, height, 1)
+        check_image_size(self.camera_of(frame), frame, width, height, 1)
         return window, offset
 
     def _targets(self, keypoints: list[np.ndarray], visibility: list[np.ndarray],

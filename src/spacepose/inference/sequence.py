@@ -247,5 +247,5 @@ def first_frames(dataset: Dataset, split: str, limit: int | None) -> Dataset:
     per_sequence = max(1, -(-limit // len(sequences)))
     clone = copy.copy(dataset)
     clone.splits = dict(dataset.splits)
-    clone.splits[split] = [type(s)(s.name, s.frames[:per_sequence]) for s in sequences]
+    clone.splits[split] = [type(s)(s.name, s.frames[:per_sequence], s.camera) for s in sequences]
     return clone

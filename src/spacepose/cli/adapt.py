@@ -1,0 +1,85 @@
+"""``spacepose adapt``: label-free adaptation to your own footage, self-training through the tracker.
+
+    spacepose adapt --checkpoint CK --images DIR --camera camera.json --points points.json \
+        --synthetic DATA --out RUN [--rounds 2] [--steps 400] [--mode self-training|tta]
+    spacepose adapt --checkpoint CK --data DIR --split S --synthetic DATA --out RUN [--test-split T]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from spacepose.cli import common
+
+MODES = ("self-training", "tta")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    common.add_checkpoint(parser)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", type=Path, help="a dataset folder whose --split is the footage (labels never trained on)")
+    source.add_argument("--images", type=Path, help="an image sequence: DIR/<sequence>/<file> or a flat folder, in time order")
+    source.add_argument("--video", type=Path, help="a video file (read with OpenCV's VideoCapture)")
+    common.add_data_options(parser)
+    parser.add_argument("--split", default="test", help="the split of --data that is the footage (default test)")
+    parser.add_argument("--fps", type=float, default=None, help="frame rate of --images (default 10) or --video (default: its own)")
+    parser.add_argument("--synthetic", type=Path, required=True,
+                        help="a labelled synthetic dataset of the same spacecraft (its train split is mixed in)")
+    common.add_out_folder(parser, "round-<k>/ runs, adapt.json, adapted.pt")
+    parser.add_argument("--mode", choices=MODES, default="self-training",
+                        help="self-training (fine-tune on tracked pseudo-labels) or tta (re-estimate normalisation statistics)")
+    parser.add_argument("--rounds", type=int, default=2, help="self-training rounds (default 2)")
+    parser.add_argument("--steps", type=int, default=400, help="optimiser steps per round (default 400)")
+    parser.add_argument("--test-split", default=None,
+                        help="a labelled split of --data to evaluate before and after (never trained on)")
+    common.add_device(parser)
+    common.add_no_progress(parser)
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                        help="training settings for the rounds, e.g. train.batch_size=16")
+
+
+def run(args: argparse.Namespace) -> int:
+    from spacepose.data import load_dataset
+    from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
+    from spacepose.pipeline.track import footage_dataset
+
+    plan = AdaptPlan(rounds=args.rounds, steps=args.steps)  # checks the counts before any loading
+    if args.data is not None:
+        footage = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points,
+                               splits=args.splits, images_of=[args.split])
+        split = args.split
+    else:
+        footage, split = footage_dataset(args.images, args.video, args.camera, args.points, args.fps, args.out / "frames")
+    synthetic = load_dataset(args.synthetic)
+    from spacepose.inference.options import resolve_device
+
+    device = resolve_device(args.device)
+    if args.mode == "tta":
+        record = adapt_statistics(args.checkpoint, footage, split, args.out, device=device)
+    else:
+        record = adapt(args.checkpoint, footage, split, synthetic, args.out, plan, device=device,
+                       overrides=args.overrides, progress=not args.no_progress)
+    for entry in record["rounds"]:
+        error = entry.get("pseudo_label_error")
+        shown = f"; pseudo-label E_q {error['e_q_deg']:.2f} deg (labels never trained on)" if error else ""
+        print(f"round {entry['round']}: {entry['pseudo_labels']} supported frames ({100 * entry['supported_share']:.1f} %), "
+              f"per-frame to track {entry['disagreement_deg']:.2f} deg{shown}")
+    if record.get("stopped"):
+        print(f"note: {record['stopped']}")
+    if args.test_split is not None and args.data is not None:
+        _evaluate_before_after(args, record)
+    print(f"spacepose adapt: kept {record['kept']}; model {args.out / 'adapted.pt'}; record {args.out / 'adapt.json'}")
+    return 0
+
+
+def _evaluate_before_after(args: argparse.Namespace, record: dict) -> None:
+    """The held-out test split evaluated with the model before and after (annotated crops)."""
+    from spacepose.pipeline.evaluate import evaluate_checkpoint
+
+    for name, checkpoint in (("before", args.checkpoint), ("after", args.out / "adapted.pt")):
+        result = evaluate_checkpoint(checkpoint, args.data, args.out / f"eval-{name}", split=args.test_split,
+                                     format=args.format, camera=args.camera, points=args.points, overlays=0,
+                                     device=args.device, progress=False)
+        m = result["metrics"]
+        print(f"  {args.test_split} {name}: PCK@10 {m['pck10_pred']:.2f} %  E_q {m['e_q_deg']:.2f} deg")

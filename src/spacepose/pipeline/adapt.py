@@ -1,0 +1,363 @@
+"""Label-free adaptation to a user's own footage: self-training through the tracker.
+
+Each round: track the unlabelled sequences with the current model (``inference.track_split``,
+online and smoothed), keep the frames of the smoothed track that a sure frame supports, turn each
+kept pose into keypoint pseudo-labels (the 3D keypoints projected with it; a keypoint counts as
+visible where it projects into the image and the network's confidence there reaches
+``AdaptPlan.visible_confidence``), and fine-tune on them mixed with the labelled synthetic set's
+training split (so the model cannot drift to a self-consistent wrong answer), validating on its
+val split. The round's model is then tracked again; a round that makes the track less
+self-consistent (fewer supported frames, or per-frame poses further from the smoothed track) stops
+the loop and the previous model is kept.
+
+The footage's labels, when it has any, are never read for training: pseudo-labels come from the
+track alone. They are only compared afterwards (``pseudo_label_error``: the pseudo-labels'
+keypoint and rotation errors), and with ``test_split`` the model before and after is evaluated on
+a held-out split of the footage.
+
+``--mode tta`` (``adapt_statistics``) is the light alternative: no training, the BatchNorm
+statistics outside the frozen flow model re-estimated on the footage's tracked crops, kept under
+the same guard.
+
+Files in ``out``: ``round-<k>/`` (the k-th fine-tuning run: ``best.pt``, ``last.pt``, logs),
+``adapt.json`` (per round: pseudo-labels, supported share, disagreement, agreement with the
+previous round, pseudo-label error, steps, minutes; rewritten after each round, so an interrupted
+run resumes at the round it stopped in, ``train``'s own resume finishing that round's run) and
+``adapted.pt`` (the kept model's checkpoint).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from spacepose import metrics
+from spacepose.atomic import atomic_write_text
+from spacepose.config import Config, ConfigError, with_overrides
+from spacepose.data.records import Dataset, DataError, Frame, Sequence
+from spacepose.geometry import project_points
+from spacepose.inference.track import TrackRun, track_split
+from spacepose.weights.checkpoint import load_checkpoint, save_checkpoint
+
+ADAPT_RECORD = "adapt.json"
+
+
+@dataclass(frozen=True)
+class AdaptPlan:
+    """How ``adapt`` runs: ``rounds`` of ``steps`` optimiser steps each (batch and rate: the
+    checkpoint's fine-tuning settings, ``train.warm_start_lr_ratio`` x ``train.lr``); a keypoint of
+    a pseudo-label is visible where the network's confidence reaches ``visible_confidence``; a round
+    is kept unless its supported share falls by more than ``supported_drop`` or the per-frame poses'
+    mean angle to the smoothed track grows by more than ``disagreement_growth`` (a ratio)."""
+
+    rounds: int = 2
+    steps: int = 400
+    visible_confidence: float = 0.3
+    supported_drop: float = 0.01
+    disagreement_growth: float = 1.1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1 or self.steps < 1:
+            raise ConfigError(f"--rounds {self.rounds} and --steps {self.steps} must be >= 1")
+        if not 0.0 <= self.visible_confidence <= 1.0:
+            raise ConfigError(f"--visible-confidence {self.visible_confidence}: expected a confidence in [0, 1]")
+
+
+# ----------------------------------------------------------------------------------------------
+# Checks before anything runs
+
+
+def check_inputs(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Dataset) -> None:
+    """DataError before any work when the inputs do not fit together: an ONNX file (it cannot be
+    trained), footage out of time order or whose first image is not its camera's size, a synthetic
+    set of another spacecraft (other 3D keypoints) or without a train split."""
+    from spacepose.data.table import read_image_size
+    from spacepose.pipeline.track import check_time_order
+
+    if str(checkpoint).endswith(".onnx"):
+        raise DataError(f"--checkpoint {checkpoint}: an ONNX file cannot be fine-tuned; give its PyTorch checkpoint")
+    if split not in footage.splits:
+        raise DataError(f"--split {split}: {footage.root} has splits {', '.join(footage.splits)}")
+    check_time_order(footage, split)
+
+    if "train" not in synthetic.splits:
+        raise DataError(f"--synthetic {synthetic.root}: no train split to mix with the pseudo-labels")
+    if synthetic.keypoints_3d.shape != footage.keypoints_3d.shape or not np.allclose(
+            synthetic.keypoints_3d, footage.keypoints_3d, atol=1e-3):
+        raise DataError(f"--synthetic {synthetic.root}: its 3D keypoints are not the footage's points.json "
+                        f"({len(synthetic.keypoints_3d)} against {len(footage.keypoints_3d)} keypoints, or other "
+                        "positions): a synthetic set of another spacecraft")
+    for sequence in footage.split(split):
+        width, height = read_image_size(sequence.frames[0].image_path)
+        if (width, height) != (footage.camera.width, footage.camera.height):
+            raise DataError(f"{sequence.frames[0].image_path}: image is {width}x{height} px but the camera is "
+                            f"{footage.camera.width}x{footage.camera.height}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Pseudo-labels and the track's self-consistency
+
+
+def tracked_poses(run: TrackRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q (F, 4), t (F, 3), kept (F,)) of the smoothed track: the frames a sure frame supports."""
+    track = run.smoothed if run.smoothed is not None else run.online
+    kept = track.supported & np.all(np.isfinite(track.q), axis=1) & np.all(np.isfinite(track.t), axis=1)
+    return track.q, track.t, kept
+
+
+def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confidence: float) -> list[Sequence]:
+    """The footage's pseudo-labelled frames (module docstring) as sequences of consecutive kept
+    frames (a window's neighbours must be its real neighbours in time), each carrying the footage's
+    camera (``Sequence.camera``)."""
+    q, t, kept = tracked_poses(run)
+    p = run.predictions
+    by_row = {(int(s), int(f)): row for row, (s, f) in enumerate(zip(p.sequence_index, p.frame_index))}
+    sequences: list[Sequence] = []
+    for s_index, sequence in enumerate(footage.split(split)):
+        stretch: list[Frame] = []
+        for f_index, frame in enumerate(sequence.frames + [None]):
+            row = by_row.get((s_index, f_index)) if frame is not None else None
+            if row is not None and kept[row]:
+                stretch.append(_pseudo_frame(frame, q[row], t[row], p.confidence[row], footage, visible_confidence))
+                continue
+            if stretch:
+                name = f"pseudo-{sequence.name}-{stretch[0].index}"
+                sequences.append(Sequence(name, [dataclasses.replace(f, sequence=name) for f in stretch],
+                                          footage.camera))
+                stretch = []
+    return sequences
+
+
+def _pseudo_frame(frame: Frame, q: np.ndarray, t: np.ndarray, confidence: np.ndarray, footage: Dataset,
+                  visible_confidence: float) -> Frame:
+    camera = footage.camera
+    keypoints = project_points(q, t, footage.keypoints_3d, camera.K, camera.dist)
+    inside = ((keypoints[:, 0] >= -0.5) & (keypoints[:, 0] < camera.width - 0.5)
+              & (keypoints[:, 1] >= -0.5) & (keypoints[:, 1] < camera.height - 0.5))
+    visible = inside & (np.nan_to_num(confidence) >= visible_confidence)
+    return dataclasses.replace(frame, q=np.asarray(q, float), t=np.asarray(t, float), keypoints_2d=keypoints,
+                               visibility=visible, bbox=None)
+
+
+def consistency(run: TrackRun) -> dict[str, float]:
+    """How self-consistent a track is, without labels: the share of frames a sure frame supports,
+    and the mean angle (deg) between the per-frame PnP poses and the smoothed track there."""
+    q, _, kept = tracked_poses(run)
+    poses = run.predictions.poses
+    posed = kept & poses.success
+    angle = np.degrees(metrics.rotation_error(poses.q[posed], q[posed])) if posed.any() else np.array([np.inf])
+    return {"supported_share": float(kept.mean()) if len(kept) else 0.0,
+            "disagreement_deg": float(np.mean(angle)), "pseudo_labels": int(kept.sum())}
+
+
+def agreement_deg(run: TrackRun, previous: TrackRun) -> float:
+    """Mean angle (deg) between two rounds' smoothed poses over the frames both keep."""
+    q, _, kept = tracked_poses(run)
+    q0, _, kept0 = tracked_poses(previous)
+    both = kept & kept0
+    return float(np.degrees(metrics.rotation_error(q[both], q0[both])).mean()) if both.any() else float("nan")
+
+
+def pseudo_label_error(run: TrackRun) -> dict[str, float] | None:
+    """The pseudo-labels against the footage's own labels, where it has them (never trained on):
+    keypoint error (px, visible keypoints) and E_q (deg) of the kept frames; None without labels."""
+    p = run.predictions
+    q, t, kept = tracked_poses(run)
+    labelled = kept & p.labelled
+    if not labelled.any():
+        return None
+    e_q = np.degrees(metrics.rotation_error(q[labelled], p.q_gt[labelled]))
+    return {"frames": int(labelled.sum()), "e_q_deg": float(e_q.mean()), "e_q_deg_median": float(np.median(e_q)),
+            "e_t_m": float(np.linalg.norm(t[labelled] - p.t_gt[labelled], axis=1).mean())}
+
+
+def round_is_better(after: dict[str, float], before: dict[str, float], plan: AdaptPlan) -> bool:
+    """The guard: a round is kept unless the track got less self-consistent."""
+    if after["supported_share"] < before["supported_share"] - plan.supported_drop:
+        return False
+    return after["disagreement_deg"] <= before["disagreement_deg"] * plan.disagreement_growth
+
+
+# ----------------------------------------------------------------------------------------------
+# One round
+
+
+def training_set(synthetic: Dataset, pseudo: list[Sequence]) -> Dataset:
+    """The synthetic set's train split joined by the pseudo-labelled sequences (which keep their
+    own camera); its val split, if any, for validation."""
+    splits = {"train": list(synthetic.split("train")) + pseudo}
+    if "val" in synthetic.splits:
+        splits["val"] = list(synthetic.split("val"))
+    return dataclasses.replace(synthetic, splits=splits)
+
+
+def round_config(cfg: Config, start: Path, plan: AdaptPlan, round_index: int, overrides: list[str]) -> Config:
+    """The checkpoint's config fine-tuning from ``start`` for ``plan.steps`` steps (validation at
+    the end only), then the user's ``overrides``."""
+    train = cfg.train
+    base = [f"train.init_from={start}", f"train.steps={plan.steps}", "train.warm_start=0",
+            "train.val_every=1000000", f"train.lr={train.lr * train.warm_start_lr_ratio}", "train.warmup_steps=20",
+            f"train.seed={plan.seed + round_index}", "model.encoder.weights=null", "model.flow.weights=null"]
+    return with_overrides(cfg, base + list(overrides))
+
+
+def run_round(cfg: Config, synthetic: Dataset, pseudo: list[Sequence], run_dir: Path, device: torch.device,
+              progress: bool) -> Path:
+    """Fine-tune into ``run_dir`` (resumed when a previous attempt left a last.pt); its best.pt."""
+    from spacepose.train import train
+
+    dataset = training_set(synthetic, pseudo)
+    resume = (run_dir / "last.pt").exists() and not (run_dir / "best.pt").exists()
+    if not (run_dir / "best.pt").exists():
+        train(cfg, dataset, run_dir, resume=resume, device=str(device), progress=progress, train_split="train",
+              val_split="val" if "val" in dataset.splits else None)
+    best = run_dir / "best.pt"
+    return best if best.exists() else run_dir / "last.pt"
+
+
+# ----------------------------------------------------------------------------------------------
+# The loop
+
+
+def _load_record(out: Path) -> dict[str, Any]:
+    path = out / ADAPT_RECORD
+    if not path.exists():
+        return {"rounds": []}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: not valid JSON ({exc}); remove it to start the adaptation again") from None
+
+
+def _track(checkpoint: Path | str, footage: Dataset, split: str, device: torch.device) -> TrackRun:
+    from spacepose.inference.options import model_for_inference
+
+    model, cfg, _ = model_for_inference(checkpoint, str(device))
+    return track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+
+
+def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Dataset, out: Path,
+          plan: AdaptPlan = AdaptPlan(), device: torch.device | str = "cpu", overrides: list[str] | None = None,
+          progress: bool = True) -> dict[str, Any]:
+    """Self-train ``checkpoint`` on the footage's ``split`` (module docstring); returns the record."""
+    from spacepose.inference.options import model_for_inference
+
+    device = torch.device(device)
+    out.mkdir(parents=True, exist_ok=True)
+    check_inputs(checkpoint, footage, split, synthetic)
+    _, cfg, _ = model_for_inference(checkpoint, str(device))
+    record = _load_record(out)
+    kept = Path(record.get("kept", str(checkpoint)))
+    start = time.monotonic()
+    current = _track(kept, footage, split, device)
+    if not record["rounds"]:
+        record["rounds"].append({"round": 0, "checkpoint": str(checkpoint), **consistency(current),
+                                 "pseudo_label_error": pseudo_label_error(current)})
+    while len(record["rounds"]) <= plan.rounds and not record.get("stopped"):
+        k = len(record["rounds"])
+        pseudo = pseudo_sequences(current, footage, split, plan.visible_confidence)
+        if not pseudo:
+            record["stopped"] = f"round {k}: no frame of the track is supported by a sure frame; nothing to learn from"
+            break
+        t0 = time.monotonic()
+        candidate = run_round(round_config(cfg, kept, plan, k, overrides or []), synthetic, pseudo, out / f"round-{k}",
+                              device, progress)
+        after = _track(candidate, footage, split, device)
+        entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,
+                 "trained_on_pseudo_labels": sum(len(s) for s in pseudo), **consistency(after),
+                 "agreement_with_previous_deg": agreement_deg(after, current),
+                 "pseudo_label_error": pseudo_label_error(after), "minutes": (time.monotonic() - t0) / 60}
+        entry["kept"] = round_is_better(entry, record["rounds"][-1], plan)
+        record["rounds"].append(entry)
+        if entry["kept"]:
+            kept, current = candidate, after
+        else:
+            record["stopped"] = f"round {k} made the track less self-consistent; the previous model is kept"
+        record["kept"] = str(kept)
+        atomic_write_text(out / ADAPT_RECORD, json.dumps(record, indent=1) + "\n")
+    record["kept"] = str(kept)
+    record["minutes"] = record.get("minutes", 0.0) + (time.monotonic() - start) / 60
+    save_checkpoint(out / "adapted.pt", load_checkpoint(kept))
+    atomic_write_text(out / ADAPT_RECORD, json.dumps(record, indent=1) + "\n")
+    return record
+
+
+# ----------------------------------------------------------------------------------------------
+# Test-time adaptation: the normalisation statistics re-estimated on the footage
+
+
+def normalisation_layers(model: torch.nn.Module) -> list[torch.nn.modules.batchnorm._BatchNorm]:
+    """The BatchNorm layers whose statistics test-time adaptation re-estimates: every one outside
+    the frozen flow model (the encoder's convolutional stem, the decoders)."""
+    flow = getattr(model, "flow", None)
+    frozen = {id(m) for m in flow.modules()} if isinstance(flow, torch.nn.Module) else set()
+    return [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and id(m) not in frozen]
+
+
+def reestimate_statistics(model: torch.nn.Module, cfg: Config, footage: Dataset, split: str,
+                          boxes: np.ndarray, batch_size: int = 16) -> int:
+    """Replace the BatchNorm running statistics (``normalisation_layers``) by their averages over
+    the footage's crops at ``boxes`` (F, 4) (its frames in split order, as tracking cropped them);
+    every other weight is untouched. Returns the frames seen; ConfigError for a model with no such
+    layer (the paper's patch-projection ViT: LayerNorm only, nothing to re-estimate)."""
+    from spacepose.data.samples import TripletDataset
+    from spacepose.inference.options import inference_config
+
+    layers = normalisation_layers(model)
+    if not layers:
+        raise ConfigError("--mode tta re-estimates BatchNorm statistics, and this model has none outside its flow "
+                          "model (a patch-projection ViT normalises with LayerNorm); use --mode self-training")
+    samples = TripletDataset(footage, split, inference_config(cfg), train=False)
+    model.eval()
+    for layer in layers:
+        layer.reset_running_stats()
+        layer.momentum = None  # a cumulative average over every batch
+        layer.train()
+    with torch.no_grad():
+        for first in range(0, len(samples), batch_size):
+            indices = range(first, min(first + batch_size, len(samples)))
+            images = torch.stack([samples.sample(i, box=boxes[i])["images"] for i in indices])
+            model(images.to(next(model.parameters()).device))
+    model.eval()
+    return len(samples)
+
+
+def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: Path,
+                    device: torch.device | str = "cpu") -> dict[str, Any]:
+    """``--mode tta``: track once, re-estimate the normalisation statistics on the tracked crops,
+    track again; ``out/adapted.pt`` and ``out/adapt.json`` as in self-training (one round)."""
+    from spacepose.config import config_to_dict
+    from spacepose.inference.options import model_for_inference
+
+    device = torch.device(device)
+    out.mkdir(parents=True, exist_ok=True)
+    model, cfg, _ = model_for_inference(checkpoint, str(device))
+    before = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    t0 = time.monotonic()
+    frames = reestimate_statistics(model, cfg, footage, split, before.predictions.boxes)
+    after = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    record = {"mode": "tta", "rounds": [
+        {"round": 0, "checkpoint": str(checkpoint), **consistency(before), "pseudo_label_error": pseudo_label_error(before)},
+        {"round": 1, "frames_seen": frames, **consistency(after), "agreement_with_previous_deg": agreement_deg(after, before),
+         "pseudo_label_error": pseudo_label_error(after), "minutes": (time.monotonic() - t0) / 60}]}
+    record["rounds"][1]["kept"] = round_is_better(record["rounds"][1], record["rounds"][0], AdaptPlan())
+    if record["rounds"][1]["kept"]:
+        save_checkpoint(out / "adapted.pt", {"model": model.state_dict(), "config": config_to_dict(cfg)})
+    else:
+        record["stopped"] = "the re-estimated statistics made the track less self-consistent; the model is kept as it was"
+        save_checkpoint(out / "adapted.pt", load_checkpoint(checkpoint))
+    record["kept"] = str(out / "adapted.pt")
+    atomic_write_text(out / ADAPT_RECORD, json.dumps(record, indent=1) + "\n")
+    return record
+
+
+__all__ = ["AdaptPlan", "adapt", "check_inputs", "reestimate_statistics", "adapt_statistics", "consistency", "pseudo_label_error", "pseudo_sequences",
+           "round_is_better", "training_set"]

@@ -1,0 +1,109 @@
+"""``spacepose adapt``: pseudo-labels from the track only, rounds that resume, the guard, and the
+light test-time variant; bad input refused before any training."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from spacepose.cli import main
+from spacepose.data import load_dataset
+from spacepose.data.records import DataError
+from spacepose.inference.track import track_split
+from spacepose.models.loading import load_model
+from spacepose.pipeline import adapt as adapt_module
+from test_evaluate import save_tiny_checkpoint, tiny_config, write_dataset
+
+torch.set_num_threads(1)
+QUICK = ["train.batch_size=4", "train.micro_batch=4", "data.workers=0"]
+
+
+@pytest.fixture(scope="module")
+def setting(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+    root = tmp_path_factory.mktemp("adapt")
+    synthetic = write_dataset(root / "synthetic", {"train": ["RT000"], "val": ["RT001"]}, frames=5)
+    footage = write_dataset(root / "footage", {"test": ["RT002", "RT003"]}, frames=6)
+    cfg = tiny_config()
+    cfg.track.sure_confidence = 0.0  # a random network: every frame counts as sure, so tracks exist
+    return synthetic, footage, save_tiny_checkpoint(root / "tiny.pt", cfg)
+
+
+def test_pseudo_labels_come_from_the_track_in_runs_of_consecutive_frames(setting) -> None:
+    synthetic, footage, checkpoint = setting
+    model, cfg = load_model(checkpoint)
+    dataset = load_dataset(footage)
+    run = track_split(model, cfg, dataset, "test", torch.device("cpu"), smooth=True, progress=False)
+    q, t, kept = adapt_module.tracked_poses(run)
+    sequences = adapt_module.pseudo_sequences(run, dataset, "test", 0.0)
+    frames = [f for s in sequences for f in s.frames]
+    assert len(frames) == int(kept.sum()) > 0
+    for sequence in sequences:
+        assert sequence.camera == dataset.camera
+        assert np.all(np.diff([f.index for f in sequence.frames]) == 1)  # neighbours are neighbours in time
+    row = {(s, f): i for i, (s, f) in enumerate(zip(run.predictions.filename, run.predictions.frame_number))}
+    for frame in frames:  # the tracked pose, never the footage's own label
+        i = row[(frame.filename, frame.index)]
+        np.testing.assert_array_equal(frame.q, q[i])
+        assert not np.allclose(frame.q, run.predictions.q_gt[i])
+
+
+def test_rounds_are_recorded_resume_and_keep_a_loadable_model(setting, tmp_path, capsys) -> None:
+    synthetic, footage, checkpoint = setting
+    out = tmp_path / "adapt"
+    argv = ["adapt", "--checkpoint", str(checkpoint), "--data", str(footage), "--split", "test", "--synthetic",
+            str(synthetic), "--out", str(out), "--steps", "2", "--device", "cpu", "--no-progress"] + QUICK
+    assert main(argv + ["--rounds", "1"]) == 0
+    record = json.loads((out / "adapt.json").read_text())
+    assert [r["round"] for r in record["rounds"]] == [0, 1]
+    first = record["rounds"][1]
+    assert first["trained_on_pseudo_labels"] > 0 and first["steps"] == 2 and "pseudo_label_error" in first
+    assert record["rounds"][0]["pseudo_label_error"]["frames"] > 0  # the labels, compared, never trained on
+    best = out / "round-1" / "best.pt"
+    stamp = best.stat().st_mtime_ns
+    assert main(argv + ["--rounds", "2"]) == 0  # resumes: round 1 is not trained again
+    assert best.stat().st_mtime_ns == stamp
+    record = json.loads((out / "adapt.json").read_text())
+    assert len(record["rounds"]) == 3 or record.get("stopped")
+    load_model(out / "adapted.pt")
+    assert "round 1:" in capsys.readouterr().out
+
+
+def test_the_guard_keeps_the_previous_model_when_the_track_gets_worse() -> None:
+    plan = adapt_module.AdaptPlan()
+    before = {"supported_share": 0.9, "disagreement_deg": 10.0}
+    assert adapt_module.round_is_better({"supported_share": 0.9, "disagreement_deg": 9.0}, before, plan)
+    assert not adapt_module.round_is_better({"supported_share": 0.8, "disagreement_deg": 5.0}, before, plan)
+    assert not adapt_module.round_is_better({"supported_share": 0.95, "disagreement_deg": 12.0}, before, plan)
+
+
+def test_tta_reestimates_only_the_normalisation_statistics(setting, tmp_path) -> None:
+    _, footage, checkpoint = setting
+    model, cfg = load_model(checkpoint)
+    layers = adapt_module.normalisation_layers(model)
+    assert layers
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    boxes = np.tile(np.array([[10.0, 10.0, 120.0, 100.0]]), (12, 1))
+    assert adapt_module.reestimate_statistics(model, cfg, load_dataset(footage), "test", boxes) == 12
+    changed = {k for k, v in model.state_dict().items() if not torch.equal(v, before[k])}
+    assert changed and all(k.endswith(("running_mean", "running_var", "num_batches_tracked")) for k in changed)
+
+
+def test_bad_input_is_refused_before_any_training(setting, tmp_path, capsys) -> None:
+    synthetic, footage, checkpoint = setting
+    other = write_dataset(tmp_path / "other", {"train": ["RT000"]}, frames=3)
+    points = json.loads((other / "points.json").read_text())
+    points["keypoints"] = [[2 * v for v in p] for p in points["keypoints"]]  # a spacecraft twice the size
+    (other / "points.json").write_text(json.dumps(points))
+    common = ["adapt", "--data", str(footage), "--split", "test", "--out", str(tmp_path / "x"), "--device", "cpu"]
+    assert main(common + ["--checkpoint", str(checkpoint), "--synthetic", str(other)]) == 2
+    assert "a synthetic set of another spacecraft" in capsys.readouterr().err
+    onnx = tmp_path / "model.onnx"
+    onnx.write_bytes(b"")
+    assert main(common + ["--checkpoint", str(onnx), "--synthetic", str(synthetic)]) == 2
+    assert "cannot be fine-tuned" in capsys.readouterr().err
+    assert main(common + ["--checkpoint", str(checkpoint), "--synthetic", str(synthetic), "--rounds", "0"]) == 2
+    assert not (tmp_path / "x" / "round-1").exists()
