@@ -1,0 +1,135 @@
+"""Label-free adaptation on the project's own domain-shift benchmark: before and after, each round,
+self-training against test-time adaptation, MA against N-MA.
+
+    python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera]
+
+Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
+baseline arm's MA and N-MA models). For each shifted look, the look's test sequences are cut in
+two: the first half is the unlabelled footage (its labels never trained on; compared only, as
+``spacepose adapt`` reports them) and the second half the held-out test set. Each model is
+evaluated on the held-out half before, after self-training (``pipeline.adapt.adapt``: rounds of
+``--steps`` steps mixing the pseudo-labels with the default-look training split) and after
+test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
+turns and annotated boxes, the in-domain test split alongside (the guard of the issue's second
+target: never worse than before). Resumable: a finished adaptation (``adapt.json`` with
+``kept``) or evaluation (``metrics.json``) is kept. ``--table`` prints the record's table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from spacepose.data import load_dataset
+from spacepose.data.records import Dataset
+from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
+from spacepose.pipeline.evaluate import evaluate_model
+
+MODELS = {"MA": "ma", "N-MA": "n-ma"}
+
+
+def halves(look: Dataset) -> tuple[Dataset, Dataset]:
+    """(footage, held-out): the look's test split cut in two, each as its own test split."""
+    sequences = look.split("test")
+    middle = len(sequences) // 2
+    footage = dataclasses.replace(look, splits={"test": sequences[:middle]})
+    held_out = dataclasses.replace(look, splits={"test": sequences[middle:]})
+    return footage, held_out
+
+
+def evaluated(checkpoint: Path, dataset: Dataset, out: Path) -> dict:
+    from spacepose.models.loading import load_model
+
+    if not (out / "metrics.json").exists():
+        model, cfg = load_model(checkpoint, torch.device("cpu"))
+        evaluate_model(model, cfg, dataset, "test", out, device=torch.device("cpu"), overlays=0, progress=False)
+    return json.loads((out / "metrics.json").read_text())["metrics"]
+
+
+def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, out: Path, plan: AdaptPlan) -> dict:
+    record_path = out / "adapt.json"
+    if record_path.exists() and "kept" in json.loads(record_path.read_text()) and (out / "adapted.pt").exists():
+        return json.loads(record_path.read_text())
+    t0 = time.monotonic()
+    if mode == "tta":
+        record = adapt_statistics(checkpoint, footage, "test", out)
+    else:
+        record = adapt(checkpoint, footage, "test", synthetic, out, plan, progress=False)
+    record["benchmark_minutes"] = (time.monotonic() - t0) / 60
+    record_path.write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan) -> list[dict]:
+    root = shift / f"seed{seed}"
+    synthetic = load_dataset(root / "default" / "data")
+    in_domain = dataclasses.replace(synthetic, splits={"test": synthetic.split("test")})
+    footage, held_out = halves(load_dataset(root / "looks" / look))
+    rows = []
+    for label, folder in MODELS.items():
+        start = root / "arms" / "baseline" / folder / "best.pt"
+        base = out / f"seed{seed}" / look / folder
+        row = {"seed": seed, "look": look, "model": label,
+               "before": evaluated(start, held_out, base / "eval-before"),
+               "before_in_domain": evaluated(start, in_domain, base / "eval-before-in-domain")}
+        for mode in ("self-training", "tta"):
+            record = adapted(mode, start, footage, synthetic, base / mode, plan)
+            row[mode] = {"record": record, "after": evaluated(base / mode / "adapted.pt", held_out, base / f"eval-{mode}"),
+                         "after_in_domain": evaluated(base / mode / "adapted.pt", in_domain,
+                                                      base / f"eval-{mode}-in-domain")}
+        rows.append(row)
+        print(f"[adapt] seed {seed} {look} {label} done", flush=True)
+    return rows
+
+
+def _cell(m: dict) -> str:
+    return f"{m['pck10_pred']:.2f} / {m['e_q_deg']:.2f}"
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| seed | look | model | before | self-training | tta | in-domain before / ST / tta | rounds kept (ST) | "
+             "pseudo-label E_q before -> after (deg) | ST minutes |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        st = r["self-training"]["record"]
+        kept = sum(1 for e in st["rounds"][1:] if e.get("kept"))
+        errors = [e.get("pseudo_label_error") for e in st["rounds"]]
+        shown = " -> ".join(f"{e['e_q_deg']:.1f}" for e in errors if e)
+        in_domain = " / ".join(f"{m['pck10_pred']:.2f}" for m in (
+            r["before_in_domain"], r["self-training"]["after_in_domain"], r["tta"]["after_in_domain"]))
+        lines.append(f"| {r['seed']} | {r['look']} | {r['model']} | {_cell(r['before'])} | "
+                     f"{_cell(r['self-training']['after'])} | {_cell(r['tta']['after'])} | {in_domain} | "
+                     f"{kept} of {len(st['rounds']) - 1} | {shown} | {st.get('benchmark_minutes', float('nan')):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--shift", type=Path, default=Path("runs/shift"), help="domain_shift.py's --out")
+    parser.add_argument("--out", type=Path, default=Path("runs/adapt"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--looks", nargs="+", default=["polygons", "camera"])
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--table", action="store_true", help="print the table of what is there")
+    args = parser.parse_args(argv)
+    results = args.out / "results.json"
+    rows = json.loads(results.read_text()) if results.exists() else []
+    if not args.table:
+        plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed)
+        done = {(r["seed"], r["look"]) for r in rows}
+        for look in args.looks:
+            if (args.seed, look) not in done:
+                rows += run_look(args.shift, args.seed, look, args.out, plan)
+                args.out.mkdir(parents=True, exist_ok=True)
+                results.write_text(json.dumps(rows, indent=1) + "\n")
+    print(table(rows), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
