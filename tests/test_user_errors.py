@@ -31,7 +31,7 @@ def one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], *expecte
 
 def train_argv(data: Path, out: Path, *overrides: str) -> list[str]:
     return ["train", "--config", "cpu", "--data", str(data), "--out", str(out), "--no-progress",
-            f"num_keypoints={len(POINTS)}", "train.steps=1", "data.cache=false", *overrides]
+            f"num_keypoints={len(POINTS)}", "train.steps=1", "train.warm_start=0", "data.cache=false", *overrides]
 
 
 def test_a_mistyped_best_metric_fails_when_the_config_is_built(data, tmp_path, capsys) -> None:

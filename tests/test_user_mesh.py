@@ -367,8 +367,9 @@ def test_generate_train_evaluate_track_export_on_the_mesh(dataset_root, tmp_path
 
     run, report = tmp_path / "run", tmp_path / "eval"
     assert main(["train", "--config", "cpu", "--data", str(dataset_root), "--out", str(run), "--no-progress",
-                 "num_keypoints=11", *TINY]) == 0
+                 *TINY]) == 0  # the mesh's 11 keypoints, not the preset's 8
     assert (run / "best.pt").is_file()
+    assert "note: num_keypoints = 11, the dataset's" in capsys.readouterr().out
     assert main(["evaluate", "--checkpoint", str(run / "best.pt"), "--data", str(dataset_root), "--split", "test",
                  "--out", str(report), "--device", "cpu", "--overlays", "1"]) == 0
     metrics = json.loads((report / "metrics.json").read_text())

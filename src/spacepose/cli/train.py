@@ -95,11 +95,8 @@ def run(args: argparse.Namespace) -> int:
         raise DataError(f"--data {args.data} does not exist")
     dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points, splits=args.splits,
                            mockup_scale=cfg.data.mockup_scale)
-    if dataset.num_keypoints != cfg.num_keypoints:
-        raise ConfigError(
-            f"the dataset has {dataset.num_keypoints} keypoints but num_keypoints = {cfg.num_keypoints}; "
-            f"add num_keypoints={dataset.num_keypoints}"
-        )
+    cfg = _keypoints_of(cfg, dataset, given=args.resume is not None or any(
+        o.split("=", 1)[0].strip() == "num_keypoints" for o in args.overrides))
     val_split = _val_split(args.val_split, args.train_split, dataset)
     if args.resume is None and int(os.environ.get("RANK", "0")) == 0:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -124,3 +121,17 @@ def _val_split(requested: str | None, train_split: str, dataset) -> str | None:
     if requested not in dataset.splits:
         raise ConfigError(f"--val-split {requested}: {dataset.root} has splits {', '.join(dataset.splits)}")
     return requested
+
+
+def _keypoints_of(cfg, dataset, given: bool):
+    """``cfg`` with the dataset's keypoint count (a user's mesh has its own) unless the count was
+    set on the command line or comes from a run being resumed: then ConfigError when they differ."""
+    if dataset.num_keypoints == cfg.num_keypoints:
+        return cfg
+    if given:
+        raise ConfigError(f"the dataset has {dataset.num_keypoints} keypoints but num_keypoints = "
+                          f"{cfg.num_keypoints}; set num_keypoints={dataset.num_keypoints}")
+    from spacepose.config import with_overrides
+
+    print(f"note: num_keypoints = {dataset.num_keypoints}, the dataset's (the preset says {cfg.num_keypoints})")
+    return with_overrides(cfg, [f"num_keypoints={dataset.num_keypoints}"])
