@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # torch on a 2-core machine: one intra-op thread per worker process is faster for our small kernels.
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: demo test install clean
+.PHONY: demo test test-fast install clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
 
 clean:
 	rm -rf runs .pytest_cache

@@ -43,3 +43,13 @@ def test_files_get_the_mode_open_would_give_them(tmp_path: Path):
     mode = stat.S_IMODE(os.stat(tmp_path / "report.md").st_mode)
     assert mode == FILE_MODE == stat.S_IMODE(os.stat(tmp_path / "plain.md").st_mode)
     assert mode & stat.S_IRGRP or FILE_MODE & stat.S_IRGRP == 0  # group-readable unless the umask says not
+
+
+def test_a_writer_that_replaces_the_temporary_file_still_gives_the_open_mode(tmp_path: Path):
+    path = tmp_path / "model.safetensors"
+    with atomic_output(path) as tmp:
+        tmp.unlink()  # what a library writing its own file does (safetensors' save_file)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT, 0o600)
+        os.write(fd, b"weights")
+        os.close(fd)
+    assert stat.S_IMODE(os.stat(path).st_mode) == FILE_MODE and path.read_bytes() == b"weights"

@@ -77,6 +77,7 @@ def test_minutes_cut_steps_down_never_up_and_say_so():
         fit_to_minutes(plan, costs, minutes=1.0, elapsed=0.5, reserve=0.5)
 
 
+@pytest.mark.slow
 def test_a_reduced_plan_gives_the_same_metrics_with_one_and_two_threads(tmp_path):
     plan = DemoPlan(sequences=6, frames=12, width=128, height=96, val_sequences=1, test_sequences=2, steps=4, seed=3,
                     long_sequences=2, long_frames=10)

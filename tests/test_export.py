@@ -160,6 +160,7 @@ def test_n_ma_parity_and_its_input_forms(tmp_path) -> None:
         net(images_batch(load_config("n-ma", SMALL_VIT + ["data.input_size=[32,32]"])))
 
 
+@pytest.mark.slow
 def test_paper_structure_with_raft_large_inside_the_graph(tmp_path) -> None:
     cfg = load_config("paper", SMALL_PAPER + ["model.flow.num_flow_updates=12"])  # the paper's 12
     assert cfg.model.flow.model == "raft_large"

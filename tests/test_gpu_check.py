@@ -3,6 +3,8 @@ tiny size (--cpu-smoke), so the first GPU it meets runs the same code."""
 
 from __future__ import annotations
 
+import pytest
+
 import json
 import os
 import subprocess
@@ -19,6 +21,7 @@ def test_gpu_check_is_valid_bash_and_refuses_unknown_arguments():
     assert result.returncode == 2 and "unknown argument --fast" in result.stderr
 
 
+@pytest.mark.slow
 def test_gpu_check_cpu_smoke_runs_every_stage(tmp_path):
     env = {**os.environ, "OUT": str(tmp_path), "PYTHON": sys.executable, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(["bash", str(SCRIPT), "--cpu-smoke"], capture_output=True, text=True, env=env, timeout=300)

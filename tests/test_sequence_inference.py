@@ -43,6 +43,7 @@ def test_predict_and_track_give_the_same_per_frame_poses(sequences, tmp_path) ->
     assert len(predicted) == 3 * 6 and predicted == tracked
 
 
+@pytest.mark.slow
 def test_an_unsure_network_searches_once_per_run_of_unplaced_frames(sequences) -> None:
     data, checkpoint = sequences
     model, cfg = load_model(checkpoint)  # random weights: unsure on every frame, no track ever starts

@@ -289,6 +289,7 @@ def _children(pid: int) -> set[int]:
     return found
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree from /proc")
 def test_a_killed_generate_leaves_no_worker_rendering(tmp_path):
     import signal

@@ -87,6 +87,7 @@ def test_epoch_sampler_shards_and_restarts():
     assert shards[0].indices() != a
 
 
+@pytest.mark.slow
 def test_presets_build():
     for name in preset_names():
         cfg = load_config(name, ["model.encoder.weights=null", "model.flow.weights=null"])
@@ -231,6 +232,7 @@ def test_cli_fails_before_work(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_end_identical(tiny_data, tmp_path):
     run = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1", "CUDA_VISIBLE_DEVICES": ""}

@@ -38,6 +38,7 @@ def atomic_output(path: Path | str, durable: bool = True) -> Iterator[Path]:
         os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, FILE_MODE)  # again: a writer may have replaced the file (safetensors does)
         if durable:
             with open(tmp, "rb+") as handle:  # the data reach the disk before the rename does
                 os.fsync(handle.fileno())

@@ -227,6 +227,15 @@ def run_round(cfg: Config, synthetic: Dataset, pseudo: list[Sequence], run_dir: 
 # The loop
 
 
+def _as_trained(footage: Dataset, cfg: Config, checkpoint: Path | str) -> Dataset:
+    """The footage with points.json read as the model was trained; DataError when its keypoint
+    count is not the model's."""
+    from spacepose.inference import check_keypoint_count
+
+    check_keypoint_count(footage, cfg, checkpoint)
+    return footage.with_mockup_scale(cfg.data.mockup_scale)
+
+
 def _load_record(out: Path) -> dict[str, Any]:
     path = out / ADAPT_RECORD
     if not path.exists():
@@ -251,9 +260,10 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
     from spacepose.inference.options import model_for_inference
 
     device = torch.device(device)
-    out.mkdir(parents=True, exist_ok=True)
     check_inputs(checkpoint, footage, split, synthetic)
     _, cfg, _ = model_for_inference(checkpoint, str(device))
+    footage = _as_trained(footage, cfg, checkpoint)
+    out.mkdir(parents=True, exist_ok=True)
     record = _load_record(out)
     kept = Path(record.get("kept", str(checkpoint)))
     start = time.monotonic()
@@ -338,8 +348,9 @@ def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: 
     from spacepose.inference.options import model_for_inference
 
     device = torch.device(device)
-    out.mkdir(parents=True, exist_ok=True)
     model, cfg, _ = model_for_inference(checkpoint, str(device))
+    footage = _as_trained(footage, cfg, checkpoint)
+    out.mkdir(parents=True, exist_ok=True)
     before = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
     t0 = time.monotonic()
     frames = reestimate_statistics(model, cfg, footage, split, before.predictions.boxes)
