@@ -78,6 +78,11 @@ def test_the_guard_keeps_the_previous_model_when_the_track_gets_worse() -> None:
     assert adapt_module.round_is_better({"supported_share": 0.9, "disagreement_deg": 9.0}, before, plan)
     assert not adapt_module.round_is_better({"supported_share": 0.8, "disagreement_deg": 5.0}, before, plan)
     assert not adapt_module.round_is_better({"supported_share": 0.95, "disagreement_deg": 12.0}, before, plan)
+    # More supported (harder) frames may raise the mean; over the frames both rounds keep it fell.
+    more = {"supported_share": 0.99, "disagreement_deg": 12.0, "disagreement_common_deg": 8.0,
+            "disagreement_common_before_deg": 10.0}
+    assert adapt_module.round_is_better(more, before, plan)
+    assert not adapt_module.round_is_better({**more, "disagreement_common_deg": 11.5}, before, plan)
 
 
 def test_tta_reestimates_only_the_normalisation_statistics(setting, tmp_path) -> None:

@@ -150,12 +150,26 @@ def _pseudo_frame(frame: Frame, q: np.ndarray, t: np.ndarray, confidence: np.nda
 def consistency(run: TrackRun) -> dict[str, float]:
     """How self-consistent a track is, without labels: the share of frames a sure frame supports,
     and the mean angle (deg) between the per-frame PnP poses and the smoothed track there."""
-    q, _, kept = tracked_poses(run)
-    poses = run.predictions.poses
-    posed = kept & poses.success
-    angle = np.degrees(metrics.rotation_error(poses.q[posed], q[posed])) if posed.any() else np.array([np.inf])
+    _, _, kept = tracked_poses(run)
     return {"supported_share": float(kept.mean()) if len(kept) else 0.0,
-            "disagreement_deg": float(np.mean(angle)), "pseudo_labels": int(kept.sum())}
+            "disagreement_deg": disagreement_deg(run, kept), "pseudo_labels": int(kept.sum())}
+
+
+def disagreement_deg(run: TrackRun, frames: np.ndarray) -> float:
+    """Mean angle (deg) between the per-frame PnP poses and the smoothed track over ``frames`` (F,)
+    bool (those PnP posed); inf when there is none."""
+    q, _, _ = tracked_poses(run)
+    poses = run.predictions.poses
+    posed = frames & poses.success & np.all(np.isfinite(q), axis=1)
+    return float(np.degrees(metrics.rotation_error(poses.q[posed], q[posed])).mean()) if posed.any() else float("inf")
+
+
+def compare_rounds(after: TrackRun, before: TrackRun) -> dict[str, float]:
+    """The guard's like-for-like figures: the disagreement of both rounds over the frames both
+    keep (a round that supports more, harder frames is not penalised for their disagreement)."""
+    both = tracked_poses(after)[2] & tracked_poses(before)[2]
+    return {"common_frames": int(both.sum()), "disagreement_common_deg": disagreement_deg(after, both),
+            "disagreement_common_before_deg": disagreement_deg(before, both)}
 
 
 def agreement_deg(run: TrackRun, previous: TrackRun) -> float:
@@ -180,10 +194,14 @@ def pseudo_label_error(run: TrackRun) -> dict[str, float] | None:
 
 
 def round_is_better(after: dict[str, float], before: dict[str, float], plan: AdaptPlan) -> bool:
-    """The guard: a round is kept unless the track got less self-consistent."""
+    """The guard: a round is kept unless the track got less self-consistent: fewer supported frames
+    (by more than ``plan.supported_drop``), or per-frame poses further from the track over the
+    frames both rounds keep (by more than ``plan.disagreement_growth``)."""
     if after["supported_share"] < before["supported_share"] - plan.supported_drop:
         return False
-    return after["disagreement_deg"] <= before["disagreement_deg"] * plan.disagreement_growth
+    grown = after.get("disagreement_common_deg", after["disagreement_deg"])
+    was = after.get("disagreement_common_before_deg", before["disagreement_deg"])
+    return grown <= was * plan.disagreement_growth
 
 
 # ----------------------------------------------------------------------------------------------
@@ -283,6 +301,7 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
         after = _track(candidate, footage, split, device)
         entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,
                  "trained_on_pseudo_labels": sum(len(s) for s in pseudo), **consistency(after),
+                 **compare_rounds(after, current),
                  "agreement_with_previous_deg": agreement_deg(after, current),
                  "pseudo_label_error": pseudo_label_error(after), "minutes": (time.monotonic() - t0) / 60}
         entry["kept"] = round_is_better(entry, record["rounds"][-1], plan)
@@ -357,7 +376,8 @@ def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: 
     after = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
     record = {"mode": "tta", "rounds": [
         {"round": 0, "checkpoint": str(checkpoint), **consistency(before), "pseudo_label_error": pseudo_label_error(before)},
-        {"round": 1, "frames_seen": frames, **consistency(after), "agreement_with_previous_deg": agreement_deg(after, before),
+        {"round": 1, "frames_seen": frames, **consistency(after), **compare_rounds(after, before),
+         "agreement_with_previous_deg": agreement_deg(after, before),
          "pseudo_label_error": pseudo_label_error(after), "minutes": (time.monotonic() - t0) / 60}]}
     record["rounds"][1]["kept"] = round_is_better(record["rounds"][1], record["rounds"][0], AdaptPlan())
     if record["rounds"][1]["kept"]:
