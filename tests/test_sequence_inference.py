@@ -108,3 +108,12 @@ def test_the_cli_constants_match_the_library() -> None:
     assert export.MIN_OPSET == MIN_OPSET and train.WARM_START_DIR == WARM_START_DIR
     assert set(restyle.LOOKS) == set(LOOK_SALT)
     assert np.isfinite(metrics.DISTANCE_EDGES).all()
+
+
+def test_a_crop_wholly_outside_the_image_is_black_not_an_error(sequences) -> None:
+    from spacepose.data.samples import TripletDataset
+
+    data, _ = sequences
+    samples = TripletDataset(load_dataset(data), "test", tiny_config(), train=False)
+    far = np.array([5000.0, 5000.0, 5100.0, 5100.0])
+    assert int(samples.sample(0, box=far)["images"].sum()) == 0

@@ -278,6 +278,8 @@ class TripletDataset(torch.utils.data.Dataset):
             image = self.read_frame(frame, flag, factor)
             return warp_to_crop(image, reduced_affine(affine, factor) if factor > 1 else affine, self.input_size)
         window, offset = self.read_frame_window(frame, [affine], self.input_size)
+        if window.size == 0:  # a crop wholly outside the image (a box from wild keypoints) sees nothing
+            return np.zeros((*self.input_size, 3), dtype=np.uint8)
         return warp_to_crop(window, offset_affine(affine, offset), self.input_size)
 
     def camera_of(self, frame: Frame) -> Camera:

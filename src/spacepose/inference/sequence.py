@@ -38,6 +38,7 @@ from spacepose.inference.crops import (
     detection_box,
     keypoint_box,
     min_box_side,
+    plausible_box,
 )
 from spacepose.inference.options import inference_config, needs_oracle_flow
 from spacepose.inference.predictions import Predictions, box_diagonals, frame_fields
@@ -167,7 +168,12 @@ class _Runner:
             sequence_index, frame = self.frame(i)
             r.annotation = self.crops.update(sequence_index, frame, r.pose, r.keypoints, r.confidence)
             box = keypoint_box(r.keypoints, r.confidence, 0.0, self.cfg.track.track_box_enlarge)
-            self.last_box[sequence_index] = at_least(box if box is not None else r.box, self.smallest)
+            box = at_least(box if box is not None else r.box, self.smallest)
+            # Wild keypoints (a network that has lost the spacecraft) would crop outside the image:
+            # the next frame of the run then looks at the whole image instead.
+            camera = self.dataset.camera
+            self.last_box[sequence_index] = box if plausible_box(box, camera) else detection_box(
+                camera, self.cfg.data.crop_margin)
 
 
 def _frames_in_lockstep(samples: TripletDataset, num_sequences: int) -> list[list[int]]:
