@@ -8,6 +8,7 @@ to a temporary file in the target's folder (same file system), are flushed to di
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import tempfile
 from pathlib import Path
@@ -59,3 +60,12 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     if not isinstance(text, str):
         raise TypeError(f"atomic_write_text needs a str, got {type(text).__name__}")
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def file_sha256(path: Path | str) -> str:
+    """The SHA-256 of a file's bytes (hex), read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

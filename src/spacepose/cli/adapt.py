@@ -17,13 +17,8 @@ MODES = ("self-training", "tta")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     common.add_checkpoint(parser)
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--data", type=Path, help="a dataset folder whose --split is the footage (labels never trained on)")
-    source.add_argument("--images", type=Path, help="an image sequence: DIR/<sequence>/<file> or a flat folder, in time order")
-    source.add_argument("--video", type=Path, help="a video file (read with OpenCV's VideoCapture)")
-    common.add_data_options(parser)
-    parser.add_argument("--split", default="test", help="the split of --data that is the footage (default test)")
-    parser.add_argument("--fps", type=float, default=None, help="frame rate of --images (default 10) or --video (default: its own)")
+    common.add_footage(parser, "a dataset folder whose --split is the footage (labels never trained on)",
+                       "the split of --data that is the footage (default test)")
     parser.add_argument("--synthetic", type=Path, required=True,
                         help="a labelled synthetic dataset of the same spacecraft (its train split is mixed in)")
     common.add_out_folder(parser, "round-<k>/ runs, adapt.json, adapted.pt")
@@ -42,15 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
     from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
-    from spacepose.pipeline.track import footage_dataset
 
     plan = AdaptPlan(rounds=args.rounds, steps=args.steps)  # checks the counts before any loading
-    if args.data is not None:
-        footage = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points,
-                               splits=args.splits, images_of=[args.split])
-        split = args.split
-    else:
-        footage, split = footage_dataset(args.images, args.video, args.camera, args.points, args.fps, args.out / "frames")
+    footage, split = common.load_footage(args)
     synthetic = load_dataset(args.synthetic)
     from spacepose.inference.options import resolve_device
 

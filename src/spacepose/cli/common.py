@@ -40,6 +40,30 @@ def add_data_options(parser: argparse.ArgumentParser) -> None:
                         help="folder of <split>.txt sequence lists regrouping the dataset's sequences")
 
 
+def add_footage(parser: argparse.ArgumentParser, data_help: str, split_help: str) -> None:
+    """The frames a command works through in time order: ``--data`` (a split of a dataset),
+    ``--images`` or ``--video`` (with ``--camera``, ``--points``, ``--fps``); read by ``load_footage``."""
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--data", type=Path, help=data_help)
+    source.add_argument("--images", type=Path, help="an image sequence: DIR/<sequence>/<file> or a flat folder, in time order")
+    source.add_argument("--video", type=Path, help="a video file (read with OpenCV's VideoCapture)")
+    add_data_options(parser)
+    parser.add_argument("--split", default="test", help=split_help)
+    parser.add_argument("--fps", type=float, default=None, help="frame rate of --images (default 10) or --video (default: its own)")
+
+
+def load_footage(args: argparse.Namespace):
+    """(dataset, split) of ``add_footage``'s flags; a video's frames are extracted into OUT/frames."""
+    from spacepose.data import load_dataset
+    from spacepose.pipeline.track import footage_dataset
+
+    if args.data is not None:
+        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points,
+                               splits=args.splits, images_of=[args.split])
+        return dataset, args.split
+    return footage_dataset(args.images, args.video, args.camera, args.points, args.fps, args.out / "frames")
+
+
 def add_device(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default=None,
                         help="cpu, cuda or cuda:N (default: the config's infer.device, auto: cuda when available)")

@@ -15,13 +15,8 @@ from spacepose.cli import common
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     common.add_checkpoint(parser)
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--data", type=Path, help="a dataset folder (neutral, SPADES-RGB or SPARK-2024 layout)")
-    source.add_argument("--images", type=Path, help="an image sequence: DIR/<sequence>/<file> or a flat folder, in time order")
-    source.add_argument("--video", type=Path, help="a video file (read with OpenCV's VideoCapture)")
-    common.add_data_options(parser)
-    parser.add_argument("--split", default="test", help="the split of --data to track (default test)")
-    parser.add_argument("--fps", type=float, default=None, help="frame rate of --images (default 10) or --video (default: its own)")
+    common.add_footage(parser, "a dataset folder (neutral, SPADES-RGB or SPARK-2024 layout)",
+                       "the split of --data to track (default test)")
     common.add_out_folder(parser, "poses.csv, frame_poses.csv, keypoints.csv, report.md, metrics.json, overlay video")
     parser.add_argument("--smooth", action="store_true", help="add the offline forward-backward (RTS) pass")
     parser.add_argument("--boxes", type=Path, default=None,
@@ -33,15 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from spacepose.data import load_dataset
-    from spacepose.pipeline.track import footage_dataset, track_dataset
+    from spacepose.pipeline.track import track_dataset
 
-    if args.data is not None:
-        dataset = load_dataset(args.data, format=args.format, camera=args.camera, points=args.points, splits=args.splits,
-                               images_of=[args.split])
-        split = args.split
-    else:
-        dataset, split = footage_dataset(args.images, args.video, args.camera, args.points, args.fps, args.out / "frames")
+    dataset, split = common.load_footage(args)
     result = track_dataset(args.checkpoint, dataset, split, args.out, smooth=args.smooth, device=args.device,
                            test_rotations=args.test_rotations, overrides=args.overrides, boxes=args.boxes,
                            progress=not args.no_progress)

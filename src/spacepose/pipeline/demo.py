@@ -266,7 +266,7 @@ def _same_generator_options(path: Path, options) -> bool:
 
 def _same_mesh_file(path: Path, mesh: str) -> bool:
     """Whether the dataset.json at ``path`` was made from the mesh file as it is now (its checksum)."""
-    from spacepose.synthetic.mesh_model import file_sha256
+    from spacepose.atomic import file_sha256
 
     recorded = json.loads(path.read_text()).get("generator", {}).get("mesh", {}).get("sha256")
     return Path(mesh).is_file() and recorded == file_sha256(Path(mesh))

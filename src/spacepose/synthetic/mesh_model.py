@@ -48,7 +48,6 @@ metres, or keypoints that do not fit the mesh; ``ConfigError`` for option values
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +55,7 @@ from typing import Literal
 
 import numpy as np
 
+from spacepose.atomic import file_sha256
 from spacepose.config import ConfigError
 from spacepose.data.records import DataError
 from spacepose.synthetic.renderer import MAX_PARTS
@@ -529,14 +529,6 @@ def symmetry_check(points: np.ndarray) -> tuple[list[dict], list[str]]:
         f"the keypoint set is nearly symmetric: a {best.angle_deg:.0f} deg body rotation maps it onto itself up to a "
         f"relabelling (RMS residual {best.residual_m:.3g} m; {len(found)} such rotation(s)), so the poses it relates "
         "look alike to the network; pick keypoints that break the symmetry (--keypoints points.json or another auto:N)"]
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def check_size(path: Path, units: str, lo: np.ndarray, hi: np.ndarray) -> None:

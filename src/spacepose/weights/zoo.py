@@ -18,12 +18,12 @@ recorded one (damaged, replaced, or a partial copy) is refused before anything i
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from spacepose.atomic import file_sha256
 from spacepose.config import ConfigError
 from spacepose.weights import ZOO_PREFIX as PREFIX
 
@@ -125,14 +125,6 @@ def zoo_entry(name: str) -> ZooEntry:
             return entry
     raise ZooError(f"zoo:{bare}: no such entry in spacepose's zoo; entries: "
                    f"{', '.join(e.name for e in ENTRIES)} (spacepose zoo list)")
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def zoo_weights(name: str) -> Path:
