@@ -1,10 +1,12 @@
 """Label-free adaptation on the project's own domain-shift benchmark: before and after, each round,
 self-training against test-time adaptation, MA against N-MA.
 
-    python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera]
+    python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera] \
+        [--arm baseline --synthetic default]
 
 Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
-baseline arm's MA and N-MA models). For each shifted look, the look's test sequences are cut in
+MA and N-MA models of ``--arm``, default the baseline; ``--synthetic``: the labelled set mixed in,
+default the default look's, ``randomized`` for an arm trained on randomised looks). For each shifted look, the look's test sequences are cut in
 two: the first half is the unlabelled footage (its labels never trained on; compared only, as
 ``spacepose adapt`` reports them) and the second half the held-out test set. Each model is
 evaluated on the held-out half before, after self-training (``pipeline.adapt.adapt``: rounds of
@@ -65,16 +67,18 @@ def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, o
     return record
 
 
-def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan) -> list[dict]:
+def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm: str = "baseline",
+             synthetic_set: str = "default") -> list[dict]:
     root = shift / f"seed{seed}"
-    synthetic = load_dataset(root / "default" / "data")
-    in_domain = dataclasses.replace(synthetic, splits={"test": synthetic.split("test")})
+    default = load_dataset(root / "default" / "data")
+    synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
+    in_domain = dataclasses.replace(default, splits={"test": default.split("test")})
     footage, held_out = halves(load_dataset(root / "looks" / look))
     rows = []
     for label, folder in MODELS.items():
-        start = root / "arms" / "baseline" / folder / "best.pt"
-        base = out / f"seed{seed}" / look / folder
-        row = {"seed": seed, "look": look, "model": label,
+        start = root / "arms" / arm / folder / "best.pt"
+        base = out / f"seed{seed}" / arm / look / folder if arm != "baseline" else out / f"seed{seed}" / look / folder
+        row = {"seed": seed, "look": look, "model": label, "arm": arm, "synthetic": synthetic_set,
                "before": evaluated(start, held_out, base / "eval-before"),
                "before_in_domain": evaluated(start, in_domain, base / "eval-before-in-domain")}
         for mode in ("self-training", "tta"):
@@ -92,8 +96,8 @@ def _cell(m: dict) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| seed | look | model | before | self-training | tta | in-domain before / ST / tta | rounds kept (ST) | "
-             "pseudo-label E_q before -> after (deg) | ST minutes |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| seed | arm | look | model | before | self-training | tta | in-domain before / ST / tta | rounds kept (ST) | "
+             "pseudo-label E_q before -> after (deg) | ST minutes |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         st = r["self-training"]["record"]
         kept = sum(1 for e in st["rounds"][1:] if e.get("kept"))
@@ -101,7 +105,7 @@ def table(rows: list[dict]) -> str:
         shown = " -> ".join(f"{e['e_q_deg']:.1f}" for e in errors if e)
         in_domain = " / ".join(f"{m['pck10_pred']:.2f}" for m in (
             r["before_in_domain"], r["self-training"]["after_in_domain"], r["tta"]["after_in_domain"]))
-        lines.append(f"| {r['seed']} | {r['look']} | {r['model']} | {_cell(r['before'])} | "
+        lines.append(f"| {r['seed']} | {r.get('arm', 'baseline')} | {r['look']} | {r['model']} | {_cell(r['before'])} | "
                      f"{_cell(r['self-training']['after'])} | {_cell(r['tta']['after'])} | {in_domain} | "
                      f"{kept} of {len(st['rounds']) - 1} | {shown} | {st.get('benchmark_minutes', float('nan')):.1f} |")
     return "\n".join(lines) + "\n"
@@ -115,16 +119,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--looks", nargs="+", default=["polygons", "camera"])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--arm", default="baseline", help="domain_shift.py's arm whose models start (default baseline)")
+    parser.add_argument("--synthetic", default="default", choices=("default", "randomized", "mixed"),
+                        help="the labelled set mixed with the pseudo-labels (default: the default look's)")
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
     args = parser.parse_args(argv)
     results = args.out / "results.json"
     rows = json.loads(results.read_text()) if results.exists() else []
     if not args.table:
         plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed)
-        done = {(r["seed"], r["look"]) for r in rows}
+        done = {(r["seed"], r.get("arm", "baseline"), r["look"]) for r in rows}
         for look in args.looks:
-            if (args.seed, look) not in done:
-                rows += run_look(args.shift, args.seed, look, args.out, plan)
+            if (args.seed, args.arm, look) not in done:
+                rows += run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic)
                 args.out.mkdir(parents=True, exist_ok=True)
                 results.write_text(json.dumps(rows, indent=1) + "\n")
     print(table(rows), end="")

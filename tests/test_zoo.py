@@ -102,3 +102,15 @@ def test_the_cli_lists_the_zoo(capsys):
     assert "zoo:cpu-single-frame" in capsys.readouterr().out
     assert main(["zoo", "reproduce", "nope", "--out", "x"]) == 2
     assert "no such entry" in capsys.readouterr().err
+
+
+def test_training_starts_from_a_zoo_reference(tiny_entry, tmp_path):
+    """``train.init_from=zoo:NAME`` is a zoo reference, not a file called "zoo:NAME"."""
+    from spacepose.train.distributed import DistributedContext
+    from spacepose.train.loop import _build_model
+
+    cfg = load_config("cpu", TINY + ["model.motion_aware=false", "train.init_from=zoo:tiny"])
+    model = _build_model(cfg, tmp_path, DistributedContext(0, 0, 1, torch.device("cpu")), resume=False)
+    shipped, _ = load_model("zoo:tiny")
+    assert torch.equal(model.encoder.vit.pos_embed, shipped.encoder.vit.pos_embed)
+    assert (tmp_path / "init_from.json").exists()

@@ -255,7 +255,8 @@ def solve_poses(
     seed: int = 0,
     crop_diagonals: np.ndarray | None = None,
 ) -> PoseBatch:
-    """``solve_pose`` over frames: (F, N, 2) image px, (F, N) confidences and optionally (F,) crop
+    """``solve_pose`` over frames: (F, N, 2) image px, (F, N) confidences, 3D keypoints (N, 3) for
+    every frame or (F, N, 3) one set per frame (a fleet's sequences), and optionally (F,) crop
     diagonals in image px -> PoseBatch."""
     keypoints_2d = np.asarray(keypoints_2d, dtype=np.float64)
     confidence = np.asarray(confidence, dtype=np.float64)
@@ -265,8 +266,12 @@ def solve_poses(
     diagonals = [None] * frames if crop_diagonals is None else np.asarray(crop_diagonals, dtype=np.float64).ravel()
     if len(diagonals) != frames:
         raise ValueError(f"solve_poses got {len(diagonals)} crop diagonals for {frames} frames")
+    points = np.asarray(keypoints_3d, dtype=np.float64)
+    per_frame = points if points.ndim == 3 else [points] * frames
+    if len(per_frame) != frames:
+        raise ValueError(f"solve_poses got {len(per_frame)} 3D keypoint sets for {frames} frames")
     estimates = [
-        solve_pose(k, c, keypoints_3d, camera, cfg, seed, d) for k, c, d in zip(keypoints_2d, confidence, diagonals)
+        solve_pose(k, c, p, camera, cfg, seed, d) for k, c, p, d in zip(keypoints_2d, confidence, per_frame, diagonals)
     ]
     return stack_estimates(estimates, keypoints_2d.shape[1])
 

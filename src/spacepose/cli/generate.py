@@ -133,6 +133,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recentre", action="store_true",
                         help="move the mesh's bounding-box centre to the body origin (recorded); "
                              "default: the file's origin")
+    parser.add_argument("--fleet", action="store_true",
+                        help="a new procedural spacecraft per sequence with its own 8 extreme keypoints "
+                             "(points/<sequence>.json): data for a generic encoder; not with --model")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -161,6 +164,7 @@ def options_from_args(args: argparse.Namespace) -> GeneratorOptions:
         appearance=args.appearance,
         appearance_ranges=dataclasses.replace(AppearanceRanges(), **dict(args.appearance_range)),
         model=args.model,
+        fleet=args.fleet,
         units=args.units,
         up=args.up,
         keypoints=args.keypoints or _DEFAULTS.keypoints,

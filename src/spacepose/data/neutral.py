@@ -236,6 +236,8 @@ def read_neutral(
                 result[split] = [sequences[name] for name in listed[split]]  # the list's order
             else:
                 result[split] = list(sequences.values())
+    if (root / "points").is_dir() and points is None:
+        _read_sequence_points(root / "points", result, names, mockup_scale)
     extras = root / "extras"
     return Dataset(
         root=root.resolve(),
@@ -249,6 +251,20 @@ def read_neutral(
         mockup_scale_ratio=ratio,
         mockup_scale=mockup_scale,
     )
+
+
+def _read_sequence_points(folder: Path, splits: dict[str, list[Sequence]], names: list[str], mockup_scale: str) -> None:
+    """Give every sequence with a ``folder/<sequence>.json`` its own keypoints (a fleet); DataError
+    naming the file when its keypoints are not points.json's by name and count."""
+    for sequences in splits.values():
+        for sequence in sequences:
+            path = folder / f"{sequence.name}.json"
+            if not path.is_file():
+                continue
+            own, own_names, _ = read_dataset_points(path, mockup_scale)
+            if own_names != names:
+                raise DataError(f"{path}: keypoints {own_names}; expected points.json's {names} (same names, same order)")
+            sequence.keypoints_3d = own
 
 
 def _read_split_table(root: Path, split: str, fps: float, num_keypoints: int) -> dict[str, Sequence]:

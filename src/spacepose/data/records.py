@@ -86,11 +86,14 @@ class Frame:
 class Sequence:
     """Frames of one trajectory, sorted by ``Frame.index``. ``camera``: the camera of these frames
     when it is not their dataset's (a dataset that joins a synthetic set and a user's footage, as
-    ``spacepose adapt`` trains on); None: the dataset's."""
+    ``spacepose adapt`` trains on); None: the dataset's. ``keypoints_3d``: (N, 3) body metres of
+    this sequence's own spacecraft when it is not the dataset's (a fleet, ``spacepose generate
+    --fleet``); None: the dataset's."""
 
     name: str
     frames: list[Frame]
     camera: Camera | None = None
+    keypoints_3d: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -121,6 +124,19 @@ class Dataset:
     @property
     def num_keypoints(self) -> int:
         return int(self.keypoints_3d.shape[0])
+
+    def points_of(self, sequence: Sequence) -> np.ndarray:
+        """The 3D keypoints (N, 3) of ``sequence``'s spacecraft: its own or the dataset's."""
+        return self.keypoints_3d if sequence.keypoints_3d is None else sequence.keypoints_3d
+
+    def own_points(self) -> dict[str, np.ndarray]:
+        """Sequence name -> its own 3D keypoints, for the sequences that have them (a fleet)."""
+        return {s.name: s.keypoints_3d for seqs in self.splits.values() for s in seqs if s.keypoints_3d is not None}
+
+    @property
+    def one_spacecraft(self) -> bool:
+        """True unless some sequence has keypoints of its own (a fleet)."""
+        return all(s.keypoints_3d is None for seqs in self.splits.values() for s in seqs)
 
     def split(self, name: str) -> list[Sequence]:
         if name not in self.splits:

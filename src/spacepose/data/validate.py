@@ -154,9 +154,7 @@ def _check_poses(frames: list[Frame], dataset: Dataset, problems: _Problems) -> 
             )
 
     cam = dataset.camera
-    points = dataset.keypoints_3d
-    depth = transform_points(q, t, points)[..., 2]  # (F, N)
-    uv = project_points(q, t, points, cam.K, cam.dist)  # (F, N, 2)
+    depth, uv = _projected(labelled, q, t, dataset)
     inside = (depth > 0) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= cam.width - 0.5)
     inside &= (uv[..., 1] >= -0.5) & (uv[..., 1] <= cam.height - 0.5)
     summary = {
@@ -167,6 +165,18 @@ def _check_poses(frames: list[Frame], dataset: Dataset, problems: _Problems) -> 
     }
     summary.update(_check_stored_keypoints(labelled, uv, problems))
     return summary
+
+
+def _projected(labelled: list[Frame], q: np.ndarray, t: np.ndarray, dataset: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """Camera depth (F, N) and pixels (F, N, 2) of each frame's 3D keypoints (its sequence's own
+    in a fleet) under its pose."""
+    cam, own = dataset.camera, dataset.own_points()
+    if not own:
+        return transform_points(q, t, dataset.keypoints_3d)[..., 2], project_points(q, t, dataset.keypoints_3d, cam.K, cam.dist)
+    points = [own.get(f.sequence, dataset.keypoints_3d) for f in labelled]
+    depth = np.stack([transform_points(a, b, p)[..., 2] for a, b, p in zip(q, t, points)])
+    uv = np.stack([project_points(a, b, p, cam.K, cam.dist) for a, b, p in zip(q, t, points)])
+    return depth, uv
 
 
 def _check_stored_keypoints(labelled: list[Frame], uv: np.ndarray, problems: _Problems) -> dict:

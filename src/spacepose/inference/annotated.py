@@ -66,12 +66,17 @@ def _collect_batch(parts: dict[str, list[np.ndarray]], batch: dict[str, Any], ke
     parts["box"].append(np.stack([crop_box(a, cfg.data.input_size) for a in affines]))
 
 
-def solve_all(keypoints: np.ndarray, confidence: np.ndarray, boxes: np.ndarray, dataset: Dataset, cfg: Config) -> PoseBatch:
-    """PnP for every frame (``spacepose.pose``) with the dataset's camera and 3D keypoints."""
+def solve_all(keypoints: np.ndarray, confidence: np.ndarray, boxes: np.ndarray, dataset: Dataset, split: str,
+              sequence_index: np.ndarray, cfg: Config) -> PoseBatch:
+    """PnP for every frame (``spacepose.pose``) with the dataset's camera and each frame's
+    sequence's 3D keypoints (``Dataset.points_of``)."""
     if len(keypoints) == 0:
         return stack_estimates([], dataset.num_keypoints)
-    return solve_poses(keypoints, confidence, dataset.keypoints_3d, dataset.camera, cfg.eval,
-                       crop_diagonals=box_diagonals(boxes))
+    points = dataset.keypoints_3d
+    if not dataset.one_spacecraft:
+        sequences = dataset.split(split)
+        points = np.stack([dataset.points_of(sequences[i]) for i in sequence_index])
+    return solve_poses(keypoints, confidence, points, dataset.camera, cfg.eval, crop_diagonals=box_diagonals(boxes))
 
 
 def predict_annotated(
@@ -87,7 +92,7 @@ def predict_annotated(
     """Run the model over a DataLoader of ``TripletDataset`` samples and solve PnP per frame.
 
     The loader may cover any subset of the split (``sequence_index`` / ``frame_index`` identify the
-    frames). PnP uses ``dataset.camera`` and ``dataset.keypoints_3d`` with ``cfg.eval``.
+    frames). PnP uses ``dataset.camera`` and each sequence's 3D keypoints with ``cfg.eval``.
     """
     device = torch.device(device)
     codec, _ = build_codecs(cfg)
@@ -117,6 +122,6 @@ def predict_annotated(
         visibility=stacked["vis"].reshape(-1, n).astype(bool),
         q_gt=stacked["q"].reshape(-1, 4),
         t_gt=stacked["t"].reshape(-1, 3),
-        poses=solve_all(keypoints, confidence, boxes, dataset, cfg) if solve_poses else None,
+        poses=solve_all(keypoints, confidence, boxes, dataset, split, sequence_index, cfg) if solve_poses else None,
         boxes=boxes,
     )

@@ -119,12 +119,14 @@ class PreviousPoseCrops:
     def __init__(self, dataset: Dataset):
         self.camera = dataset.camera
         self.keypoints_3d = dataset.keypoints_3d
+        self.own_points = dataset.own_points()  # a fleet's sequences have their own
         self.last_pose: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def box(self, sequence_index: int, frame: Frame) -> CropChoice | None:
         if sequence_index not in self.last_pose:
             return None
-        box = pose_box(*self.last_pose[sequence_index], self.keypoints_3d, self.camera)
+        points = self.own_points.get(frame.sequence, self.keypoints_3d)
+        box = pose_box(*self.last_pose[sequence_index], points, self.camera)
         return CropChoice(box, "previous pose") if plausible_box(box, self.camera) else None
 
     def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,

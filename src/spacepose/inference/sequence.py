@@ -16,6 +16,7 @@ tried at ``track.rescales`` (``search.rescale_unsure``). ``SequenceRun.passes`` 
 from __future__ import annotations
 
 import copy
+import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -163,9 +164,10 @@ class _Runner:
         for i in indices:
             r = results[i]
             crop_diagonal = box_diagonals(crop_box(r.sample["affine"].numpy(), self.cfg.data.input_size))[0]
-            r.pose = solve_pose(r.keypoints, r.confidence, self.dataset.keypoints_3d, self.dataset.camera,
-                                self.cfg.eval, crop_diagonal=crop_diagonal)
             sequence_index, frame = self.frame(i)
+            points = self.dataset.points_of(self.samples.sequences[sequence_index])
+            r.pose = solve_pose(r.keypoints, r.confidence, points, self.dataset.camera, self.cfg.eval,
+                                crop_diagonal=crop_diagonal)
             r.annotation = self.crops.update(sequence_index, frame, r.pose, r.keypoints, r.confidence)
             box = keypoint_box(r.keypoints, r.confidence, 0.0, self.cfg.track.track_box_enlarge)
             box = at_least(box if box is not None else r.box, self.smallest)
@@ -253,5 +255,5 @@ def first_frames(dataset: Dataset, split: str, limit: int | None) -> Dataset:
     per_sequence = max(1, -(-limit // len(sequences)))
     clone = copy.copy(dataset)
     clone.splits = dict(dataset.splits)
-    clone.splits[split] = [type(s)(s.name, s.frames[:per_sequence], s.camera) for s in sequences]
+    clone.splits[split] = [dataclasses.replace(s, frames=s.frames[:per_sequence]) for s in sequences]
     return clone

@@ -60,6 +60,7 @@ class TrackCrops:
 
     def __init__(self, dataset: Dataset, cfg: Config):
         self.lookalikes = track_lookalikes(cfg, dataset.keypoints_3d)
+        self.own_points = dataset.own_points()  # a fleet's sequences have their own keypoints
         self.previous_pose = PreviousPoseCrops(dataset)
         self.dataset, self.cfg = dataset, cfg
         self.trackers: dict[int, SequenceTracker] = {}
@@ -69,10 +70,15 @@ class TrackCrops:
         self.last_box: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.filter_seconds = 0.0
 
-    def tracker(self, sequence_index: int) -> SequenceTracker:
+    def points(self, frame: Frame) -> np.ndarray:
+        """The 3D keypoints of ``frame``'s spacecraft."""
+        return self.own_points.get(frame.sequence, self.dataset.keypoints_3d)
+
+    def tracker(self, sequence_index: int, frame: Frame) -> SequenceTracker:
         if sequence_index not in self.trackers:
-            self.trackers[sequence_index] = SequenceTracker(self.lookalikes, self.dataset.keypoints_3d,
-                                                            self.dataset.camera, self.cfg.track)
+            points = self.points(frame)
+            lookalikes = self.lookalikes if frame.sequence not in self.own_points else track_lookalikes(self.cfg, points)
+            self.trackers[sequence_index] = SequenceTracker(lookalikes, points, self.dataset.camera, self.cfg.track)
         return self.trackers[sequence_index]
 
     def box(self, sequence_index: int, frame: Frame) -> CropChoice | None:
@@ -84,11 +90,11 @@ class TrackCrops:
         its depth, and a crop of the wrong scale feeds back into worse keypoints."""
         if not self.cfg.track.crop_from_track:
             return self.previous_pose.box(sequence_index, frame)
-        predicted = self.tracker(sequence_index).predicted_pose(float(frame.timestamp))
+        predicted = self.tracker(sequence_index, frame).predicted_pose(float(frame.timestamp))
         if predicted is None or sequence_index not in self.last_box:
             return None
         box, before = self.last_box[sequence_index]
-        after = pose_box(*predicted, self.dataset.keypoints_3d, self.dataset.camera)
+        after = pose_box(*predicted, self.points(frame), self.dataset.camera)
         moved = at_least(_moved_box(box, before, after), min_box_side(self.cfg.data.input_size))
         return CropChoice(moved, "track") if plausible_box(moved, self.dataset.camera) else None
 
@@ -96,7 +102,7 @@ class TrackCrops:
                confidence: np.ndarray) -> TrackedPose:
         self.previous_pose.update(sequence_index, frame, estimate, keypoints, confidence)
         t0 = time.perf_counter()
-        tracked = self.tracker(sequence_index).step(float(frame.timestamp), estimate, keypoints, confidence)
+        tracked = self.tracker(sequence_index, frame).step(float(frame.timestamp), estimate, keypoints, confidence)
         self.filter_seconds += time.perf_counter() - t0
         # Every keypoint (the spacecraft's whole extent), with headroom: a crop smaller than the
         # spacecraft pulls its keypoints inside it, which would shrink the next crop again.
@@ -105,7 +111,7 @@ class TrackCrops:
         if lost or not np.all(np.isfinite(tracked.q)):
             self.last_box.pop(sequence_index, None)  # the next frame is searched for
         elif box is not None and tracked.used:
-            seen = pose_box(tracked.q, tracked.t, self.dataset.keypoints_3d, self.dataset.camera)
+            seen = pose_box(tracked.q, tracked.t, self.points(frame), self.dataset.camera)
             self.last_box[sequence_index] = (box, seen)
         return tracked
 

@@ -62,7 +62,7 @@ def export_safetensors(model: torch.nn.Module, cfg: Config, path: Path) -> None:
         save_file(tensors, str(tmp), metadata={"config": json.dumps(config_to_dict(cfg))})
 
 
-def init_from_checkpoint(model: torch.nn.Module, path: Path) -> dict[str, list[str]]:
+def init_from_checkpoint(model: torch.nn.Module, path: Path | str) -> dict[str, list[str]]:
     """Copy into ``model`` the parameters and buffers of checkpoint ``path`` that fit it.
 
     A tensor is copied when the model has one of the same name and shape. One renaming rule

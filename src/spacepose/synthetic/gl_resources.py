@@ -118,6 +118,12 @@ class GlResources:
         )
         self.shadow_vao = self.ctx.vertex_array(self.shadow_prog, [(self.model_vbo, "3f 16x", "in_position")])
 
+    def replace_model(self, model: SpacecraftModel) -> None:
+        """Release the model's vertex buffer and arrays and upload ``model``'s instead."""
+        for handle in (self.model_vao, self.shadow_vao, self.model_vbo):
+            handle.release()
+        self._upload_model(model)
+
     def _texture(self, pixels: np.ndarray, volume: bool = False):
         """A mipmapped RGBA texture (3D for ``volume``) of uint8 ``pixels``."""
         data = np.ascontiguousarray(pixels).tobytes()

@@ -184,16 +184,13 @@ class Renderer:
         self._near, self._far = float(near_m), float(far_m)
         self.ctx = context if context is not None else create_context()
         self._owns_context = context is None
-        self.model = model
         self.camera = camera
         self.width, self.height = int(camera.width), int(camera.height)
         self.K = np.asarray(camera.K, dtype=np.float64)
         self.shadows = shadows
         self.antialias = antialias
         self.shadow_map_size = shadow_map_size or auto_shadow_map_size(self.width, self.height)
-        self._radius = model.bounding_radius * 1.02
-        lo, hi = model.mesh.positions.min(axis=0), model.mesh.positions.max(axis=0)
-        self._corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        self._take_model(model)
         self._scene: Scene | None = None
         self._spot: SpotLight | None = None
         self._noise = False
@@ -208,6 +205,22 @@ class Renderer:
             raise
 
     # ----------------------------------------------------------------- per sequence
+
+    def set_model(self, model: SpacecraftModel) -> None:
+        """Draw ``model`` in the frames that follow (a fleet's spacecraft change per sequence),
+        with its own materials; the camera, clip planes and scene stay."""
+        if max(model.parts) >= MAX_PARTS:
+            raise ValueError(f"part ids must be below {MAX_PARTS}")
+        self._take_model(model)
+        self.gl.replace_model(model)
+        self.set_materials(None)
+
+    def _take_model(self, model: SpacecraftModel) -> None:
+        """The model and what the passes need of its extent: the shadow sphere and the box corners."""
+        self.model = model
+        self._radius = model.bounding_radius * 1.02
+        lo, hi = model.mesh.positions.min(axis=0), model.mesh.positions.max(axis=0)
+        self._corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
     def set_materials(self, materials: dict[int, Material] | None, pattern_strength: float = 1.0) -> None:
         """Materials by part id for the frames that follow (None: the model's own; a part missing

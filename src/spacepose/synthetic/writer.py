@@ -5,6 +5,7 @@ built-in Proba-2-like model or of the user's mesh (``GeneratorOptions.model``,
 Layout written under ``out``::
 
     camera.json  points.json           pinhole K (distCoeffs = 0: images are rendered without distortion)
+    points/RT000.json ...              a fleet only: each sequence's own keypoints
     images/RT000/img000_RT000.png ...  8-bit RGB, sequences RT000, RT001, ...
     extras/RT000/{depth,mask,flow}/    optional, at the paths of records.extras_path
     {train,val,test}.csv               poses, timestamps (s), exact 2D keypoints with visibility, bbox
@@ -23,6 +24,10 @@ tolerances, so it spans the same share of the image. dataset.json's ``generator.
 the mesh was read (file, checksum, units, up axis, ``mesh_to_body``, parts, materials, winding), the
 scale, the keypoints and each one's share of frames where it is visible, and the warnings (a nearly
 symmetric keypoint set; a keypoint visible in under 10 % of the frames).
+
+A fleet (``GeneratorOptions.fleet``): every sequence renders its own procedural spacecraft
+(``synthetic.fleet.fleet_spacecraft(seed, i)``) and labels its own extreme keypoints, written to
+``points/<sequence>.json``, which readers give that sequence (``Sequence.keypoints_3d``).
 
 Flow extras: for frame t, flow to t - g and t + g with g = ``gap``; at the ends of a sequence the
 neighbour is clamped into the sequence and the file is named by the actual distance (as
@@ -70,13 +75,14 @@ from spacepose.synthetic.renderer import (
     RenderingUnavailable,
     configure_llvmpipe_threads,
 )
+from spacepose.synthetic.fleet import fleet_spacecraft
 from spacepose.synthetic.spacecraft import Part, SpacecraftModel, proba2_model
 
 EXTRAS = ("depth", "mask", "flow")
 BACKGROUND_CHOICES = ("earth", "space", "mixed")
 LIGHTING_CHOICES = ("easy", "hard", "mixed")
 # What --overwrite removes (and nothing else): the entries this module writes.
-GENERATED_ENTRIES = ("images", "extras", "splits", "camera.json", "points.json", "preview.png") + tuple(
+GENERATED_ENTRIES = ("images", "extras", "splits", "points", "camera.json", "points.json", "preview.png") + tuple(
     f"{s}.csv" for s in SPLITS
 )
 
@@ -138,6 +144,10 @@ class GeneratorOptions:
     up: UpAxis | None = None
     keypoints: str = DEFAULT_KEYPOINTS
     recentre: bool = False
+    # A fleet: every sequence its own procedural spacecraft (``synthetic.fleet``, drawn from (seed,
+    # sequence)) with its own keypoints, written to points/<sequence>.json; points.json then holds
+    # the keypoint names and the first sequence's points. For generic encoders; not with ``model``.
+    fleet: bool = False
     # Lengths of the scene against the built-in model's: a mesh's bounding radius over the
     # built-in model's, set by ``resolve_target`` with range_m and distance_thresholds_m multiplied
     # by it (so the target spans the same share of the image); it scales the renderer's clip planes
@@ -184,6 +194,7 @@ class GeneratorOptions:
         check(self.up in (None, "y", "z"), "up", "y, z or None (the format's default)")
         mesh_set = (self.units, self.up, self.keypoints, self.recentre) != ("m", None, DEFAULT_KEYPOINTS, False)
         check(self.model is not None or not mesh_set, "model", "a mesh file when units, up, keypoints or recentre are set")
+        check(not (self.fleet and self.model is not None), "fleet", "False with a mesh (model): a fleet draws its own")
 
     def camera(self) -> Camera:
         """Square pixels, principal point at the image centre, no distortion."""
@@ -210,6 +221,8 @@ class GeneratorOptions:
         if self.model is None:  # the built-in model's record stays what it was before meshes existed
             for key in ("model", "units", "up", "keypoints", "recentre", "scene_scale"):
                 out.pop(key)
+        if not self.fleet:
+            out.pop("fleet")
         if self.appearance == "default":
             out.pop("appearance")  # a default dataset's record stays what it was before looks existed
         else:
@@ -394,12 +407,23 @@ class SequenceWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def _sequence_model(self, job: SequenceJob) -> SpacecraftModel:
+        """The spacecraft of one sequence: the dataset's, or a fleet's own (drawn, set in the
+        renderer and its keypoints written to points/<sequence>.json)."""
+        if not self.options.fleet:
+            return self.model
+        model = fleet_spacecraft(self.options.seed, job.index)
+        self.renderer.set_model(model)
+        neutral.write_points_json(self.root / "points" / f"{job.name}.json", model.keypoints, model.keypoint_names)
+        return model
+
     def write_sequence(self, job: SequenceJob, progress: Callable[[int], None] | None = None) -> SequenceResult:
         """Render, label and write every frame (and extras) of one sequence."""
         opts = self.options
         rng, trajectory, sequence_scene, bin_name = sample_sequence_plan(job.index, opts)
         noise_base = int(rng.integers(0, 2**30))
-        look, sequence_scene = sample_sequence_appearance(job.index, opts, trajectory, sequence_scene, self.model.parts)
+        model = self._sequence_model(job)
+        look, sequence_scene = sample_sequence_appearance(job.index, opts, trajectory, sequence_scene, model.parts)
         times = np.arange(opts.frames) / opts.fps
         qs, ts = trajectory.pose_at(times)
         self.renderer.set_scene(sequence_scene)
@@ -415,7 +439,7 @@ class SequenceWriter:
         for k in range(opts.frames):
             blur = _blur_poses(trajectory, times[k], exposure_s, opts.blur_subframes)
             out = self.renderer.render(qs[k], ts[k], noise_seed=noise_base + k, blur_poses=blur)
-            uv, visibility, box = labels.frame_labels(qs[k], ts[k], self.model.keypoints, K, out.depth, out.part_id,
+            uv, visibility, box = labels.frame_labels(qs[k], ts[k], model.keypoints, K, out.depth, out.part_id,
                                                       opts.scene_scale)
             frame = Frame(
                 image_path=self.root / "images" / job.name / frame_filename(job.name, k),
@@ -586,6 +610,8 @@ def resolve_target(options: GeneratorOptions) -> tuple[SpacecraftModel, Generato
     distance_thresholds_m multiplied by scene_scale / options.scene_scale (so resolved options come
     back unchanged). Raises DataError / ConfigError for the mesh, its keypoints or the result.
     """
+    if options.fleet:
+        return fleet_spacecraft(options.seed, 0), options
     if options.model is None:
         return proba2_model(), options
     from spacepose.synthetic.mesh_model import load_spacecraft, reference_radius
@@ -629,7 +655,7 @@ def _dataset_info(options: GeneratorOptions, model: SpacecraftModel, splits: dic
         "generator": {
             "name": "spacepose.synthetic",
             "version": __version__,
-            "model": model.name,
+            "model": "fleet" if options.fleet else model.name,
             "parts": {str(pid): part.name for pid, part in model.parts.items()},
             "options": options.to_json(),
             "distance_bins_m": {"close": [lo, t0], "mid": [t0, t1], "far": [t1, hi]},
@@ -646,6 +672,9 @@ def _dataset_info(options: GeneratorOptions, model: SpacecraftModel, splits: dic
     }
     if options.model is not None:
         info["generator"]["mesh"] = mesh_info(model, options, results)
+    if options.fleet:
+        info["generator"]["notes"]["keypoints"] = ("a fleet: every sequence its own spacecraft, its keypoints in "
+                                                   "points/<sequence>.json; points.json holds the first sequence's")
     return info
 
 

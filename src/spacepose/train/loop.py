@@ -171,7 +171,7 @@ def _build_model(cfg: Config, run_dir: Path, ctx: DistributedContext, resume: bo
     """The network on this process's device, started from ``train.init_from`` when set."""
     model = models.build_model(cfg)
     if cfg.train.init_from and not resume:
-        report = init_from_checkpoint(model, Path(cfg.train.init_from))
+        report = init_from_checkpoint(model, cfg.train.init_from)  # a path or zoo:NAME
         if ctx.is_main:
             atomic_write_text(run_dir / "init_from.json", json.dumps({"checkpoint": cfg.train.init_from, **report}, indent=1))
             print(f"train.init_from: {len(report['loaded'])} tensors from {cfg.train.init_from}, "

@@ -114,6 +114,24 @@ CPU_SINGLE_FRAME_DR = ZooEntry(
               "e_pose": 0.440},
 )
 
+CPU_GENERIC = ZooEntry(
+    name="cpu-generic",
+    filename="cpu-generic.safetensors",
+    sha256="0" * 64,
+    summary="a generic start for a new target: cpu-single-frame-dr fine-tuned on a fleet of procedural spacecraft",
+    recipe=ZooRecipe(
+        generate=dict(sequences=1500, frames=16, width=256, height=192, seed=3000, splits=(1420.0, 40.0, 40.0),
+                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="randomized",
+                      fleet=True),
+        preset="cpu",
+        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=6000",
+                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=3000",
+                   "train.val_every=2") + STRONG_AUGMENTATION,
+        steps=6000,  # 22,720 training frames / batch 32 = 710 steps an epoch: ~8.5 epochs
+    ),
+    held_out={},
+)
+
 ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR)
 
 

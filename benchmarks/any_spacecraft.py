@@ -1,0 +1,150 @@
+"""Any spacecraft: the demo's plan on targets no zoo entry has seen, from two starts.
+
+    python benchmarks/any_spacecraft.py --out runs/any --starts zoo:cpu-generic zoo:cpu-single-frame \
+        [--targets rocket-body cubesat] [--steps 800]
+
+Two targets are built here from primitives with trimesh and saved as mesh files, as a user would
+bring them (neither is Proba-2, neither is drawn by the fleet generator behind ``zoo:cpu-generic``):
+
+- ``rocket-body``: a spent upper stage (glTF binary, metres, +Y up as glTF fixes it): a 3.2 m
+  white tank, a dark engine bell, a grey payload-adapter ring, two cable raceways and a small
+  antenna box at unequal angles, so that only they break the tank's rotational symmetry;
+- ``cubesat``: a 6U CubeSat (OBJ with its MTL, millimetres, +Z up): a 100 x 226 x 340 mm aluminium
+  body, two deployed wings of two panels each, unequal in length, a whip antenna and a camera lens.
+
+For each target and start it runs ``spacepose demo --model FILE --start START`` (generation shared
+between the starts: same plan, same bytes), which trains MA and N-MA for ``--steps`` optimiser
+steps each from the start's encoder and evaluates both in-domain and on the demo's shifted looks.
+Each run's summary.json and comparison.md are kept as ``OUT/<target>/<start>-summary.json`` and
+``-comparison.md``; ``OUT/any_spacecraft.md`` tabulates them. Work is fixed by steps and seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGETS = ("rocket-body", "cubesat")
+
+
+def _coloured(mesh, rgba: tuple[float, float, float, float], metallic: float, roughness: float, name: str):
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    mesh.visual = trimesh.visual.TextureVisuals(
+        material=PBRMaterial(name=name, baseColorFactor=list(rgba), metallicFactor=metallic, roughnessFactor=roughness))
+    return mesh
+
+
+def rocket_body_scene():
+    """The upper stage in glTF's frame: +Y along the tank's axis (the engine at -Y), metres."""
+    import trimesh
+
+    move, turn = trimesh.transformations.translation_matrix, trimesh.transformations.rotation_matrix
+    along_y = turn(-np.pi / 2, [1, 0, 0])  # trimesh's primitives stand along +Z
+    tank = trimesh.creation.cylinder(0.9, 3.2, sections=32, transform=along_y)
+    bell = trimesh.creation.cone(0.55, 0.8, sections=24, transform=move([0, -1.6, 0]) @ turn(np.pi / 2, [1, 0, 0]))
+    ring = trimesh.creation.cylinder(0.6, 0.18, sections=32, transform=move([0, 1.69, 0]) @ along_y)
+    raceway_a = trimesh.creation.box((0.12, 2.8, 0.1), move([0.93, 0.0, 0.0]))
+    angle = np.radians(115.0)
+    raceway_b = trimesh.creation.box((0.1, 1.6, 0.1), move([0.93 * np.cos(angle), 0.5, 0.93 * np.sin(angle)]))
+    antenna = trimesh.creation.box((0.25, 0.3, 0.2), move([-0.2, 1.3, -0.95]))
+    parts = {
+        "tank": _coloured(tank, (0.85, 0.85, 0.82, 1.0), 0.0, 0.5, "white_paint"),
+        "engine_bell": _coloured(bell, (0.12, 0.1, 0.09, 1.0), 0.9, 0.35, "niobium"),
+        "adapter_ring": _coloured(ring, (0.5, 0.5, 0.52, 1.0), 0.9, 0.3, "aluminium"),
+        "raceway_a": _coloured(raceway_a, (0.3, 0.3, 0.3, 1.0), 0.2, 0.6, "raceway"),
+        "raceway_b": _coloured(raceway_b, (0.3, 0.3, 0.3, 1.0), 0.2, 0.6, "raceway"),
+        "antenna_box": _coloured(antenna, (0.6, 0.45, 0.1, 1.0), 0.8, 0.4, "gold_foil"),
+    }
+    return _scene(parts)
+
+
+def cubesat_scene():
+    """The 6U CubeSat in millimetres, +Z up: body along z, wings along +-y from its top edge."""
+    import trimesh
+
+    move = trimesh.transformations.translation_matrix
+    body = trimesh.creation.box((100.0, 226.0, 340.0))
+    parts = {"body": _coloured(body, (0.55, 0.55, 0.57, 1.0), 0.9, 0.35, "aluminium")}
+    for side, panels in ((1.0, 2), (-1.0, 1)):  # unequal wings: no mirror symmetry
+        for k in range(panels):
+            y = side * (113.0 + 10.0 + 170.0 * (2 * k + 1) / 2 + 5.0 * k)
+            panel = trimesh.creation.box((3.0, 170.0, 226.0), move([-48.0, y, 57.0]))
+            parts[f"wing_{'p' if side > 0 else 'm'}{k}"] = _coloured(panel, (0.03, 0.04, 0.15, 1.0), 0.2, 0.2, "cells")
+    whip = trimesh.creation.cylinder(2.0, 420.0, sections=8, transform=move([40.0, -60.0, 170.0 + 210.0]))
+    lens = trimesh.creation.cylinder(30.0, 45.0, sections=20, transform=move([0.0, 50.0, -170.0 - 22.5]))
+    parts["whip"] = _coloured(whip, (0.8, 0.8, 0.78, 1.0), 0.6, 0.4, "steel")
+    parts["lens"] = _coloured(lens, (0.03, 0.03, 0.035, 1.0), 0.1, 0.1, "black_anodised")
+    return _scene(parts)
+
+
+def _scene(parts: dict):
+    import trimesh
+
+    scene = trimesh.Scene()
+    for name, mesh in parts.items():
+        scene.add_geometry(mesh, geom_name=name, node_name=name)
+    return scene
+
+
+def write_target(name: str, folder: Path) -> tuple[Path, list[str]]:
+    """Save target ``name`` under ``folder``; returns its file and the demo flags it needs."""
+    folder.mkdir(parents=True, exist_ok=True)
+    # Written once: the demo reuses its data only while the mesh file's checksum is the same.
+    if name == "rocket-body":
+        path = folder / "rocket-body.glb"
+        if not path.exists():
+            rocket_body_scene().export(path)
+        return path, []  # glTF: y up by its format, metres
+    if name == "cubesat":
+        path = folder / "cubesat.obj"
+        if not path.exists():
+            cubesat_scene().export(path)
+        return path, ["--units", "mm"]
+    raise SystemExit(f"unknown target {name!r}; expected one of {', '.join(TARGETS)}")
+
+
+def start_label(start: str) -> str:
+    return start.replace("zoo:", "").replace("/", "_")
+
+
+def run_target(name: str, starts: list[str], out: Path, steps: int) -> None:
+    folder = out / name
+    mesh, flags = write_target(name, folder / "mesh")
+    for start in starts:
+        label = start_label(start)
+        if (folder / f"{label}-summary.json").exists():
+            print(f"{name} / {label}: done before, kept")
+            continue
+        command = [sys.executable, "-m", "spacepose", "demo", "--model", str(mesh), *flags, "--start", start,
+                   "--steps", str(steps), "--out", str(folder / "demo"), "--no-progress"]
+        print(" ".join(command), flush=True)
+        began = time.time()
+        subprocess.run(command, check=True)
+        summary = json.loads((folder / "demo" / "summary.json").read_text())
+        summary["benchmark_minutes"] = round((time.time() - began) / 60.0, 2)
+        (folder / f"{label}-summary.json").write_text(json.dumps(summary, indent=2))
+        shutil.copy(folder / "demo" / "comparison.md", folder / f"{label}-comparison.md")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--starts", nargs="+", default=["zoo:cpu-generic", "zoo:cpu-single-frame"])
+    parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS)
+    parser.add_argument("--steps", type=int, default=800)
+    args = parser.parse_args()
+    for name in args.targets:
+        run_target(name, args.starts, args.out, args.steps)
+
+
+if __name__ == "__main__":
+    main()
