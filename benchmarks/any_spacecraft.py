@@ -112,15 +112,17 @@ def write_target(name: str, folder: Path) -> tuple[Path, list[str]]:
     raise SystemExit(f"unknown target {name!r}; expected one of {', '.join(TARGETS)}")
 
 
-def start_label(start: str) -> str:
-    return start.replace("zoo:", "").replace("/", "_")
+def start_label(start: str, whole: bool) -> str:
+    return start.replace("zoo:", "").replace("/", "_") + ("-whole" if whole else "")
 
 
-def run_target(name: str, starts: list[str], out: Path, steps: int) -> None:
+def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool) -> None:
     folder = out / name
-    mesh, flags = write_target(name, folder / "mesh")
+    mesh, flags = write_target(name, meshes / name / "mesh")
+    if whole:
+        flags = [*flags, "--whole-start"]
     for start in starts:
-        label = start_label(start)
+        label = start_label(start, whole)
         if (folder / f"{label}-summary.json").exists():
             print(f"{name} / {label}: done before, kept")
             continue
@@ -135,15 +137,49 @@ def run_target(name: str, starts: list[str], out: Path, steps: int) -> None:
         shutil.copy(folder / "demo" / "comparison.md", folder / f"{label}-comparison.md")
 
 
+def _row(target: str, summary: dict) -> str:
+    res, cam = summary["results"], summary.get("shifted", {}).get("camera", {})
+    whole = "" if summary["plan"].get("encoder_only", True) else " (whole model)"
+    cells = [target, f"`{summary['plan']['start']}`{whole}"]
+    for label in ("MA", "N-MA"):
+        m = res[label]
+        cells.append(f"{m['pck10_pred']:.2f} / {m['pck5_pred']:.2f} / {m['e_q_deg']:.2f} / {m['e_q_deg_median']:.2f}")
+    for label in ("MA", "N-MA"):
+        m = cam.get(label)
+        cells.append(f"{m['pck10_pred']:.2f} / {m['e_q_deg']:.2f}" if m else "-")
+    cells.append(f"{summary['timings']['total_min']:.1f}")
+    return "| " + " | ".join(cells) + " |"
+
+
+def table(outs: list[Path]) -> str:
+    """The record's table from every ``<out>/<target>/*-summary.json``."""
+    lines = ["| target | start | MA PCK@10 / PCK@5 / E_q mean / median | N-MA same | MA camera look PCK@10 / E_q | "
+             "N-MA camera look | demo minutes |", "|---|---|---|---|---|---|---|"]
+    for out in outs:
+        for summary_path in sorted(out.glob("*/*-summary.json")):
+            lines.append(_row(summary_path.parent.name, json.loads(summary_path.read_text())))
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=Path, default=Path("runs/any"))
     parser.add_argument("--starts", nargs="+", default=["zoo:cpu-generic", "zoo:cpu-single-frame"])
     parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS)
     parser.add_argument("--steps", type=int, default=800)
+    parser.add_argument("--whole-start", action="store_true",
+                        help="the arms take the start's whole model, not its encoder alone (spacepose demo --whole-start)")
+    parser.add_argument("--meshes", type=Path, default=None,
+                        help="where the target files are (default OUT); another run's OUT shares its meshes, and "
+                             "so its generated data once copied into OUT/<target>/demo")
+    parser.add_argument("--table", nargs="*", type=Path, default=None, metavar="OUT",
+                        help="print the record's table of these runs' OUT folders (default --out) and stop")
     args = parser.parse_args()
+    if args.table is not None:
+        print(table(args.table or [args.out]), end="")
+        return
     for name in args.targets:
-        run_target(name, args.starts, args.out, args.steps)
+        run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start)
 
 
 if __name__ == "__main__":

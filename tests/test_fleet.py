@@ -28,7 +28,7 @@ from spacepose.synthetic.writer import GeneratorOptions, generate_dataset
 
 def _tiny(**changes) -> GeneratorOptions:
     return GeneratorOptions(**{"sequences": 4, "frames": 2, "width": 96, "height": 72, "seed": 5, "workers": 1,
-                               "splits": (2.0, 1.0, 1.0), "fleet": True, **changes})
+                               "splits": (2.0, 1.0, 1.0), "fleet": 3, **changes})
 
 
 @pytest.fixture(scope="module")
@@ -69,14 +69,14 @@ def test_every_sequence_reads_back_its_own_points_and_labels_are_their_projectio
     assert not dataset.one_spacecraft
     sequences = [s for split in ("train", "val", "test") for s in dataset.split(split)]
     for index, sequence in enumerate(sorted(sequences, key=lambda s: s.name)):
-        expected = fleet_spacecraft(5, index).keypoints
+        expected = fleet_spacecraft(5, index % 3).keypoints  # four sequences, three spacecraft
         np.testing.assert_allclose(sequence.keypoints_3d, expected, atol=1e-6)
         np.testing.assert_allclose(dataset.points_of(sequence), expected, atol=1e-6)
         for frame in sequence.frames:
             uv = project_points(frame.q, frame.t, expected, dataset.camera.K, dataset.camera.dist)
             np.testing.assert_allclose(frame.keypoints_2d, uv, atol=1e-3)
     info = json.loads((fleet / "dataset.json").read_text())
-    assert info["generator"]["model"] == "fleet" and info["generator"]["options"]["fleet"] is True
+    assert info["generator"]["model"] == "fleet" and info["generator"]["options"]["fleet"] == 3
 
 
 def test_pnp_uses_each_frames_own_spacecraft(fleet):
@@ -103,12 +103,14 @@ def test_a_sequence_points_file_with_other_names_is_refused_naming_it(fleet, tmp
 
 
 def test_a_fleet_and_a_mesh_are_refused_together():
-    with pytest.raises(ConfigError, match="generator option fleet = True; expected False with a mesh"):
+    with pytest.raises(ConfigError, match="generator option fleet = 3; expected 0 with a mesh"):
         dataclasses.replace(_tiny(), model="craft.glb").validate()
+    with pytest.raises(ConfigError, match="generator option fleet = -1; expected a number of spacecraft"):
+        dataclasses.replace(_tiny(), fleet=-1).validate()
 
 
 def test_the_default_record_does_not_mention_the_fleet():
-    assert "fleet" not in GeneratorOptions().to_json() and _tiny().to_json()["fleet"] is True
+    assert "fleet" not in GeneratorOptions().to_json() and _tiny().to_json()["fleet"] == 3
 
 
 def test_validate_data_checks_each_sequence_against_its_own_points(fleet):

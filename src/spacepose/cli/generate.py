@@ -133,9 +133,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--recentre", action="store_true",
                         help="move the mesh's bounding-box centre to the body origin (recorded); "
                              "default: the file's origin")
-    parser.add_argument("--fleet", action="store_true",
-                        help="a new procedural spacecraft per sequence with its own 8 extreme keypoints "
-                             "(points/<sequence>.json): data for a generic encoder; not with --model")
+    parser.add_argument("--fleet", type=int, default=0, metavar="N",
+                        help="N procedural spacecraft instead of one (sequence i shows number i %% N), each with "
+                             "its own 8 extreme keypoints (points/<sequence>.json): data for a generic encoder; "
+                             "not with --model")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

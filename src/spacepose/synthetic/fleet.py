@@ -1,21 +1,21 @@
-"""A fleet of procedural spacecraft, one per sequence: what a generic encoder trains on.
+"""A fleet of procedural spacecraft: what a generic encoder trains on.
 
-``fleet_spacecraft(seed, index)`` builds the spacecraft of sequence ``index`` from primitives, a pure
-function of ``(seed, index)``: a box or cylindrical bus, zero to two solar wings of one to three
-panels (tilted about their axis or not), a dish on a mast, whip antennas, instruments, star
-trackers, a boom, a launch ring and a nozzle, each present or not and placed by the draw, then
-scaled to a bounding radius in ``RADIUS_RANGE_M`` (the built-in model's is 1.14 m, so the scene's
-distances suit every member). Parts reuse the built-in model's part ids and names (bus MLI,
-radiator, cells, panel back, instrument, antenna, star tracker, structure) with materials drawn
-per spacecraft from real finishes, so ``--appearance randomized`` varies them further as it does
-the built-in model's.
+``fleet_spacecraft(seed, index)`` builds member ``index`` of the fleet from primitives, a pure
+function of ``(seed, index)`` (``spacepose generate --fleet N`` shows member i % N in sequence i):
+a box or cylindrical bus, zero to two solar wings of one to three panels (tilted about their axis
+or not), a dish on a mast, whip antennas, instruments, star trackers, a boom, a launch ring and a
+nozzle, each present or not and placed by the draw, then scaled to a bounding radius in
+``RADIUS_RANGE_M`` (the built-in model's is 1.14 m, so the scene's distances suit every member).
+Parts reuse the built-in model's part ids and names (bus MLI, radiator, cells, panel back,
+instrument, antenna, star tracker, structure) with materials drawn per member from real finishes,
+so ``--appearance randomized`` varies them further as it does the built-in model's.
 
 Keypoints (``extreme_keypoints``): the mesh vertex farthest along each of a fixed list of body
 directions (the eight octant diagonals, then the six axes), each at least ``MIN_SEPARATION`` of the
 bounding diameter from those already chosen. The same index means the same kind of place on every
-member ("the +x+y+z-most corner"), so one network head can learn them all; which physical part it
-lands on differs from member to member, which is the point: the encoder must read the spacecraft's
-shape, not memorise one.
+member ("the +x+y+z-most corner"); which physical part it lands on, and which way a member's +x
+faces, only its own shape tells, so a network learns them member by member, from the several
+sequences that show each, as it learns the built-in model: many spacecraft read, none memorised.
 
 Body frame: metres, origin at the bus centre, the bus axes along the body axes.
 """
@@ -246,8 +246,8 @@ def _fleet_parts(rng: np.random.Generator) -> dict[int, Part]:
 
 
 def fleet_spacecraft(seed: int, index: int, num_keypoints: int = FLEET_KEYPOINTS) -> SpacecraftModel:
-    """The procedural spacecraft of sequence ``index`` of a fleet drawn with ``seed`` (see the
-    module docstring), with ``num_keypoints`` extreme keypoints named by their direction."""
+    """Member ``index`` of the fleet drawn with ``seed`` (see the module docstring), with
+    ``num_keypoints`` extreme keypoints named by their direction."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, FLEET_SALT]))
     meshes, half = _bus(rng)
     meshes += _wings(rng, half) + _dish(rng, half) + _appendages(rng, half)

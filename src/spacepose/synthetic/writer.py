@@ -25,8 +25,8 @@ the mesh was read (file, checksum, units, up axis, ``mesh_to_body``, parts, mate
 scale, the keypoints and each one's share of frames where it is visible, and the warnings (a nearly
 symmetric keypoint set; a keypoint visible in under 10 % of the frames).
 
-A fleet (``GeneratorOptions.fleet``): every sequence renders its own procedural spacecraft
-(``synthetic.fleet.fleet_spacecraft(seed, i)``) and labels its own extreme keypoints, written to
+A fleet (``GeneratorOptions.fleet`` = N): sequence i renders procedural spacecraft i % N
+(``synthetic.fleet.fleet_spacecraft(seed, i % N)``) and labels its extreme keypoints, written to
 ``points/<sequence>.json``, which readers give that sequence (``Sequence.keypoints_3d``).
 
 Flow extras: for frame t, flow to t - g and t + g with g = ``gap``; at the ends of a sequence the
@@ -144,10 +144,11 @@ class GeneratorOptions:
     up: UpAxis | None = None
     keypoints: str = DEFAULT_KEYPOINTS
     recentre: bool = False
-    # A fleet: every sequence its own procedural spacecraft (``synthetic.fleet``, drawn from (seed,
-    # sequence)) with its own keypoints, written to points/<sequence>.json; points.json then holds
-    # the keypoint names and the first sequence's points. For generic encoders; not with ``model``.
-    fleet: bool = False
+    # A fleet of this many procedural spacecraft (``synthetic.fleet``; 0: none): sequence i shows
+    # member i % fleet, drawn from (seed, member), with its own keypoints written to
+    # points/<sequence>.json; points.json then holds the keypoint names and member 0's points. For
+    # generic encoders; not with ``model``.
+    fleet: int = 0
     # Lengths of the scene against the built-in model's: a mesh's bounding radius over the
     # built-in model's, set by ``resolve_target`` with range_m and distance_thresholds_m multiplied
     # by it (so the target spans the same share of the image); it scales the renderer's clip planes
@@ -194,7 +195,8 @@ class GeneratorOptions:
         check(self.up in (None, "y", "z"), "up", "y, z or None (the format's default)")
         mesh_set = (self.units, self.up, self.keypoints, self.recentre) != ("m", None, DEFAULT_KEYPOINTS, False)
         check(self.model is not None or not mesh_set, "model", "a mesh file when units, up, keypoints or recentre are set")
-        check(not (self.fleet and self.model is not None), "fleet", "False with a mesh (model): a fleet draws its own")
+        check(not isinstance(self.fleet, bool) and self.fleet >= 0, "fleet", "a number of spacecraft >= 0 (0: no fleet)")
+        check(not (self.fleet and self.model is not None), "fleet", "0 with a mesh (model): a fleet draws its own")
 
     def camera(self) -> Camera:
         """Square pixels, principal point at the image centre, no distortion."""
@@ -412,7 +414,7 @@ class SequenceWriter:
         renderer and its keypoints written to points/<sequence>.json)."""
         if not self.options.fleet:
             return self.model
-        model = fleet_spacecraft(self.options.seed, job.index)
+        model = fleet_spacecraft(self.options.seed, job.index % self.options.fleet)
         self.renderer.set_model(model)
         neutral.write_points_json(self.root / "points" / f"{job.name}.json", model.keypoints, model.keypoint_names)
         return model
@@ -673,8 +675,9 @@ def _dataset_info(options: GeneratorOptions, model: SpacecraftModel, splits: dic
     if options.model is not None:
         info["generator"]["mesh"] = mesh_info(model, options, results)
     if options.fleet:
-        info["generator"]["notes"]["keypoints"] = ("a fleet: every sequence its own spacecraft, its keypoints in "
-                                                   "points/<sequence>.json; points.json holds the first sequence's")
+        info["generator"]["notes"]["keypoints"] = (f"a fleet of {options.fleet} spacecraft: sequence i shows number "
+                                                   f"i % {options.fleet}, its keypoints in points/<sequence>.json; "
+                                                   "points.json holds number 0's")
     return info
 
 

@@ -122,12 +122,12 @@ CPU_GENERIC = ZooEntry(
     recipe=ZooRecipe(
         generate=dict(sequences=1500, frames=16, width=256, height=192, seed=3000, splits=(1420.0, 40.0, 40.0),
                       background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="randomized",
-                      fleet=True),
+                      fleet=20),
         preset="cpu",
         overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=6000",
                    "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=3000",
                    "train.val_every=2") + STRONG_AUGMENTATION,
-        steps=6000,  # 22,720 training frames / batch 32 = 710 steps an epoch: ~8.5 epochs
+        steps=6000,  # 22,720 training frames (20 spacecraft, 71 sequences each) / batch 32 = 710 an epoch
     ),
     held_out={},
 )
