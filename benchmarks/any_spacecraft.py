@@ -16,7 +16,8 @@ For each target and start it runs ``spacepose demo --model FILE --start START`` 
 between the starts: same plan, same bytes), which trains MA and N-MA for ``--steps`` optimiser
 steps each from the start's encoder and evaluates both in-domain and on the demo's shifted looks.
 Each run's summary.json and comparison.md are kept as ``OUT/<target>/<start>-summary.json`` and
-``-comparison.md``; ``OUT/any_spacecraft.md`` tabulates them. Work is fixed by steps and seeds.
+``-comparison.md``; ``--table OUT [OUT ...]`` prints the record's table of them
+(benchmarks/results/any_spacecraft.md). Work is fixed by steps and seeds.
 """
 
 from __future__ import annotations
@@ -147,6 +148,8 @@ def _row(target: str, summary: dict) -> str:
     for label in ("MA", "N-MA"):
         m = cam.get(label)
         cells.append(f"{m['pck10_pred']:.2f} / {m['e_q_deg']:.2f}" if m else "-")
+    smoothed = summary.get("tracking", {}).get("tracked (smoothed)")
+    cells.append(f"{smoothed['e_q_deg']:.2f} / {smoothed['e_q_deg_median']:.2f}" if smoothed else "-")
     cells.append(f"{summary['timings']['total_min']:.1f}")
     return "| " + " | ".join(cells) + " |"
 
@@ -154,7 +157,7 @@ def _row(target: str, summary: dict) -> str:
 def table(outs: list[Path]) -> str:
     """The record's table from every ``<out>/<target>/*-summary.json``."""
     lines = ["| target | start | MA PCK@10 / PCK@5 / E_q mean / median | N-MA same | MA camera look PCK@10 / E_q | "
-             "N-MA camera look | demo minutes |", "|---|---|---|---|---|---|---|"]
+             "N-MA camera look | MA tracked (smoothed) E_q mean / median | demo minutes |", "|---|---|---|---|---|---|---|---|"]
     for out in outs:
         for summary_path in sorted(out.glob("*/*-summary.json")):
             lines.append(_row(summary_path.parent.name, json.loads(summary_path.read_text())))

@@ -117,7 +117,7 @@ CPU_SINGLE_FRAME_DR = ZooEntry(
 CPU_GENERIC = ZooEntry(
     name="cpu-generic",
     filename="cpu-generic.safetensors",
-    sha256="0" * 64,
+    sha256="bd66806345042123191b63fcba73cfdd9b010ee887194072fcffb52f7ef4b917",
     summary="a generic start for a new target: cpu-single-frame-dr fine-tuned on a fleet of procedural spacecraft",
     recipe=ZooRecipe(
         generate=dict(sequences=1500, frames=16, width=256, height=192, seed=3000, splits=(1420.0, 40.0, 40.0),
@@ -129,10 +129,11 @@ CPU_GENERIC = ZooEntry(
                    "train.val_every=2") + STRONG_AUGMENTATION,
         steps=6000,  # 22,720 training frames (20 spacecraft, 71 sequences each) / batch 32 = 710 an epoch
     ),
-    held_out={},
+    held_out={"pck10_pred": 29.39, "pck5_pred": 15.08, "e_t": 2.707, "e_q_deg": 110.11, "e_q_deg_median": 123.05,
+              "e_pose": 2.273},
 )
 
-ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR)
+ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR, CPU_GENERIC)
 
 
 def zoo_entry(name: str) -> ZooEntry:
