@@ -55,8 +55,7 @@ def test_members_are_a_pure_function_of_seed_and_index_and_differ():
 def test_members_keypoints_lie_on_the_mesh_apart_and_the_size_is_in_range(index):
     model = fleet_spacecraft(0, index)
     vertices = model.mesh.positions.astype(np.float64)
-    assert 0.75 - 1e-6 <= model.bounding_radius <= 2.0 + 1e-6  # the solid parts' radius 0.75-1.6 m
-    assert np.linalg.norm(model.keypoints, axis=1).max() <= 1.6 + 1e-6  # keypoints on solid parts only
+    assert 0.75 <= model.bounding_radius <= 1.6 + 1e-6
     assert all(np.isclose(vertices, p, atol=1e-6).all(axis=1).any() for p in model.keypoints)  # mesh vertices
     gaps = np.linalg.norm(model.keypoints[:, None] - model.keypoints[None], axis=2)[np.triu_indices(8, 1)]
     assert gaps.min() > 0.0

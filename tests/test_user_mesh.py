@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 
 import cv2
@@ -362,14 +363,23 @@ def test_a_mesh_in_other_units_gives_the_same_images(meshes, tmp_path):
         assert (ma & mb).sum() / (ma | mb).sum() > 0.97
 
 
-def test_generate_train_evaluate_track_export_on_the_mesh(dataset_root, tmp_path, capsys):
+def test_generate_train_evaluate_track_export_on_the_mesh(dataset_root, tmp_path, capsys, caplog):
+    """The README's path for a new target: train from the mesh start's encoder, then evaluate,
+    track and export (the cpu preset's own architecture, so that the zoo encoder fits)."""
     from spacepose.cli import main
+    from spacepose.pipeline.demo import MESH_START
+    from spacepose.weights.checkpoint import load_checkpoint
 
+    caplog.set_level(logging.INFO, logger="spacepose")
     run, report = tmp_path / "run", tmp_path / "eval"
+    cpu_architecture = [o for o in TINY if not o.startswith(("model.", "data.input_size"))]
     assert main(["train", "--config", "cpu", "--data", str(dataset_root), "--out", str(run), "--no-progress",
-                 *TINY]) == 0  # the mesh's 11 keypoints, not the preset's 8
+                 f"model.encoder.weights={MESH_START}", *cpu_architecture]) == 0  # the mesh's 11 keypoints
     assert (run / "best.pt").is_file()
     assert "note: num_keypoints = 11, the dataset's" in capsys.readouterr().out
+    assert load_checkpoint(run / "best.pt")["config"]["model"]["encoder"]["weights"] == MESH_START
+    loads = [r for r in caplog.records if r.getMessage().startswith("encoder weights from")]
+    assert loads and all(r.levelname == "INFO" for r in loads)  # every encoder tensor matched
     assert main(["evaluate", "--checkpoint", str(run / "best.pt"), "--data", str(dataset_root), "--split", "test",
                  "--out", str(report), "--device", "cpu", "--overlays", "1"]) == 0
     metrics = json.loads((report / "metrics.json").read_text())
@@ -420,7 +430,10 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     parser = argparse.ArgumentParser()
     demo_cli.add_arguments(parser)
     demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--units", "cm", "--keypoints", "auto:7"]))
-    assert (plans[0].model, plans[0].units, plans[0].keypoints, plans[0].shifted_looks) == (
-        str(meshes["glb"]), "cm", "auto:7", ("camera",))
+    assert (plans[0].model, plans[0].units, plans[0].keypoints, plans[0].shifted_looks, plans[0].start) == (
+        str(meshes["glb"]), "cm", "auto:7", ("camera",), demo.MESH_START)
+    demo_cli.run(parser.parse_args([]))
+    demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--start", "zoo:cpu-single-frame"]))
+    assert [p.start for p in plans[1:]] == [demo.ZOO_START, "zoo:cpu-single-frame"]  # Proba-2 keeps its start
     with pytest.raises(ConfigError, match="--model"):
         demo_cli.run(parser.parse_args(["--units", "cm"]))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from spacepose.cli import common
 from spacepose.config import ConfigError
-from spacepose.pipeline.demo import DemoPlan
+from spacepose.pipeline.demo import MESH_START, ZOO_START, DemoPlan
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {d.sequences})")
     parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
     parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
-    parser.add_argument("--start", default=d.start, help=f"the arms' initialisation (default {d.start})")
+    parser.add_argument("--start", default=None,
+                        help=f"the arms' initialisation (default {d.start}; with --model, {MESH_START})")
     parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
                         help="train the single-frame start from random weights first (3,800 steps unless given)")
     parser.add_argument("--whole-start", dest="encoder_only", action="store_false",
@@ -52,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     elif (args.units, args.up, args.keypoints) != ("m", None, DemoPlan().keypoints):
         raise ConfigError("--units, --up and --keypoints describe a mesh file: give --model FILE")
     plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
-                    steps=args.steps, start=args.start, scratch_steps=args.from_scratch, threads=args.threads,
+                    steps=args.steps, start=args.start or (MESH_START if args.model else ZOO_START),
+                    scratch_steps=args.from_scratch, threads=args.threads,
                     encoder_only=args.encoder_only, **target)
     from spacepose.pipeline.demo import run_demo
 

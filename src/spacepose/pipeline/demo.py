@@ -47,6 +47,10 @@ from spacepose.config import Config, ConfigError, load_config
 # Metrics of one plan on two machines or thread counts agree within these (points of PCK, deg).
 REPRODUCIBILITY_TOLERANCE = {"pck10_pred": 1.0, "pck5_pred": 1.0, "e_q_deg": 1.0}
 ZOO_START = "zoo:cpu-single-frame"
+# The start for a user's mesh (``--model``): on two targets no entry has seen, 800 steps from this
+# encoder gave the camera look +10.7 points of PCK@10 over ZOO_START's for -0.7 in-domain, and a
+# smoother track (benchmarks/results/any_spacecraft.md).
+MESH_START = "zoo:cpu-single-frame-dr"
 
 
 @dataclass(frozen=True)
@@ -63,7 +67,7 @@ class DemoPlan:
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0  # data and training draws
     steps: int = 800  # optimiser steps of each arm (MA and N-MA), batch 32
-    start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path
+    start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
     scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
     # True: the arms take only the start's encoder (as the paper takes ImageNet's encoder), their
     # decoders and fusions fresh; False: the whole start (both MA pair decoders from its decoder).

@@ -4,17 +4,15 @@
 function of ``(seed, index)`` (``spacepose generate --fleet N`` shows member i % N in sequence i):
 a box or cylindrical bus, zero to two solar wings of one to three panels (tilted about their axis
 or not), a dish on a mast, whip antennas, instruments, star trackers, a boom, a launch ring and a
-nozzle, each present or not and placed by the draw, then scaled so that its solid parts (all but
-the thin whips, masts, yokes and booms) have a bounding radius in ``RADIUS_RANGE_M`` (the built-in
-model's is 1.14 m, so the scene's distances suit every member), the whole at most ``MAX_RADIUS_M``.
+nozzle, each present or not and placed by the draw, then scaled to a bounding radius in
+``RADIUS_RANGE_M`` (the built-in model's is 1.14 m, so the scene's distances suit every member).
 Parts reuse the built-in model's part ids and names (bus MLI, radiator, cells, panel back,
 instrument, antenna, star tracker, structure) with materials drawn per member from real finishes,
 so ``--appearance randomized`` varies them further as it does the built-in model's.
 
-Keypoints (``extreme_keypoints``): the vertex of the solid parts farthest along each of a fixed
-list of body directions (the eight octant diagonals, then the six axes), each at least
-``MIN_SEPARATION`` of their bounding diameter from those already chosen; thin parts are left out
-because a whip's tip spans less than a pixel of a crop, where no network could find it. The same index means the same kind of place on every
+Keypoints (``extreme_keypoints``): the mesh vertex farthest along each of a fixed list of body
+directions (the eight octant diagonals, then the six axes), each at least ``MIN_SEPARATION`` of the
+bounding diameter from those already chosen. The same index means the same kind of place on every
 member ("the +x+y+z-most corner"); which physical part it lands on, and which way a member's +x
 faces, only its own shape tells, so a network learns them member by member, from the several
 sequences that show each, as it learns the built-in model: many spacecraft read, none memorised.
@@ -48,8 +46,7 @@ from spacepose.synthetic.spacecraft import (
 )
 
 FLEET_SALT = 0xF1EE  # the fleet's own random stream, apart from trajectories and looks
-RADIUS_RANGE_M = (0.75, 1.6)  # bounding radius of the solid parts
-MAX_RADIUS_M = 2.0  # of the whole, whips and booms included
+RADIUS_RANGE_M = (0.75, 1.6)
 MIN_SEPARATION = 0.12  # share of the bounding diameter between two keypoints
 FLEET_KEYPOINTS = 8
 
@@ -100,9 +97,6 @@ def extreme_keypoints(vertices: np.ndarray, count: int = FLEET_KEYPOINTS) -> np.
     return np.asarray(chosen)
 
 
-Built = tuple[list[Mesh], list[Mesh]]  # a builder's (solid, thin) meshes
-
-
 def _turned(mesh: Mesh, rotation: np.ndarray, offset: np.ndarray) -> Mesh:
     """``mesh`` turned by ``rotation`` (3, 3) about the origin, then moved by ``offset`` (3,)."""
     return Mesh((mesh.positions @ rotation.T + offset).astype(np.float32),
@@ -136,13 +130,12 @@ def _bus(rng: np.random.Generator) -> tuple[list[Mesh], np.ndarray]:
 
 
 def _wing(rng: np.random.Generator, half: np.ndarray, side: float, panels: int, shape: tuple[float, float],
-          tilt: float) -> Built:
+          tilt: float) -> list[Mesh]:
     """One wing along ``side`` * y: ``panels`` panels of (width, height) ``shape`` after a yoke."""
     width, height = shape
     gap = rng.uniform(0.05, 0.35)
     z0 = rng.uniform(-0.4, 0.4) * half[2]
-    yoke = cylinder((0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.015, gap, STRUCTURE, segments=10)
-    local = []
+    local = [cylinder((0.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.015, gap, STRUCTURE, segments=10)]
     for k in range(panels):
         y = gap + (k + 0.5) * width + k * 0.02
         local.append(box((0.0, y, 0.0), (0.03, width, height), PANEL))
@@ -150,19 +143,17 @@ def _wing(rng: np.random.Generator, half: np.ndarray, side: float, panels: int, 
     turn = _axis_turn(1, tilt)
     if side < 0:
         turn = _axis_turn(2, np.pi) @ turn
-    offset = np.array([0.0, side * half[1], z0])
-    return [_turned(m, turn, offset) for m in local], [_turned(yoke, turn, offset)]
+    return [_turned(m, turn, np.array([0.0, side * half[1], z0])) for m in local]
 
 
-def _wings(rng: np.random.Generator, half: np.ndarray) -> Built:
+def _wings(rng: np.random.Generator, half: np.ndarray) -> list[Mesh]:
     if rng.uniform() < 0.2:
-        return [], []
+        return []
     sides = (1.0, -1.0) if rng.uniform() < 0.7 else (float(rng.choice([-1.0, 1.0])),)
     panels = int(rng.integers(1, 4))
     shape = (rng.uniform(0.3, 0.7), rng.uniform(0.4, 1.0))
     tilt = rng.uniform(-1.0, 1.0) if rng.uniform() < 0.5 else 0.0
-    built = [_wing(rng, half, side, panels, shape, tilt) for side in sides]
-    return [m for solid, _ in built for m in solid], [m for _, thin in built for m in thin]
+    return [m for side in sides for m in _wing(rng, half, side, panels, shape, tilt)]
 
 
 def _face_point(rng: np.random.Generator, half: np.ndarray, faces: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -176,10 +167,10 @@ def _face_point(rng: np.random.Generator, half: np.ndarray, faces: tuple[int, ..
     return point, normal
 
 
-def _dish(rng: np.random.Generator, half: np.ndarray) -> Built:
+def _dish(rng: np.random.Generator, half: np.ndarray) -> list[Mesh]:
     """A parabolic dish on a mast, both sides drawn (an open surface)."""
     if rng.uniform() < 0.55:
-        return [], []
+        return []
     base, normal = _face_point(rng, half, (0, 1, 4, 5))
     mast = rng.uniform(0.05, 0.3)
     radius = rng.uniform(0.2, 0.5)
@@ -206,16 +197,16 @@ def _dish(rng: np.random.Generator, half: np.ndarray) -> Built:
     both_normals = np.concatenate([np.repeat(normals, 3, axis=0), -np.repeat(normals, 3, axis=0)])
     part = ANTENNA if rng.uniform() < 0.7 else RADIATOR
     dish = Mesh(both.astype(np.float32), both_normals.astype(np.float32), np.full(len(both), part, dtype=np.uint8))
-    return [dish], [cylinder(tuple(base), tuple(normal), 0.03, mast + 0.02, STRUCTURE, segments=10)]
+    return [cylinder(tuple(base), tuple(normal), 0.03, mast + 0.02, STRUCTURE, segments=10), dish]
 
 
-def _appendages(rng: np.random.Generator, half: np.ndarray) -> Built:
+def _appendages(rng: np.random.Generator, half: np.ndarray) -> list[Mesh]:
     """Whips, instruments, star trackers, a boom, a launch ring and a nozzle, each by the draw."""
-    meshes, thin = [], []
+    meshes = []
     for _ in range(int(rng.integers(0, 4))):  # whip antennas, leaning off the face normal
         base, normal = _face_point(rng, half, (0, 1, 2, 3, 4, 5))
         lean = normal + 0.5 * rng.normal(size=3)
-        thin.append(cylinder(tuple(base), tuple(lean), 0.012, rng.uniform(0.2, 0.9), ANTENNA, segments=8))
+        meshes.append(cylinder(tuple(base), tuple(lean), 0.012, rng.uniform(0.2, 0.9), ANTENNA, segments=8))
     for _ in range(int(rng.integers(0, 3))):  # instruments on the top or bottom faces
         base, normal = _face_point(rng, half, (4, 5))
         if rng.uniform() < 0.5:
@@ -231,7 +222,7 @@ def _appendages(rng: np.random.Generator, half: np.ndarray) -> Built:
     if rng.uniform() < 0.3:  # a boom with a sensor box at its tip
         base, normal = _face_point(rng, half, (0, 1, 4, 5))
         length = rng.uniform(0.5, 1.3)
-        thin.append(cylinder(tuple(base), tuple(normal), 0.02, length, STRUCTURE, segments=8))
+        meshes.append(cylinder(tuple(base), tuple(normal), 0.02, length, STRUCTURE, segments=8))
         meshes.append(box(tuple(base + (length + 0.05) * normal), (0.1, 0.1, 0.1), INSTRUMENT))
     bottom = np.array([0.0, 0.0, -half[2]])
     if rng.uniform() < 0.5:  # launch adapter ring
@@ -240,7 +231,7 @@ def _appendages(rng: np.random.Generator, half: np.ndarray) -> Built:
     if rng.uniform() < 0.3:  # apogee engine nozzle
         meshes.append(cylinder(tuple(bottom), (0.0, 0.0, -1.0), rng.uniform(0.05, 0.15), rng.uniform(0.1, 0.3),
                                STRUCTURE, segments=14))
-    return meshes, thin
+    return meshes
 
 
 def _fleet_parts(rng: np.random.Generator) -> dict[int, Part]:
@@ -258,15 +249,12 @@ def fleet_spacecraft(seed: int, index: int, num_keypoints: int = FLEET_KEYPOINTS
     """Member ``index`` of the fleet drawn with ``seed`` (see the module docstring), with
     ``num_keypoints`` extreme keypoints named by their direction."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, FLEET_SALT]))
-    solid, half = _bus(rng)
-    thin: list[Mesh] = []
-    for more_solid, more_thin in (_wings(rng, half), _dish(rng, half), _appendages(rng, half)):
-        solid, thin = solid + more_solid, thin + more_thin
-    solid_points = concatenate(solid).positions.astype(np.float64)
-    mesh = concatenate(solid + thin)
-    scale = rng.uniform(*RADIUS_RANGE_M) / float(np.linalg.norm(solid_points, axis=1).max())
-    scale = min(scale, MAX_RADIUS_M / float(np.linalg.norm(mesh.positions, axis=1).max()))
+    meshes, half = _bus(rng)
+    meshes += _wings(rng, half) + _dish(rng, half) + _appendages(rng, half)
+    mesh = concatenate(meshes)
+    radius = float(np.linalg.norm(mesh.positions, axis=1).max())
+    scale = rng.uniform(*RADIUS_RANGE_M) / radius
     mesh = Mesh((mesh.positions * scale).astype(np.float32), mesh.normals, mesh.part_ids)
-    keypoints = extreme_keypoints(mesh.positions[:len(solid_points)], num_keypoints)  # solid ones come first
+    keypoints = extreme_keypoints(mesh.positions, num_keypoints)
     names = [keypoint_name(d) for d in KEYPOINT_DIRECTIONS[:num_keypoints]]
     return SpacecraftModel(f"fleet-{seed}-{index}", mesh, _fleet_parts(rng), keypoints, names)
