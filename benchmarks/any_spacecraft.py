@@ -1,7 +1,8 @@
-"""Any spacecraft: the demo's plan on targets no zoo entry has seen, from two starts.
+"""Any spacecraft: the demo's plan on targets no zoo entry has seen, from each zoo start.
 
-    python benchmarks/any_spacecraft.py --out runs/any --starts zoo:cpu-generic zoo:cpu-single-frame \
-        [--targets rocket-body cubesat] [--steps 800]
+    python benchmarks/any_spacecraft.py --out runs/any [--starts zoo:cpu-single-frame ...] \
+        [--targets rocket-body cubesat] [--steps 800] [--meshes DIR] [--whole-start]
+    python benchmarks/any_spacecraft.py --table runs/any [OUT ...]
 
 Two targets are built here from primitives with trimesh and saved as mesh files, as a user would
 bring them (neither is Proba-2, neither is drawn by the fleet generator behind ``zoo:cpu-generic``):
@@ -167,7 +168,8 @@ def table(outs: list[Path]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/any"))
-    parser.add_argument("--starts", nargs="+", default=["zoo:cpu-generic", "zoo:cpu-single-frame"])
+    parser.add_argument("--starts", nargs="+",
+                        default=["zoo:cpu-single-frame", "zoo:cpu-single-frame-dr", "zoo:cpu-generic"])
     parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS)
     parser.add_argument("--steps", type=int, default=800)
     parser.add_argument("--whole-start", action="store_true",

@@ -14,8 +14,9 @@ Keypoints (``extreme_keypoints``): the mesh vertex farthest along each of a fixe
 directions (the eight octant diagonals, then the six axes), each at least ``MIN_SEPARATION`` of the
 bounding diameter from those already chosen. The same index means the same kind of place on every
 member ("the +x+y+z-most corner"); which physical part it lands on, and which way a member's +x
-faces, only its own shape tells, so a network learns them member by member, from the several
-sequences that show each, as it learns the built-in model: many spacecraft read, none memorised.
+faces, only its own shape tells, so a network has to learn them member by member, from the several
+sequences that show each. At the cpu preset's scale it does not (zoo:cpu-generic, 20 members:
+held-out PCK@10 29 %, benchmarks/results/zoo.md).
 
 Body frame: metres, origin at the bus centre, the bus axes along the body axes.
 """
