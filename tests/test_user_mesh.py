@@ -25,7 +25,14 @@ from spacepose.data.table import read_points_json  # noqa: E402
 from spacepose.data.validate import validate_dataset
 from spacepose.synthetic import mesh_model  # noqa: E402
 from spacepose.synthetic.appearance import AppearanceRanges, sample_materials  # noqa: E402
-from spacepose.synthetic.mesh_model import Y_UP_TO_Z_UP, load_spacecraft  # noqa: E402
+from spacepose.synthetic.mesh_model import (  # noqa: E402
+    KEYPOINT_SEPARATION,
+    Y_UP_TO_Z_UP,
+    corner_strength,
+    exposure,
+    fibonacci_directions,
+    load_spacecraft,
+)
 from spacepose.synthetic.writer import (  # noqa: E402
     GeneratorOptions,
     generate_dataset,
@@ -194,14 +201,49 @@ def test_auto_keypoints_are_spread_salient_named_and_warn_on_symmetry(meshes, tm
     assert all(np.min(np.linalg.norm(vertices - p, axis=1)) < 1e-9 for p in points)
     spacing = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(11) * 9
     assert spacing.min() > 0.1
-    # The antenna's tip and both panels' outer corners are among them.
-    assert any(name.endswith("_white") for name in model.keypoint_names)
+    # Both panels' outer corners are among them; the antenna, a cylinder, has no corner (which of
+    # its rim's vertices is which depends on the faceting), so none is on it.
     assert points[:, 1].max() == pytest.approx(1.15) and points[:, 1].min() == pytest.approx(-0.95)
+    assert not any(name.endswith("_white") for name in model.keypoint_names)
     assert model.record["warnings"] == [] and model.record["lookalikes"] == []
 
     trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "cube.stl")
     cube = load_spacecraft(tmp_path / "cube.stl", keypoints="auto:8")
     assert cube.record["lookalikes"] and "nearly symmetric" in cube.record["warnings"][0]
+
+
+def test_corner_strength_and_exposure_known_answers():
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    points, strength = corner_strength(box.triangles, 0.05)
+    assert len(points) == 8 and np.allclose(strength, 1.0 / 3.0)
+    # A cylinder's rim is an edge: weak against a box corner; a cone's apex is a corner, sin^2 of
+    # its half-angle (the normals' component along the axis).
+    cylinder = trimesh.creation.cylinder(0.5, 1.0, sections=32)
+    assert corner_strength(cylinder.triangles, 0.05)[1].max() < 0.05
+    cone = trimesh.creation.cone(0.3, 1.0, sections=32)
+    points, strength = corner_strength(cone.triangles, 0.05)
+    assert strength[np.argmax(points[:, 2])] == pytest.approx(np.sin(np.arctan(0.3)) ** 2, rel=0.02)
+    # Seen from 7/8 of the sphere at a box's corner (to the sampling), from none inside another box.
+    directions = fibonacci_directions(400)
+    inner = np.array([[0.1, 0.1, 0.1]])
+    seen = exposure(np.vstack([[0.5, 0.5, 0.5], inner]), box.triangles, directions, 1e-6)
+    assert seen[0] == pytest.approx(7 / 8, abs=0.03) and seen[1] == 0.0
+
+
+def test_auto_keypoints_are_apart_and_fewer_when_the_object_lacks_corners(tmp_path):
+    # A box with a small lens on one face: the lens's sharp rim gives at most one keypoint.
+    move = trimesh.transformations.translation_matrix
+    body = trimesh.creation.box((0.4, 0.6, 1.0))
+    lens = trimesh.creation.box((0.05, 0.05, 0.04), move([0.0, 0.0, 0.52]))
+    trimesh.util.concatenate([body, lens]).export(tmp_path / "lens.stl")
+    model = load_spacecraft(tmp_path / "lens.stl", keypoints="auto:11")
+    points = model.keypoints
+    diagonal = np.linalg.norm([0.4, 0.6, 1.04])
+    spacing = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(len(points)) * 9
+    assert spacing.min() >= KEYPOINT_SEPARATION * diagonal - 1e-9
+    assert (points[:, 2] > 0.5).sum() <= 1
+    # 8 body corners and the lens: fewer than asked, said in the record's notes.
+    assert len(points) == 9 and "9 keypoints" in model.record["notes"][-1]
 
 
 def test_user_keypoints_are_read_in_the_body_frame_and_checked(meshes, tmp_path):

@@ -128,7 +128,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the mesh file's up axis: y turns +Y up to the body's +Z (+90 deg about x), z keeps the "
                              "file's axes (default: y for .gltf/.glb, whose convention it is, z otherwise)")
     parser.add_argument("--keypoints", default=None, metavar="auto:N|points.json",
-                        help="the mesh's keypoints: auto:N salient hull corners (default auto:11) or a points.json "
+                        help="the mesh's keypoints: auto:N salient corners seen from outside (default auto:11) or a points.json "
                              "in the body frame, metres")
     parser.add_argument("--recentre", action="store_true",
                         help="move the mesh's bounding-box centre to the body origin (recorded); "

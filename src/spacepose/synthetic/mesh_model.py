@@ -35,8 +35,9 @@ the faces it turned counted in the record. A geometry that is not watertight has
 the renderer culls back faces: each of its triangles is drawn twice, once reversed with the
 opposite normal, so whichever side faces the camera is drawn and lit (shadows see both anyway).
 
-Keypoints: ``"auto:N"`` (``auto_keypoints``: convex-hull vertices scored by how sharp a corner or
-tip they are, thinned by farthest-point sampling) or the path of a points.json in the body frame
+Keypoints: ``"auto:N"`` (``auto_keypoints``: vertices where the surface turns in all three
+directions, seen from outside, thinned by farthest-point sampling at least ``KEYPOINT_SEPARATION``
+of the diagonal apart) or the path of a points.json in the body frame
 and metres (the file ``spacepose generate`` writes, so it round-trips), checked: finite, at least
 4 distinct, inside the mesh's bounds within ``BOUNDS_TOLERANCE`` of their diagonal.
 
@@ -77,6 +78,10 @@ SIZE_LIMITS_M = (0.01, 100.0)  # the body's largest extent
 MIN_KEYPOINTS = 4
 MAX_AUTO_KEYPOINTS = 32  # the look-alike search (tracking.find_lookalikes) grows steeply: ~3 s at 32, ~20 s at 64
 DEFAULT_KEYPOINTS = "auto:11"
+# auto:N keypoints lie at least this share of the object's diagonal apart (~6 px of a 64 px crop,
+# more than the heatmap's 4 px cell); an object with fewer such corners gets fewer keypoints.
+KEYPOINT_SEPARATION = 0.1
+MAX_CANDIDATES = 256  # auto keypoint candidates ray-cast for exposure (cost ~ candidates x triangles)
 BOUNDS_TOLERANCE = 0.02  # user keypoints may lie this share of the bounding-box diagonal outside it
 NEUTRAL_MATERIAL = Material((0.5, 0.5, 0.5), (0.12, 0.12, 0.12), 30.0)
 COLOUR_SPECULAR = (0.12, 0.12, 0.12)  # face / vertex colours carry no specular: a neutral one
@@ -403,68 +408,148 @@ def build_mesh(pieces: list[_Piece]) -> tuple[Mesh, dict[int, Part]]:
 # ------------------------------------------------------------------------------------------ keypoints
 
 
-def angular_defect(points: np.ndarray, simplices: np.ndarray) -> np.ndarray:
-    """(P,) 2 pi minus the sum of the triangle angles at each point (radians) over a closed
-    triangulation (T, 3) of ``points`` (P, 3): the discrete curvature, about pi / 2 at a box corner,
-    nearly 2 pi at a needle's tip, 0 on flat or gently curved stretches."""
-    total = np.zeros(len(points))
-    tri = points[simplices]
-    for k in range(3):
-        a = tri[:, (k + 1) % 3] - tri[:, k]
-        b = tri[:, (k + 2) % 3] - tri[:, k]
-        cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
-        np.add.at(total, simplices[:, k], np.arccos(np.clip(cos, -1.0, 1.0)))
-    return 2.0 * np.pi - total
+def corner_strength(triangles: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 3) distinct vertex positions of ``triangles`` (T, 3, 3) and their strength (P,) in
+    [0, 1/3]: the smallest eigenvalue over the trace of the scatter (n n^T, so a face's side does not
+    matter) of the normals of every triangle corner within ``radius`` of the point, each weighted
+    by its corner angle. A point is identifiable where the surface turns in all three directions:
+    1/3 at a box corner, sin^2 of the half-angle at a cone's apex (0.08 at 17 deg), high at a thin
+    capped rod's tip (cap and sides within the radius); about 0 along an edge or a cylinder's
+    rim (normals in one plane: which rim vertex is which depends on the faceting) and on flat or
+    smooth stretches."""
+    from scipy.spatial import cKDTree
+
+    corners = triangles.reshape(-1, 3)
+    edges_a = np.roll(triangles, -1, axis=1) - triangles
+    edges_b = np.roll(triangles, 1, axis=1) - triangles
+    cos = np.einsum("tkj,tkj->tk", edges_a, edges_b) / np.maximum(
+        np.linalg.norm(edges_a, axis=2) * np.linalg.norm(edges_b, axis=2), 1e-300)
+    angle = np.arccos(np.clip(cos, -1.0, 1.0)).reshape(-1)
+    normal = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    normal = np.repeat(normal, 3, axis=0)
+    scatter = (angle[:, None, None] * normal[:, :, None] * normal[:, None, :]).reshape(-1, 9)
+    points, inverse = np.unique(corners, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+
+    def summed(owner: np.ndarray, values: np.ndarray) -> np.ndarray:
+        return np.stack([np.bincount(owner, weights=values[:, c], minlength=len(points)) for c in range(9)], axis=1)
+
+    own = summed(inverse, scatter)  # each distinct point's own corners
+    neighbours = cKDTree(points).query_ball_point(points, radius)
+    counts = np.fromiter(map(len, neighbours), dtype=np.int64, count=len(points))
+    total = summed(np.repeat(np.arange(len(points)), counts), own[np.concatenate(neighbours).astype(np.int64)])
+    total = total.reshape(-1, 3, 3)
+    trace = np.trace(total, axis1=1, axis2=2)
+    strength = np.where(trace > 0, np.linalg.eigvalsh(total)[:, 0] / np.maximum(trace, 1e-300), 0.0)
+    return points, np.maximum(strength, 0.0)
 
 
-def salience(points: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Hull vertices (H, 3) of ``points`` (P, 3) and their scores (H,): the angular defect summed
-    within 3 % of the object's diagonal (a thin tip's many rim vertices count as one tip) times
-    0.5 + 0.5 x the distance from the centroid over the largest (outlying tips first)."""
-    from scipy.spatial import ConvexHull, QhullError, cKDTree
-
-    try:
-        hull = ConvexHull(points)
-    except (QhullError, ValueError):
-        raise DataError(f"{path}: the mesh is flat or degenerate, so auto keypoints (convex-hull corners) do not "
-                        "exist; expected a solid object, or give --keypoints points.json") from None
-    defect = angular_defect(points, hull.simplices)[hull.vertices]
-    corners = points[hull.vertices]
-    diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
-    neighbours = cKDTree(corners).query_ball_point(corners, 0.03 * diagonal)
-    clustered = np.array([defect[list(group)].sum() for group in neighbours])
-    distance = np.linalg.norm(corners - points.mean(axis=0), axis=1)
-    return corners, clustered * (0.5 + 0.5 * distance / max(distance.max(), 1e-300))
+def fibonacci_directions(count: int) -> np.ndarray:
+    """(count, 3) unit vectors spread evenly over the sphere (the golden-angle spiral)."""
+    k = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * k / count
+    azimuth = np.pi * (3.0 - np.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(azimuth), r * np.sin(azimuth), z], axis=1)
 
 
-def farthest_points(points: np.ndarray, score: np.ndarray, count: int) -> list[int]:
+def exposure(points: np.ndarray, triangles: np.ndarray, directions: np.ndarray, offset: float) -> np.ndarray:
+    """(P,) share of ``directions`` (D, 3) in which a ray from each of ``points`` (P, 3), started
+    ``offset`` metres along it, leaves ``triangles`` (T, 3, 3) without hitting one (Moller-Trumbore):
+    7/8 at a box's corner, 1/2 in the middle of a face, 0 for a point buried inside another part."""
+    origins = (points[:, None, :] + offset * directions[None]).reshape(-1, 3)
+    rays = np.broadcast_to(directions[None], (len(points), len(directions), 3)).reshape(-1, 3)
+    blocked = np.zeros(len(origins), dtype=bool)
+    v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    chunk = max(1, 2_000_000 // max(len(origins), 1))  # triangles per pass: ~2 M ray-triangle pairs
+    for start in range(0, len(triangles), chunk):
+        a, b, c = v0[start:start + chunk], e1[start:start + chunk], e2[start:start + chunk]
+        p = np.cross(rays[:, None, :], c[None])
+        det = np.einsum("rtj,tj->rt", p, b)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        s = origins[:, None, :] - a[None]
+        u = np.einsum("rtj,rtj->rt", s, p) * inv
+        q = np.cross(s, b[None])
+        v = np.einsum("rj,rtj->rt", rays, q) * inv
+        t = np.einsum("rtj,tj->rt", q, c) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+        blocked |= hit.any(axis=1)
+    return 1.0 - blocked.reshape(len(points), len(directions)).mean(axis=1)
+
+
+def salience(triangles: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate keypoints (H, 3) of a mesh's ``triangles`` (T, 3, 3) and their scores (H,):
+    ``corner_strength`` within 3 % of the object's diagonal (a thin tip's many rim vertices count as
+    one tip) times ``exposure`` over 48 directions times 0.5 + 0.5 x the distance from the centroid
+    over the largest (outlying tips first). Candidates are the vertices at least 10 % as strong as
+    the strongest, one per 3 % of the diagonal (the strongest), at most ``MAX_CANDIDATES``; those
+    seen from under a quarter of the sphere are dropped while enough remain."""
+    from scipy.spatial import cKDTree
+
+    every = triangles.reshape(-1, 3)
+    diagonal = float(np.linalg.norm(every.max(axis=0) - every.min(axis=0)))
+    points, strength = corner_strength(triangles, 0.03 * diagonal)
+    if strength.max() <= 0:
+        raise DataError(f"{path}: the mesh is flat or degenerate, so auto keypoints (corners) do not exist; "
+                        "expected a solid object, or give --keypoints points.json")
+    order = [i for i in np.argsort(-strength, kind="stable") if strength[i] >= 0.1 * strength.max()]
+    kept: list[int] = []
+    taken = np.zeros(len(points), dtype=bool)
+    tree = cKDTree(points)
+    for i in order:  # one candidate per neighbourhood: the strongest
+        if not taken[i]:
+            kept.append(i)
+            taken[tree.query_ball_point(points[i], 0.03 * diagonal)] = True
+        if len(kept) == MAX_CANDIDATES:
+            break
+    points, strength = points[kept], strength[kept]
+    seen = exposure(points, triangles, fibonacci_directions(48), 1e-4 * diagonal)
+    distance = np.linalg.norm(points - every.mean(axis=0), axis=1)
+    score = strength * seen * (0.5 + 0.5 * distance / max(distance.max(), 1e-300))
+    visible = seen >= 0.25
+    if visible.sum() >= MIN_KEYPOINTS:
+        points, score = points[visible], score[visible]
+    return points, score
+
+
+def farthest_points(points: np.ndarray, score: np.ndarray, count: int, separation: float) -> list[int]:
     """Indices of up to ``count`` of ``points`` (H, 3): the best-scored first, then each time the
-    point farthest from those chosen, its distance weighted by 0.25 + its score over the best."""
+    point farthest from those chosen, its distance weighted by 0.25 + its score over the best,
+    among the points at least ``separation`` (metres) from every chosen one. When none is left that
+    far, the choice ends, unless fewer than ``MIN_KEYPOINTS`` are chosen (then the separation
+    halves): a cluster of sharp vertices (a lens rim, a small box) gives one keypoint, not many,
+    since keypoints a few pixels apart cannot be told apart in a crop and add little to PnP."""
     weight = 0.25 + score / max(score.max(), 1e-300)
     chosen = [int(np.argmax(score))]
     nearest = np.linalg.norm(points - points[chosen[0]], axis=1)
-    while len(chosen) < count:
-        k = int(np.argmax(nearest * weight))
-        if nearest[k] <= 0:
-            break
+    while len(chosen) < count and nearest.max() > 0:
+        eligible = nearest >= separation
+        if not eligible.any():
+            if len(chosen) >= MIN_KEYPOINTS:
+                break
+            separation /= 2.0
+            continue
+        k = int(np.argmax(np.where(eligible, nearest * weight, -1.0)))
         chosen.append(k)
         nearest = np.minimum(nearest, np.linalg.norm(points - points[k], axis=1))
     return chosen
 
 
-def auto_keypoints(points: np.ndarray, count: int, path: Path) -> np.ndarray:
-    """``count`` salient surface points (K, 3), body metres, from the mesh's vertices ``points``
-    (P, 3): convex-hull vertices (so on the surface and seen from outside) scored by ``salience``;
-    those under 5 % of the best score are left out while enough remain; thinned by
-    ``farthest_points``. Fewer than 4 is a DataError."""
-    corners, score = salience(np.unique(points, axis=0), path)
-    sharp = score >= 0.05 * score.max()
-    if sharp.sum() >= count:
-        corners, score = corners[sharp], score[sharp]
-    chosen = farthest_points(corners, score, count)
+def auto_keypoints(triangles: np.ndarray, count: int, path: Path) -> np.ndarray:
+    """``count`` salient surface points (K, 3), body metres, of a mesh's ``triangles`` (T, 3, 3):
+    vertices scored by ``salience`` (corners and tips seen from outside), thinned by
+    ``farthest_points`` at least ``KEYPOINT_SEPARATION`` of the object's diagonal apart (fewer than
+    ``count`` where the object has fewer such corners, closer ones only to reach 4). Fewer than 4
+    is a DataError."""
+    corners, score = salience(triangles, path)
+    every = triangles.reshape(-1, 3)
+    diagonal = float(np.linalg.norm(every.max(axis=0) - every.min(axis=0)))
+    chosen = farthest_points(corners, score, count, KEYPOINT_SEPARATION * diagonal)
     if len(chosen) < MIN_KEYPOINTS:
-        raise DataError(f"{path}: only {len(chosen)} usable keypoints (convex-hull corners) found; expected at least "
-                        f"{MIN_KEYPOINTS}: give --keypoints points.json")
+        raise DataError(f"{path}: only {len(chosen)} usable keypoints (corners seen from outside) found; expected at "
+                        f"least {MIN_KEYPOINTS}: give --keypoints points.json")
     return corners[chosen]
 
 
@@ -591,10 +676,11 @@ def load_spacecraft(path: str | Path, units: Units = "m", up: UpAxis | None = No
     pieces = merge_pieces(pieces, notes)
     mesh, parts = build_mesh(pieces)
     if isinstance(spec, int):
-        points = auto_keypoints(mesh.positions.astype(np.float64), spec, path)
+        points = auto_keypoints(mesh.triangles(), spec, path)
         names = [f"kp{i:02d}_{part}" for i, part in enumerate(nearest_parts(points, mesh, parts))]
         if len(points) < spec:
-            notes.append(f"{keypoints}: the mesh has only {len(points)} distinct convex-hull corners; {len(points)} keypoints")
+            notes.append(f"{keypoints}: the mesh has only {len(points)} corners seen from outside at least "
+                         f"{KEYPOINT_SEPARATION:.0%} of its diagonal apart; {len(points)} keypoints")
     else:
         points, names = read_user_keypoints(spec, lo, hi, matrix, path)
     lookalikes, warnings = symmetry_check(points)
