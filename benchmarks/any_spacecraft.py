@@ -1,7 +1,7 @@
 """Any spacecraft: the demo's plan on targets no zoo entry has seen, from each zoo start.
 
     python benchmarks/any_spacecraft.py --out runs/any [--starts zoo:cpu-single-frame ...] \
-        [--targets rocket-body cubesat] [--steps 800] [--meshes DIR] [--whole-start]
+        [--targets rocket-body cubesat] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R]
     python benchmarks/any_spacecraft.py --table runs/any [OUT ...]
 
 Two targets are built here from primitives with trimesh and saved as mesh files, as a user would
@@ -118,11 +118,14 @@ def start_label(start: str, whole: bool) -> str:
     return start.replace("zoo:", "").replace("/", "_") + ("-whole" if whole else "")
 
 
-def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool) -> None:
+def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool,
+               lr_ratio: float | None) -> None:
     folder = out / name
     mesh, flags = write_target(name, meshes / name / "mesh")
     if whole:
         flags = [*flags, "--whole-start"]
+    if lr_ratio is not None:
+        flags = [*flags, "--lr-ratio", str(lr_ratio)]
     for start in starts:
         label = start_label(start, whole)
         if (folder / f"{label}-summary.json").exists():
@@ -142,7 +145,8 @@ def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path
 def _row(target: str, summary: dict) -> str:
     res, cam = summary["results"], summary.get("shifted", {}).get("camera", {})
     whole = "" if summary["plan"].get("encoder_only", True) else " (whole model)"
-    cells = [target, f"`{summary['plan']['start']}`{whole}"]
+    rate = f", lr x{summary['plan'].get('lr_ratio', 0.5)}"  # runs before the option fine-tuned at x0.5
+    cells = [target, f"`{summary['plan']['start']}`{whole}{rate}"]
     for label in ("MA", "N-MA"):
         m = res[label]
         cells.append(f"{m['pck10_pred']:.2f} / {m['pck5_pred']:.2f} / {m['e_q_deg']:.2f} / {m['e_q_deg_median']:.2f}")
@@ -174,6 +178,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=800)
     parser.add_argument("--whole-start", action="store_true",
                         help="the arms take the start's whole model, not its encoder alone (spacepose demo --whole-start)")
+    parser.add_argument("--lr-ratio", type=float, default=None,
+                        help="the arms' rate over the cpu preset's train.lr (spacepose demo --lr-ratio; default the demo's)")
     parser.add_argument("--meshes", type=Path, default=None,
                         help="where the target files are (default OUT); another run's OUT shares its meshes, and "
                              "so its generated data once copied into OUT/<target>/demo")
@@ -184,7 +190,7 @@ def main() -> None:
         print(table(args.table or [args.out]), end="")
         return
     for name in args.targets:
-        run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start)
+        run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start, args.lr_ratio)
 
 
 if __name__ == "__main__":

@@ -60,6 +60,12 @@ def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
         assert cfg.model.encoder.weights == plan.start and cfg.train.init_from is None  # the paper's protocol
         whole = stage_config(dataclasses.replace(plan, encoder_only=False), stage)
         assert whole.train.init_from == plan.start and whole.model.encoder.weights is None
+        # The arms' rate: lr_ratio x the preset's (half by default: the built-in demo's numbers).
+        preset_lr = stage_config(dataclasses.replace(plan, scratch_steps=1), Stage("s", "s", 1, False, None)).train.lr
+        assert cfg.train.lr == pytest.approx(0.5 * preset_lr)
+        assert stage_config(dataclasses.replace(plan, lr_ratio=1.0), stage).train.lr == pytest.approx(preset_lr)
+    with pytest.raises(ConfigError, match="--lr-ratio"):
+        DemoPlan(lr_ratio=0.0)
     scratch = demo_stages(dataclasses.replace(plan, scratch_steps=50), tmp_path)
     assert scratch[0].folder == "single-frame" and scratch[0].init_from is None and scratch[0].steps == 50
     assert scratch[1].init_from == str(tmp_path / "single-frame" / "best.pt")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from spacepose.cli import common
 from spacepose.config import ConfigError
-from spacepose.pipeline.demo import MESH_START, ZOO_START, DemoPlan
+from spacepose.pipeline.demo import LR_RATIO, MESH_LR_RATIO, MESH_START, ZOO_START, DemoPlan
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
     parser.add_argument("--start", default=None,
                         help=f"the arms' initialisation (default {d.start}; with --model, {MESH_START})")
+    parser.add_argument("--lr-ratio", type=float, default=None,
+                        help=f"the arms' learning rate over the cpu preset's train.lr (default {LR_RATIO}; "
+                             f"with --model, {MESH_LR_RATIO})")
     parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
                         help="train the single-frame start from random weights first (3,800 steps unless given)")
     parser.add_argument("--whole-start", dest="encoder_only", action="store_false",
@@ -54,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--units, --up and --keypoints describe a mesh file: give --model FILE")
     plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
                     steps=args.steps, start=args.start or (MESH_START if args.model else ZOO_START),
+                    lr_ratio=args.lr_ratio if args.lr_ratio is not None else (MESH_LR_RATIO if args.model else LR_RATIO),
                     scratch_steps=args.from_scratch, threads=args.threads,
                     encoder_only=args.encoder_only, **target)
     from spacepose.pipeline.demo import run_demo

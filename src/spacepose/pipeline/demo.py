@@ -51,6 +51,11 @@ ZOO_START = "zoo:cpu-single-frame"
 # encoder gave the camera look +10.7 points of PCK@10 over ZOO_START's for -0.7 in-domain, and a
 # smoother track (benchmarks/results/any_spacecraft.md).
 MESH_START = "zoo:cpu-single-frame-dr"
+# The arms' learning rate over the cpu preset's train.lr: half for the built-in model (its start
+# knows it already), the whole rate for a mesh, whose decoders and fusions have a new object to
+# learn in the same steps (benchmarks/results/any_spacecraft.md: the full rate's measurement).
+LR_RATIO = 0.5
+MESH_LR_RATIO = 1.0
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,7 @@ class DemoPlan:
     seed: int = 0  # data and training draws
     steps: int = 800  # optimiser steps of each arm (MA and N-MA), batch 32
     start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
+    lr_ratio: float = LR_RATIO  # the arms' rate over the preset's train.lr (MESH_LR_RATIO for a mesh)
     scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
     # True: the arms take only the start's encoder (as the paper takes ImageNet's encoder), their
     # decoders and fusions fresh; False: the whole start (both MA pair decoders from its decoder).
@@ -99,6 +105,8 @@ class DemoPlan:
             raise ConfigError(
                 f"the demo needs >= 1 training, validation and test sequence; got --sequences {self.sequences} "
                 f"with {self.val_sequences} val and {self.test_sequences} test sequences held out")
+        if not 0 < self.lr_ratio <= 10:
+            raise ConfigError(f"--lr-ratio {self.lr_ratio} must be in (0, 10]: the arms' rate over the preset's train.lr")
         if self.steps < 1 or self.scratch_steps < 0:
             raise ConfigError(f"--steps {self.steps} must be >= 1 and --scratch-steps {self.scratch_steps} >= 0")
         if self.model is not None and any(look.startswith("polygons") for look in self.shifted_looks):
@@ -144,8 +152,8 @@ def demo_stages(plan: DemoPlan, out: Path) -> list[Stage]:
 def stage_config(plan: DemoPlan, stage: Stage) -> Config:
     """The cpu preset for one stage: fixed steps, the plan's seed, validation at the end only.
 
-    Fine-tuning runs at the preset's warm-start rate (train.warm_start_lr_ratio x train.lr) with a
-    short warm-up for the fresh parts; the from-scratch stage uses the preset's own rate.
+    Fine-tuning runs at ``plan.lr_ratio`` x the preset's train.lr with a short warm-up for the
+    fresh parts; the from-scratch stage uses the preset's own rate.
     """
     preset = load_config("cpu").train
     overrides = [f"name={stage.folder}", f"model.motion_aware={str(stage.motion_aware).lower()}",
@@ -155,7 +163,7 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
         overrides.append(f"train.threads={plan.threads}")
     if stage.init_from is not None:
         start = f"model.encoder.weights={stage.init_from}" if plan.encoder_only else f"train.init_from={stage.init_from}"
-        overrides += [start, f"train.lr={preset.lr * preset.warm_start_lr_ratio}", "train.warmup_steps=20"]
+        overrides += [start, f"train.lr={preset.lr * plan.lr_ratio}", "train.warmup_steps=20"]
     return load_config("cpu", overrides + list(plan.overrides))
 
 
