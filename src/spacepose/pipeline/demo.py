@@ -51,11 +51,12 @@ ZOO_START = "zoo:cpu-single-frame"
 # encoder gave the camera look +10.7 points of PCK@10 over ZOO_START's for -0.7 in-domain, and a
 # smoother track (benchmarks/results/any_spacecraft.md).
 MESH_START = "zoo:cpu-single-frame-dr"
-# The arms' learning rate over the cpu preset's train.lr: half for the built-in model (its start
-# knows it already), the whole rate for a mesh, whose decoders and fusions have a new object to
-# learn in the same steps (benchmarks/results/any_spacecraft.md: the full rate's measurement).
+# The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
+# start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
+# new object to learn in the same 800 steps: of 0.5, 1, 2 and 4, 2 gave the best N-MA on both
+# targets of benchmarks/results/any_spacecraft.md (PCK@10 +3.3 and +3.5 points over 0.5).
 LR_RATIO = 0.5
-MESH_LR_RATIO = 1.0
+MESH_LR_RATIO = 2.0
 
 
 @dataclass(frozen=True)
