@@ -479,8 +479,9 @@ def exposure(points: np.ndarray, triangles: np.ndarray, directions: np.ndarray, 
     return 1.0 - blocked.reshape(len(points), len(directions)).mean(axis=1)
 
 
-def salience(triangles: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Candidate keypoints (H, 3) of a mesh's ``triangles`` (T, 3, 3) and their scores (H,):
+def salience(triangles: np.ndarray, diagonal: float, path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate keypoints (H, 3) of a mesh's ``triangles`` (T, 3, 3), ``diagonal`` metres across
+    its bounding box, and their scores (H,):
     ``corner_strength`` within 3 % of the object's diagonal (a thin tip's many rim vertices count as
     one tip) times ``exposure`` over 48 directions times 0.5 + 0.5 x the distance from the centroid
     over the largest (outlying tips first). Candidates are the vertices at least 10 % as strong as
@@ -489,7 +490,6 @@ def salience(triangles: np.ndarray, path: Path) -> tuple[np.ndarray, np.ndarray]
     from scipy.spatial import cKDTree
 
     every = triangles.reshape(-1, 3)
-    diagonal = float(np.linalg.norm(every.max(axis=0) - every.min(axis=0)))
     points, strength = corner_strength(triangles, 0.03 * diagonal)
     if strength.max() <= 0:
         raise DataError(f"{path}: the mesh is flat or degenerate, so auto keypoints (corners) do not exist; "
@@ -543,9 +543,9 @@ def auto_keypoints(triangles: np.ndarray, count: int, path: Path) -> np.ndarray:
     ``farthest_points`` at least ``KEYPOINT_SEPARATION`` of the object's diagonal apart (fewer than
     ``count`` where the object has fewer such corners, closer ones only to reach 4). Fewer than 4
     is a DataError."""
-    corners, score = salience(triangles, path)
     every = triangles.reshape(-1, 3)
     diagonal = float(np.linalg.norm(every.max(axis=0) - every.min(axis=0)))
+    corners, score = salience(triangles, diagonal, path)
     chosen = farthest_points(corners, score, count, KEYPOINT_SEPARATION * diagonal)
     if len(chosen) < MIN_KEYPOINTS:
         raise DataError(f"{path}: only {len(chosen)} usable keypoints (corners seen from outside) found; expected at "
