@@ -12,8 +12,8 @@ two: the first half is the unlabelled footage (its labels never trained on; comp
 evaluated on the held-out half before, after self-training (``pipeline.adapt.adapt``: rounds of
 ``--steps`` steps mixing the pseudo-labels with the default-look training split) and after
 test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
-turns and annotated boxes, the in-domain test split alongside (the guard of the issue's second
-target: never worse than before). Resumable: a finished adaptation (``adapt.json`` with
+turns and annotated boxes, the in-domain test split alongside (adaptation should never leave a
+look worse than before). Resumable: a finished adaptation (``adapt.json`` with
 ``kept``) or evaluation (``metrics.json``) is kept. ``--table`` prints the record's table.
 """
 
@@ -59,7 +59,7 @@ def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, o
         return json.loads(record_path.read_text())
     t0 = time.monotonic()
     if mode == "tta":
-        record = adapt_statistics(checkpoint, footage, "test", out)
+        record = adapt_statistics(checkpoint, footage, "test", out, synthetic=synthetic, plan=plan)
     else:
         record = adapt(checkpoint, footage, "test", synthetic, out, plan, progress=False)
     record["benchmark_minutes"] = (time.monotonic() - t0) / 60

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from spacepose.cli import main
+from spacepose.config import ConfigError
 from spacepose.data import load_dataset
 from spacepose.data.records import DataError
 from spacepose.inference.track import track_split
@@ -62,6 +63,8 @@ def test_rounds_are_recorded_resume_and_keep_a_loadable_model(setting, tmp_path,
     first = record["rounds"][1]
     assert first["trained_on_pseudo_labels"] > 0 and first["steps"] == 2 and "pseudo_label_error" in first
     assert record["rounds"][0]["pseudo_label_error"]["frames"] > 0  # the labels, compared, never trained on
+    assert record["rounds"][0]["synthetic_val"]["frames"] == 5  # the synthetic val split, the second guard
+    assert 0.0 <= first["synthetic_val"]["pck10"] <= 100.0
     best = out / "round-1" / "best.pt"
     stamp = best.stat().st_mtime_ns
     assert main(argv + ["--rounds", "2"]) == 0  # resumes: round 1 is not trained again
@@ -83,6 +86,34 @@ def test_the_guard_keeps_the_previous_model_when_the_track_gets_worse() -> None:
             "disagreement_common_before_deg": 10.0}
     assert adapt_module.round_is_better(more, before, plan)
     assert not adapt_module.round_is_better({**more, "disagreement_common_deg": 11.5}, before, plan)
+
+
+def test_the_synthetic_guard_is_measured_against_the_model_before_adaptation() -> None:
+    plan = adapt_module.AdaptPlan(synthetic_drop=0.5)
+    start = {"pck10": 90.0}
+    assert adapt_module.synthetic_holds({"pck10": 89.6}, start, plan)
+    assert not adapt_module.synthetic_holds({"pck10": 89.4}, start, plan)
+    assert adapt_module.synthetic_holds(None, None, plan)  # no val split: nothing to check against
+    with pytest.raises(ConfigError, match="--synthetic-drop"):
+        adapt_module.AdaptPlan(synthetic_drop=-1.0)
+
+
+def test_a_round_that_loses_the_synthetic_set_is_refused(setting, tmp_path, monkeypatch) -> None:
+    synthetic, footage, checkpoint = setting
+    # The track's guard is made to pass; the synthetic val split says the round forgot 3 points.
+    monkeypatch.setattr(adapt_module, "round_is_better", lambda after, before, plan: True)
+    monkeypatch.setattr(adapt_module, "_validated", lambda ck, synthetic, device: {
+        "frames": 5, "pck10": 90.0 if Path(ck) == checkpoint else 87.0, "e_q_deg": 5.0})
+    out = tmp_path / "adapt"
+    plan = adapt_module.AdaptPlan(rounds=2, steps=1)
+    record = adapt_module.adapt(checkpoint, load_dataset(footage), "test", load_dataset(synthetic), out, plan,
+                                overrides=QUICK, progress=False)
+    assert [r["kept"] for r in record["rounds"][1:]] == [False]
+    assert "lost 3.00 points of PCK@10 on the synthetic val split" in record["stopped"]
+    assert record["kept"] == str(checkpoint)
+    kept, _ = load_model(out / "adapted.pt")
+    original, _ = load_model(checkpoint)
+    assert all(torch.equal(a, b) for a, b in zip(kept.state_dict().values(), original.state_dict().values()))
 
 
 def test_tta_reestimates_only_the_normalisation_statistics(setting, tmp_path) -> None:

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from spacepose.cli import common
+from spacepose.pipeline.adapt import AdaptPlan
 
 MODES = ("self-training", "tta")
 
@@ -26,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="self-training (fine-tune on tracked pseudo-labels) or tta (re-estimate normalisation statistics)")
     parser.add_argument("--rounds", type=int, default=2, help="self-training rounds (default 2)")
     parser.add_argument("--steps", type=int, default=400, help="optimiser steps per round (default 400)")
+    parser.add_argument("--synthetic-drop", type=float, default=AdaptPlan.synthetic_drop,
+                        help="points of PCK@10 on --synthetic's val split a round may lose against the model "
+                             f"before adaptation (default {AdaptPlan.synthetic_drop})")
     parser.add_argument("--test-split", default=None,
                         help="a labelled split of --data to evaluate before and after (never trained on)")
     common.add_device(parser)
@@ -36,22 +40,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
-    from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
+    from spacepose.pipeline.adapt import adapt, adapt_statistics
 
-    plan = AdaptPlan(rounds=args.rounds, steps=args.steps)  # checks the counts before any loading
+    # checks the counts before any loading
+    plan = AdaptPlan(rounds=args.rounds, steps=args.steps, synthetic_drop=args.synthetic_drop)
     footage, split = common.load_footage(args)
     synthetic = load_dataset(args.synthetic)
     from spacepose.inference.options import resolve_device
 
     device = resolve_device(args.device)
     if args.mode == "tta":
-        record = adapt_statistics(args.checkpoint, footage, split, args.out, device=device)
+        record = adapt_statistics(args.checkpoint, footage, split, args.out, device=device, synthetic=synthetic,
+                                  plan=plan)
     else:
         record = adapt(args.checkpoint, footage, split, synthetic, args.out, plan, device=device,
                        overrides=args.overrides, progress=not args.no_progress)
     for entry in record["rounds"]:
         error = entry.get("pseudo_label_error")
         shown = f"; pseudo-label E_q {error['e_q_deg']:.2f} deg (labels never trained on)" if error else ""
+        if entry.get("synthetic_val"):
+            shown += f"; synthetic val PCK@10 {entry['synthetic_val']['pck10']:.2f} %"
         print(f"round {entry['round']}: {entry['pseudo_labels']} supported frames ({100 * entry['supported_share']:.1f} %), "
               f"per-frame to track {entry['disagreement_deg']:.2f} deg{shown}")
     if record.get("stopped"):

@@ -7,8 +7,10 @@ visible where it projects into the image and the network's confidence there reac
 ``AdaptPlan.visible_confidence``), and fine-tune on them mixed with the labelled synthetic set's
 training split (so the model cannot drift to a self-consistent wrong answer), validating on its
 val split. The round's model is then tracked again; a round that makes the track less
-self-consistent (fewer supported frames, or per-frame poses further from the smoothed track) stops
-the loop and the previous model is kept.
+self-consistent (fewer supported frames, or per-frame poses further from the smoothed track), or
+that loses more than ``AdaptPlan.synthetic_drop`` points of PCK@10 on the labelled synthetic set's
+val split against the model before adaptation (the footage learned at the cost of what the model
+could already read), stops the loop and the previous model is kept.
 
 The footage's labels, when it has any, are never read for training: pseudo-labels come from the
 track alone. They are only compared afterwards (``pseudo_label_error``: the pseudo-labels'
@@ -17,7 +19,7 @@ a held-out split of the footage.
 
 ``--mode tta`` (``adapt_statistics``) is the light alternative: no training, the BatchNorm
 statistics outside the frozen flow model re-estimated on the footage's tracked crops, kept under
-the same guard.
+the same guards.
 
 Files in ``out``: ``round-<k>/`` (the k-th fine-tuning run: ``best.pt``, ``last.pt``, logs),
 ``adapt.json`` (per round: pseudo-labels, supported share, disagreement, agreement with the
@@ -54,14 +56,17 @@ class AdaptPlan:
     """How ``adapt`` runs: ``rounds`` of ``steps`` optimiser steps each (batch and rate: the
     checkpoint's fine-tuning settings, ``train.warm_start_lr_ratio`` x ``train.lr``); a keypoint of
     a pseudo-label is visible where the network's confidence reaches ``visible_confidence``; a round
-    is kept unless its supported share falls by more than ``supported_drop`` or the per-frame poses'
-    mean angle to the smoothed track grows by more than ``disagreement_growth`` (a ratio)."""
+    is kept unless its supported share falls by more than ``supported_drop``, the per-frame poses'
+    mean angle to the smoothed track grows by more than ``disagreement_growth`` (a ratio), or its
+    PCK@10 on the synthetic set's val split falls more than ``synthetic_drop`` points below the
+    starting model's."""
 
     rounds: int = 2
     steps: int = 400
     visible_confidence: float = 0.3
     supported_drop: float = 0.01
     disagreement_growth: float = 1.1
+    synthetic_drop: float = 0.5
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -69,6 +74,8 @@ class AdaptPlan:
             raise ConfigError(f"--rounds {self.rounds} and --steps {self.steps} must be >= 1")
         if not 0.0 <= self.visible_confidence <= 1.0:
             raise ConfigError(f"--visible-confidence {self.visible_confidence}: expected a confidence in [0, 1]")
+        if not 0.0 <= self.synthetic_drop <= 100.0:
+            raise ConfigError(f"--synthetic-drop {self.synthetic_drop}: expected points of PCK@10 in [0, 100]")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -205,6 +212,53 @@ def round_is_better(after: dict[str, float], before: dict[str, float], plan: Ada
 
 
 # ----------------------------------------------------------------------------------------------
+# The labelled synthetic set's guard
+
+
+def synthetic_validation(model: torch.nn.Module, cfg: Config, synthetic: Dataset,
+                         device: torch.device) -> dict[str, float] | None:
+    """The model on the synthetic set's labelled val split as training validates it (annotated
+    crops, one view): ``frames``, ``pck10`` (%) and ``e_q_deg`` (mean); None without a val split."""
+    from spacepose.inference import annotated_loader
+    from spacepose.inference.options import inference_config
+    from spacepose.train.validation import validate
+
+    if "val" not in synthetic.splits:
+        return None
+    cfg = inference_config(cfg)
+    synthetic = synthetic.with_mockup_scale(cfg.data.mockup_scale)
+    oracle = cfg.model.motion_aware and cfg.model.flow.model == "oracle"
+    loader = annotated_loader(cfg, synthetic, "val", device, with_flow=oracle)
+    found = validate(model, loader, cfg, synthetic, "val", device)
+    return {"frames": found["frames"], "pck10": found["pck10"], "e_q_deg": found.get("e_q_deg", float("nan"))}
+
+
+def _validated(checkpoint: Path | str, synthetic: Dataset, device: torch.device) -> dict[str, float] | None:
+    from spacepose.inference.options import model_for_inference
+
+    model, cfg, _ = model_for_inference(checkpoint, str(device))
+    return synthetic_validation(model, cfg, synthetic, device)
+
+
+def synthetic_holds(after: dict[str, float] | None, start: dict[str, float] | None, plan: AdaptPlan) -> bool:
+    """The second guard: a round is kept only if its PCK@10 on the synthetic val split is at most
+    ``plan.synthetic_drop`` points below the model's before adaptation (round 0, so small losses
+    cannot add up over rounds); it holds trivially without a val split."""
+    if after is None or start is None:
+        return True
+    return after["pck10"] >= start["pck10"] - plan.synthetic_drop
+
+
+def refusal(what: str, consistent: bool, after: dict[str, float] | None, start: dict[str, float] | None) -> str:
+    """Which guard refused ``what`` (a round, the re-estimated statistics), in words."""
+    if not consistent:
+        return f"{what} made the track less self-consistent"
+    assert after is not None and start is not None
+    return (f"{what} lost {start['pck10'] - after['pck10']:.2f} points of PCK@10 on the synthetic val split "
+            f"({start['pck10']:.2f} -> {after['pck10']:.2f} %)")
+
+
+# ----------------------------------------------------------------------------------------------
 # One round
 
 
@@ -289,6 +343,9 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
     if not record["rounds"]:
         record["rounds"].append({"round": 0, "checkpoint": str(checkpoint), **consistency(current),
                                  "pseudo_label_error": pseudo_label_error(current)})
+    if "synthetic_val" not in record["rounds"][0]:  # also a record written before this guard existed
+        record["rounds"][0]["synthetic_val"] = _validated(checkpoint, synthetic, device)
+    start_val = record["rounds"][0]["synthetic_val"]
     while len(record["rounds"]) <= plan.rounds and not record.get("stopped"):
         k = len(record["rounds"])
         pseudo = pseudo_sequences(current, footage, split, plan.visible_confidence)
@@ -303,13 +360,16 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
                  "trained_on_pseudo_labels": sum(len(s) for s in pseudo), **consistency(after),
                  **compare_rounds(after, current),
                  "agreement_with_previous_deg": agreement_deg(after, current),
-                 "pseudo_label_error": pseudo_label_error(after), "minutes": (time.monotonic() - t0) / 60}
-        entry["kept"] = round_is_better(entry, record["rounds"][-1], plan)
+                 "pseudo_label_error": pseudo_label_error(after),
+                 "synthetic_val": _validated(candidate, synthetic, device), "minutes": (time.monotonic() - t0) / 60}
+        consistent = round_is_better(entry, record["rounds"][-1], plan)
+        entry["kept"] = consistent and synthetic_holds(entry["synthetic_val"], start_val, plan)
         record["rounds"].append(entry)
         if entry["kept"]:
             kept, current = candidate, after
         else:
-            record["stopped"] = f"round {k} made the track less self-consistent; the previous model is kept"
+            record["stopped"] = (f"{refusal(f'round {k}', consistent, entry['synthetic_val'], start_val)}; "
+                                 "the previous model is kept")
         record["kept"] = str(kept)
         atomic_write_text(out / ADAPT_RECORD, json.dumps(record, indent=1) + "\n")
     record["kept"] = str(kept)
@@ -360,9 +420,11 @@ def reestimate_statistics(model: torch.nn.Module, cfg: Config, footage: Dataset,
 
 
 def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: Path,
-                    device: torch.device | str = "cpu") -> dict[str, Any]:
+                     device: torch.device | str = "cpu", synthetic: Dataset | None = None,
+                     plan: AdaptPlan = AdaptPlan()) -> dict[str, Any]:
     """``--mode tta``: track once, re-estimate the normalisation statistics on the tracked crops,
-    track again; ``out/adapted.pt`` and ``out/adapt.json`` as in self-training (one round)."""
+    track again; ``out/adapted.pt`` and ``out/adapt.json`` as in self-training (one round, under
+    both guards; the synthetic one only with ``synthetic``)."""
     from spacepose.config import config_to_dict
     from spacepose.inference.options import model_for_inference
 
@@ -370,25 +432,36 @@ def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: 
     model, cfg, _ = model_for_inference(checkpoint, str(device))
     footage = _as_trained(footage, cfg, checkpoint)
     out.mkdir(parents=True, exist_ok=True)
+
+    def validated() -> dict[str, float] | None:
+        return synthetic_validation(model, cfg, synthetic, device) if synthetic is not None else None
+
     before = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    start_val = validated()
     t0 = time.monotonic()
     frames = reestimate_statistics(model, cfg, footage, split, before.predictions.boxes)
     after = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
     record = {"mode": "tta", "rounds": [
-        {"round": 0, "checkpoint": str(checkpoint), **consistency(before), "pseudo_label_error": pseudo_label_error(before)},
+        {"round": 0, "checkpoint": str(checkpoint), **consistency(before), "pseudo_label_error": pseudo_label_error(before),
+         "synthetic_val": start_val},
         {"round": 1, "frames_seen": frames, **consistency(after), **compare_rounds(after, before),
          "agreement_with_previous_deg": agreement_deg(after, before),
-         "pseudo_label_error": pseudo_label_error(after), "minutes": (time.monotonic() - t0) / 60}]}
-    record["rounds"][1]["kept"] = round_is_better(record["rounds"][1], record["rounds"][0], AdaptPlan())
-    if record["rounds"][1]["kept"]:
+         "pseudo_label_error": pseudo_label_error(after), "synthetic_val": validated(),
+         "minutes": (time.monotonic() - t0) / 60}]}
+    entry = record["rounds"][1]
+    consistent = round_is_better(entry, record["rounds"][0], plan)
+    entry["kept"] = consistent and synthetic_holds(entry["synthetic_val"], start_val, plan)
+    if entry["kept"]:
         save_checkpoint(out / "adapted.pt", {"model": model.state_dict(), "config": config_to_dict(cfg)})
     else:
-        record["stopped"] = "the re-estimated statistics made the track less self-consistent; the model is kept as it was"
+        record["stopped"] = (f"{refusal('the re-estimated statistics', consistent, entry['synthetic_val'], start_val)}; "
+                             "the model is kept as it was")
         save_checkpoint(out / "adapted.pt", load_checkpoint(checkpoint))
     record["kept"] = str(out / "adapted.pt")
     atomic_write_text(out / ADAPT_RECORD, json.dumps(record, indent=1) + "\n")
     return record
 
 
-__all__ = ["AdaptPlan", "adapt", "check_inputs", "reestimate_statistics", "adapt_statistics", "consistency", "pseudo_label_error", "pseudo_sequences",
-           "round_is_better", "training_set"]
+__all__ = ["AdaptPlan", "adapt", "check_inputs", "reestimate_statistics", "adapt_statistics", "consistency",
+           "pseudo_label_error", "pseudo_sequences", "round_is_better", "synthetic_holds", "synthetic_validation",
+           "training_set"]
