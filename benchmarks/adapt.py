@@ -97,18 +97,36 @@ def _cell(m: dict) -> str:
 
 def table(rows: list[dict]) -> str:
     lines = ["| seed | arm | look | model | before | self-training | tta | in-domain before / ST / tta | rounds kept (ST) | "
-             "pseudo-label E_q before -> after (deg) | ST minutes |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "pseudo-label E_q before -> after (deg) | synthetic val PCK@10 per round (ST) | ST minutes |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         st = r["self-training"]["record"]
         kept = sum(1 for e in st["rounds"][1:] if e.get("kept"))
         errors = [e.get("pseudo_label_error") for e in st["rounds"]]
         shown = " -> ".join(f"{e['e_q_deg']:.1f}" for e in errors if e)
+        synthetic = " -> ".join(f"{e['synthetic_val']['pck10']:.2f}" for e in st["rounds"] if e.get("synthetic_val")) or "-"
         in_domain = " / ".join(f"{m['pck10_pred']:.2f}" for m in (
             r["before_in_domain"], r["self-training"]["after_in_domain"], r["tta"]["after_in_domain"]))
         lines.append(f"| {r['seed']} | {r.get('arm', 'baseline')} | {r['look']} | {r['model']} | {_cell(r['before'])} | "
                      f"{_cell(r['self-training']['after'])} | {_cell(r['tta']['after'])} | {in_domain} | "
-                     f"{kept} of {len(st['rounds']) - 1} | {shown} | {st.get('benchmark_minutes', float('nan')):.1f} |")
+                     f"{kept} of {len(st['rounds']) - 1} | {shown} | {synthetic} | "
+                     f"{st.get('benchmark_minutes', float('nan')):.1f} |")
     return "\n".join(lines) + "\n"
+
+
+def _key(row: dict) -> tuple:
+    return row["seed"], row.get("arm", "baseline"), row["look"], row["model"]
+
+
+def merged(results: Path, new: list[dict]) -> list[dict]:
+    """``results`` re-read and joined by ``new`` (replacing rows of the same seed, arm, look and
+    model), written back: another seed's run into the same folder keeps its rows."""
+    rows = json.loads(results.read_text()) if results.exists() else []
+    keys = {_key(r) for r in new}
+    rows = [r for r in rows if _key(r) not in keys] + new
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,9 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         done = {(r["seed"], r.get("arm", "baseline"), r["look"]) for r in rows}
         for look in args.looks:
             if (args.seed, args.arm, look) not in done:
-                rows += run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic)
-                args.out.mkdir(parents=True, exist_ok=True)
-                results.write_text(json.dumps(rows, indent=1) + "\n")
+                rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic))
     print(table(rows), end="")
     return 0
 

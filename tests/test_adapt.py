@@ -143,3 +143,18 @@ def test_bad_input_is_refused_before_any_training(setting, tmp_path, capsys) -> 
     assert "cannot be fine-tuned" in capsys.readouterr().err
     assert main(common + ["--checkpoint", str(checkpoint), "--synthetic", str(synthetic), "--rounds", "0"]) == 2
     assert not (tmp_path / "x" / "round-1").exists()
+
+
+def test_the_benchmark_keeps_rows_another_run_wrote_meanwhile(tmp_path) -> None:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("adapt_benchmark", Path(__file__).parents[1] / "benchmarks" / "adapt.py")
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+    results = tmp_path / "results.json"
+    row = {"seed": 0, "arm": "a", "look": "polygons", "model": "MA", "value": 1}
+    benchmark.merged(results, [row])
+    benchmark.merged(results, [{**row, "seed": 1}])  # another seed's run, started before the first wrote
+    rows = benchmark.merged(results, [{**row, "value": 2}])  # the same row again replaces it
+    assert sorted((r["seed"], r["value"]) for r in rows) == [(0, 2), (1, 1)]
+    assert json.loads(results.read_text()) == rows
