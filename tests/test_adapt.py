@@ -86,6 +86,13 @@ def test_the_guard_keeps_the_previous_model_when_the_track_gets_worse() -> None:
             "disagreement_common_before_deg": 10.0}
     assert adapt_module.round_is_better(more, before, plan)
     assert not adapt_module.round_is_better({**more, "disagreement_common_deg": 11.5}, before, plan)
+    # One sequence fewer supported: kept when the common frames agree clearly better, not otherwise,
+    # and never when more than supported_drop_max of the footage lost its support.
+    fewer = {"supported_share": 0.875, "disagreement_deg": 8.0, "disagreement_common_before_deg": 10.0}
+    assert adapt_module.round_is_better({**fewer, "disagreement_common_deg": 8.0}, before, plan)
+    assert not adapt_module.round_is_better({**fewer, "disagreement_common_deg": 9.7}, before, plan)
+    assert not adapt_module.round_is_better({**fewer, "supported_share": 0.8, "disagreement_common_deg": 2.0},
+                                            before, plan)
 
 
 def test_the_synthetic_guard_is_measured_against_the_model_before_adaptation() -> None:

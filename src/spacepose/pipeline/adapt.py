@@ -56,15 +56,17 @@ class AdaptPlan:
     """How ``adapt`` runs: ``rounds`` of ``steps`` optimiser steps each (batch and rate: the
     checkpoint's fine-tuning settings, ``train.warm_start_lr_ratio`` x ``train.lr``); a keypoint of
     a pseudo-label is visible where the network's confidence reaches ``visible_confidence``; a round
-    is kept unless its supported share falls by more than ``supported_drop``, the per-frame poses'
-    mean angle to the smoothed track grows by more than ``disagreement_growth`` (a ratio), or its
-    PCK@10 on the synthetic set's val split falls more than ``synthetic_drop`` points below the
-    starting model's."""
+    is kept unless the per-frame poses' mean angle to the smoothed track grows by more than
+    ``disagreement_growth`` (a ratio), its supported share falls by more than ``supported_drop``
+    (shares in [0, 1]) without that angle falling by the same ratio or by more than
+    ``supported_drop_max`` at all (``round_is_better``), or its PCK@10 on the synthetic set's val
+    split falls more than ``synthetic_drop`` points below the starting model's."""
 
     rounds: int = 2
     steps: int = 400
     visible_confidence: float = 0.3
     supported_drop: float = 0.01
+    supported_drop_max: float = 0.05
     disagreement_growth: float = 1.1
     synthetic_drop: float = 0.5
     seed: int = 0
@@ -74,6 +76,9 @@ class AdaptPlan:
             raise ConfigError(f"--rounds {self.rounds} and --steps {self.steps} must be >= 1")
         if not 0.0 <= self.visible_confidence <= 1.0:
             raise ConfigError(f"--visible-confidence {self.visible_confidence}: expected a confidence in [0, 1]")
+        if not 0.0 <= self.supported_drop <= self.supported_drop_max <= 1.0:
+            raise ConfigError(f"supported_drop {self.supported_drop} and supported_drop_max {self.supported_drop_max}: "
+                              "expected shares with 0 <= supported_drop <= supported_drop_max <= 1")
         if not 0.0 <= self.synthetic_drop <= 100.0:
             raise ConfigError(f"--synthetic-drop {self.synthetic_drop}: expected points of PCK@10 in [0, 100]")
 
@@ -201,14 +206,20 @@ def pseudo_label_error(run: TrackRun) -> dict[str, float] | None:
 
 
 def round_is_better(after: dict[str, float], before: dict[str, float], plan: AdaptPlan) -> bool:
-    """The guard: a round is kept unless the track got less self-consistent: fewer supported frames
-    (by more than ``plan.supported_drop``), or per-frame poses further from the track over the
-    frames both rounds keep (by more than ``plan.disagreement_growth``)."""
-    if after["supported_share"] < before["supported_share"] - plan.supported_drop:
-        return False
+    """The guard: a round is kept unless the track got less self-consistent: per-frame poses
+    further from the track over the frames both rounds keep (by more than
+    ``plan.disagreement_growth``), or fewer supported frames (by more than ``plan.supported_drop``)
+    without that disagreement falling by the same factor, or by more than ``plan.supported_drop_max``
+    in any case. (Whole sequences gain or lose support together, so the share moves in steps of a
+    sequence; a round that loses one while its common frames agree clearly better is kept.)"""
     grown = after.get("disagreement_common_deg", after["disagreement_deg"])
     was = after.get("disagreement_common_before_deg", before["disagreement_deg"])
-    return grown <= was * plan.disagreement_growth
+    if grown > was * plan.disagreement_growth:
+        return False
+    lost = before["supported_share"] - after["supported_share"]
+    if lost > plan.supported_drop_max:
+        return False
+    return lost <= plan.supported_drop or grown <= was / plan.disagreement_growth
 
 
 # ----------------------------------------------------------------------------------------------
