@@ -105,6 +105,12 @@ def test_the_synthetic_guard_is_measured_against_the_model_before_adaptation() -
         adapt_module.AdaptPlan(synthetic_drop=-1.0)
 
 
+def test_the_help_states_the_plans_synthetic_drop(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["adapt", "--help"])
+    assert f"(default {adapt_module.AdaptPlan.synthetic_drop})" in " ".join(capsys.readouterr().out.split())
+
+
 def test_a_round_that_loses_the_synthetic_set_is_refused(setting, tmp_path, monkeypatch) -> None:
     synthetic, footage, checkpoint = setting
     # The track's guard is made to pass; the synthetic val split says the round forgot 3 points.

@@ -11,7 +11,6 @@ import argparse
 from pathlib import Path
 
 from spacepose.cli import common
-from spacepose.pipeline.adapt import AdaptPlan
 
 MODES = ("self-training", "tta")
 
@@ -27,9 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="self-training (fine-tune on tracked pseudo-labels) or tta (re-estimate normalisation statistics)")
     parser.add_argument("--rounds", type=int, default=2, help="self-training rounds (default 2)")
     parser.add_argument("--steps", type=int, default=400, help="optimiser steps per round (default 400)")
-    parser.add_argument("--synthetic-drop", type=float, default=AdaptPlan.synthetic_drop,
+    # The default lives in AdaptPlan (this module must not import torch for --help).
+    parser.add_argument("--synthetic-drop", type=float, default=None,
                         help="points of PCK@10 on --synthetic's val split a round may lose against the model "
-                             f"before adaptation (default {AdaptPlan.synthetic_drop})")
+                             "before adaptation (default 0.5)")
     parser.add_argument("--test-split", default=None,
                         help="a labelled split of --data to evaluate before and after (never trained on)")
     common.add_device(parser)
@@ -40,10 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
-    from spacepose.pipeline.adapt import adapt, adapt_statistics
+    from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
 
-    # checks the counts before any loading
-    plan = AdaptPlan(rounds=args.rounds, steps=args.steps, synthetic_drop=args.synthetic_drop)
+    drop = {} if args.synthetic_drop is None else {"synthetic_drop": args.synthetic_drop}
+    plan = AdaptPlan(rounds=args.rounds, steps=args.steps, **drop)  # checks the values before any loading
     footage, split = common.load_footage(args)
     synthetic = load_dataset(args.synthetic)
     from spacepose.inference.options import resolve_device
