@@ -10,8 +10,8 @@ default the default look's, ``randomized`` for an arm trained on randomised look
 two: the first half is the unlabelled footage (its labels never trained on; compared only, as
 ``spacepose adapt`` reports them) and the second half the held-out test set. Each model is
 evaluated on the held-out half before, after self-training (``pipeline.adapt.adapt``: rounds of
-``--steps`` steps mixing the pseudo-labels with the default-look training split) and after
-test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
+``--steps`` steps mixing the pseudo-labels with the ``--synthetic`` set's training split, under
+both guards) and after test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
 turns and annotated boxes, the in-domain test split alongside (adaptation should never leave a
 look worse than before). Resumable: a finished adaptation (``adapt.json`` with
 ``kept``) or evaluation (``metrics.json``) is kept. ``--table`` prints the record's table.

@@ -1,7 +1,8 @@
 """``spacepose adapt``: label-free adaptation to your own footage, self-training through the tracker.
 
     spacepose adapt --checkpoint CK --images DIR --camera camera.json --points points.json \
-        --synthetic DATA --out RUN [--rounds 2] [--steps 400] [--mode self-training|tta]
+        --synthetic DATA --out RUN [--rounds 2] [--steps 400] [--synthetic-drop 0.5] \
+        [--mode self-training|tta]
     spacepose adapt --checkpoint CK --data DIR --split S --synthetic DATA --out RUN [--test-split T]
 """
 
