@@ -14,10 +14,13 @@ For each seed (the demo plan's seed: its data, its test split, its training draw
 
 Everything is defined by steps and seeds. Resumable: a finished training run (``best.pt``) or
 evaluation (``metrics.json``) is kept. ``--table`` prints the record's tables from what is there.
+``--camera-effects`` evaluates trained arms on the default test split through the camera look with
+one of its effects at a time (``spacepose restyle --effects``), to see which costs what.
 
     python benchmarks/domain_shift.py --out runs/shift --seeds 0 1 --arms baseline dr+aug+zoo-dr
     python benchmarks/domain_shift.py --out runs/shift --seeds 0 --arms aug dr dr+aug
     python benchmarks/domain_shift.py --out runs/shift --table
+    python benchmarks/domain_shift.py --out runs/shift --seeds 0 --arms mix+aug+zoo-dr --camera-effects
 """
 
 from __future__ import annotations
@@ -49,10 +52,15 @@ AUGMENT_BEFORE = (
     "data.augment.noise_std=0.02", "data.augment.blur_prob=0.2", "data.augment.blur_sigma=1.0",
     "data.augment.color_cast=0.0", "data.augment.erase_prob=0.0", "data.augment.flare_prob=0.0",
     "data.augment.vignetting=0.0", "data.augment.style_prob=0.0", "data.augment.frame_jitter=0.0",
+    "data.augment.jpeg_prob=0.0",
 )
 # The stronger recipe (SPNv2 / SPEC2021 style), the zoo's: wider tone and noise, colour cast, random
 # erasing, sun flares, vignetting and style randomisation, one draw per window.
-AUGMENT_STRONG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0",)
+AUGMENT_STRONG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0")
+# The strong recipe and, for half the windows, a JPEG round trip at quality 30-95 (the camera look's
+# JPEG at 40-80 alone had cost the mixed arm 11-12 points of PCK@10).
+AUGMENT_STRONG_JPEG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.5",
+                                             "data.augment.jpeg_quality_min=30")
 
 
 @dataclass(frozen=True)
@@ -72,6 +80,7 @@ ARMS = {
     "dr+aug+zoo-dr": Arm("randomized", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
     # Half the training sequences in each look (the same scenes, so the same labels).
     "mix+aug+zoo-dr": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
+    "mix+aug+jpeg+zoo-dr": Arm("mixed", AUGMENT_STRONG_JPEG, "zoo:cpu-single-frame-dr"),
     # The mixed looks from the default-look encoder, the more precise start in-domain.
     "mix+aug": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame"),
 }
@@ -143,7 +152,7 @@ def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
     return out
 
 
-def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool) -> None:
+def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool, folder: str = "eval") -> None:
     from spacepose.data import load_dataset
     from spacepose.models.loading import load_model
     from spacepose.pipeline.evaluate import evaluate_model
@@ -151,7 +160,7 @@ def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool) -> None:
     for model_name in ("ma", "n-ma"):
         model, cfg = None, None
         for test_set, folder in sets.items():
-            out = arm_dir / "eval" / model_name / test_set
+            out = arm_dir / folder / model_name / test_set
             if (out / "metrics.json").exists():
                 continue
             if model is None:
@@ -171,6 +180,41 @@ def collect(out: Path) -> list[dict]:
         rows.append({"seed": int(seed[4:]), "arm": arm, "model": model, "test_set": test_set,
                      **{k: metrics.get(k) for k in METRICS}})
     return rows
+
+
+def effect_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:
+    """{effect: the default test split through the camera look with that effect alone}, made when
+    missing (``spacepose restyle --look camera --effects EFFECT``, the camera look's own draws)."""
+    from spacepose.synthetic.restyle import CAMERA_EFFECTS, restyle_dataset
+
+    default = generate_demo_data(root / "default", DemoPlan(seed=seed, long_sequences=0), progress)
+    sets = {}
+    for effect in CAMERA_EFFECTS:
+        out = root / "effects" / effect
+        if not (out / "dataset.json").exists():
+            restyle_dataset(default, out, "camera", seed=seed, splits=["test"], progress=progress, effects=[effect])
+        sets[effect] = out
+    return sets
+
+
+def effects_markdown(out: Path) -> str:
+    """Per seed, arm and model: PCK@10 / mean E_q in-domain, with each camera effect alone, and
+    through the whole camera look."""
+    from spacepose.synthetic.restyle import CAMERA_EFFECTS
+
+    columns = ("in-domain",) + CAMERA_EFFECTS + ("camera",)
+    lines = ["| seed | arm | model | " + " | ".join(columns) + " |", "|---|---|---|" + "---|" * len(columns)]
+    for arm_dir in sorted(out.glob("seed*/arms/*")):
+        for model in ("ma", "n-ma"):
+            cells = {}
+            for folder in ("eval", "eval-effects"):
+                for path in (arm_dir / folder / model).glob("*/metrics.json"):
+                    cells[path.parent.name] = json.loads(path.read_text())["metrics"]
+            if not any(e in cells for e in CAMERA_EFFECTS):
+                continue
+            text = [f"{cells[c]['pck10_pred']:.2f} / {cells[c]['e_q_deg']:.2f}" if c in cells else "-" for c in columns]
+            lines.append(f"| {arm_dir.parents[1].name[4:]} | {arm_dir.name} | {model.upper()} | " + " | ".join(text) + " |")
+    return "\n".join(lines)
 
 
 def markdown(rows: list[dict]) -> str:
@@ -197,8 +241,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="*", default=[0])
     parser.add_argument("--arms", nargs="*", default=list(ARMS), choices=list(ARMS))
     parser.add_argument("--table", action="store_true", help="only print the tables of what is there")
+    parser.add_argument("--camera-effects", action="store_true",
+                        help="evaluate the arms' trained models with each camera effect alone, and print that table")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.camera_effects:
+        for seed in [] if args.table else args.seeds:
+            root = args.out / f"seed{seed}"
+            sets = effect_sets(root, seed, not args.no_progress)
+            for name in args.arms:
+                evaluate_arm(root / "arms" / name, sets, not args.no_progress, folder="eval-effects")
+        print(effects_markdown(args.out))
+        return 0
     if not args.table:
         torch.set_num_threads(2)
         for seed in args.seeds:

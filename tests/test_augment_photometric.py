@@ -1,6 +1,6 @@
-"""The window ops of data.augment (style, colour cast, flare, vignetting, frame jitter, erasing):
-off by default without a draw, one draw per window, the same law on the per-sample and batch paths,
-and their config keys checked."""
+"""The window ops of data.augment (style, colour cast, flare, vignetting, frame jitter, erasing) and
+the compression step (JPEG): off by default without a draw, one draw per window, the same law on the
+per-sample and batch paths, and their config keys checked."""
 
 import re
 
@@ -15,6 +15,8 @@ from spacepose.data.augment import (
     apply_photometric,
     apply_photometric_batch,
     apply_window_photometric,
+    jpeg_quality,
+    jpeg_round_trip,
 )
 from spacepose.data.cache import CachedTriplets
 from spacepose.data.samples import TripletDataset
@@ -29,7 +31,8 @@ OPS = {
     "frame_jitter": dict(frame_jitter=0.3),
     "erase": dict(erase_prob=1.0),
 }
-ALL_ON = dict(style_prob=0.5, color_cast=0.2, flare_prob=0.5, vignetting=0.5, frame_jitter=0.1, erase_prob=0.5)
+ALL_ON = dict(style_prob=0.5, color_cast=0.2, flare_prob=0.5, vignetting=0.5, frame_jitter=0.1, erase_prob=0.5,
+              jpeg_prob=0.5)
 
 
 def windows(batch: int = 8, frames: int = 3, size: int = 32, seed: int = 0, repeated: bool = True) -> torch.Tensor:
@@ -53,7 +56,8 @@ def test_defaults_leave_images_unchanged_and_draw_nothing():
     # The batch path: the window ops add no draw, so the old chain's output is unchanged.
     a, b = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
     old = apply_photometric_batch(images, same, AugmentConfig(), a)
-    explicit_zero = AugmentConfig(style_prob=0.0, color_cast=0.0, flare_prob=0.0, vignetting=0.0, erase_prob=0.0)
+    explicit_zero = AugmentConfig(style_prob=0.0, color_cast=0.0, flare_prob=0.0, vignetting=0.0, erase_prob=0.0,
+                                  jpeg_prob=0.0, jpeg_quality_min=5)
     assert torch.equal(apply_photometric_batch(images, same, explicit_zero, b), old)
     assert torch.equal(a.get_state(), b.get_state())
     # The per-sample path: the same crops and the same numpy generator state with or without cfg.
@@ -181,7 +185,8 @@ def test_per_sample_and_batch_paths_share_the_law(tmp_path):
     ("erase_max_area", 0.02, "(0.02, 1]"), ("erase_max_area", 1.2, "(0.02, 1]"),
     ("flare_prob", -0.5, "[0, 1]"), ("flare_strength", 2.5, "[0, 2]"),
     ("vignetting", 1.0, "[0, 1)"), ("style_prob", 2.0, "[0, 1]"),
-    ("frame_jitter", 1.0, "[0, 1)"),
+    ("frame_jitter", 1.0, "[0, 1)"), ("jpeg_prob", 1.2, "[0, 1]"),
+    ("jpeg_quality_min", 4, "[5, 95]"), ("jpeg_quality_min", 96, "[5, 95]"),
 ])
 def test_config_refuses_values_out_of_range(key, value, interval):
     with pytest.raises(ConfigError, match=rf"data\.augment\.{key} = .*; expected .* in {re.escape(interval)}$"):
@@ -196,3 +201,56 @@ def test_config_accepts_the_ranges_and_refuses_wrong_types():
     for value in ("often", "true", "[0.1, 0.2]"):
         with pytest.raises(ConfigError, match=r"data\.augment\.erase_prob: expected a number"):
             load_config("cpu", [f"data.augment.erase_prob={value}"])
+
+
+# ------------------------------------------------------------------------------- compression
+
+
+def test_jpeg_quality_spans_its_range():
+    cfg = AugmentConfig(jpeg_quality_min=30)
+    assert jpeg_quality(0.0, cfg) == 30 and jpeg_quality(0.999999, cfg) == 95
+    drawn = {jpeg_quality(u, cfg) for u in np.linspace(0.0, 0.999999, 2000)}
+    assert drawn == set(range(30, 96))  # every integer quality, none outside
+    assert jpeg_quality(0.7, AugmentConfig(jpeg_quality_min=95)) == 95
+
+
+def test_jpeg_round_trip_costs_more_at_lower_quality():
+    crop = (windows(batch=1, size=64)[0, 0].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    errors = [np.abs(jpeg_round_trip(crop, q).astype(float) - crop).mean() for q in (10, 50, 95)]
+    assert errors[0] > errors[1] > errors[2] > 0
+
+
+def test_batch_compression_is_the_codec_at_the_window_quality():
+    images = windows(batch=6, size=32, repeated=False)
+    images[:, 2] = images[:, 1]  # a repeated frame
+    same = torch.zeros(6, 3, dtype=torch.bool)
+    no_tone = dict(gamma=0.0, contrast=0.0, brightness=0.0, noise_std=0.0, blur_prob=0.0)
+    cfg = AugmentConfig(**no_tone, jpeg_prob=1.0, jpeg_quality_min=20)
+    out = apply_photometric_batch(images, same, cfg, torch.Generator().manual_seed(7))
+    # The same draws again: the tone curve draws its 6 numbers per window first, then the step its 2.
+    generator = torch.Generator().manual_seed(7)
+    for _ in range(6):
+        torch.rand((6,), generator=generator, dtype=torch.float64)
+    torch.randn(images.shape, generator=generator, dtype=images.dtype)
+    draws = torch.rand((6, 2), generator=generator, dtype=torch.float64)
+    for row in range(6):
+        quality = jpeg_quality(float(draws[row, 1]), cfg)
+        assert 20 <= quality <= 95
+        for frame in range(3):
+            rgb = (images[row, frame].permute(1, 2, 0).numpy() * 255.0).round().astype(np.uint8)
+            expected = jpeg_round_trip(np.ascontiguousarray(rgb[..., ::-1]), quality)[..., ::-1] / 255.0
+            got = out[row, frame].permute(1, 2, 0).numpy()
+            assert np.allclose(got, expected, atol=1e-6), (row, frame)
+    assert torch.equal(out[:, 1], out[:, 2])  # identical frames stay identical
+    assert not torch.equal(out, images)
+
+
+def test_compression_leaves_the_windows_it_does_not_pick():
+    images = windows(batch=32, size=32)
+    same = torch.zeros(32, 3, dtype=torch.bool)
+    no_tone = dict(gamma=0.0, contrast=0.0, brightness=0.0, noise_std=0.0, blur_prob=0.0)
+    plain = apply_photometric_batch(images, same, AugmentConfig(**no_tone), torch.Generator().manual_seed(1))
+    half = apply_photometric_batch(images, same, AugmentConfig(**no_tone, jpeg_prob=0.5), torch.Generator().manual_seed(1))
+    changed = (half - plain).abs().amax(dim=(1, 2, 3, 4)) > 1e-6
+    assert 0 < int(changed.sum()) < 32  # about half the windows, the rest exactly as without the step
+    assert torch.equal(half[~changed], plain[~changed])

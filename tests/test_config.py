@@ -186,3 +186,15 @@ def test_docs_paper_preset_table_lists_every_value_of_the_preset():
             node = node[part]
         assert json.loads(value) == node, key
         assert sources[key].removeprefix("paper.yaml: ").startswith(source), key
+
+
+def test_a_saved_config_naming_no_preset_takes_only_keys_every_preset_agrees_on():
+    saved = config_to_dict(load_config("cpu", ["data.augment.scale=0.33"]))
+    saved["name"] = "my-own"
+    del saved["data"]["augment"]["jpeg_prob"], saved["data"]["augment"]["jpeg_quality_min"]
+    restored = config_from_dict(saved)  # off at quality 30 in every preset
+    assert restored.data.augment.jpeg_prob == 0.0 and restored.data.augment.jpeg_quality_min == 30
+    assert restored.data.augment.scale == 0.33 and restored.name == "my-own"  # the rest is the dict's
+    del saved["train"]["lr"]  # presets disagree on it
+    with pytest.raises(ConfigError, match=r"lacks .*train\.lr and names no preset"):
+        config_from_dict(saved)

@@ -150,3 +150,30 @@ def test_polygon_looks_need_poses_the_camera_look_does_not(tmp_path):
     assert not (tmp_path / "poly").exists()
     out = _restyled(root, tmp_path / "camera", "camera")
     assert (out / "test.csv").read_bytes() == (root / "test.csv").read_bytes()
+
+
+def test_camera_effects_alone_and_all_of_them(source, tmp_path):
+    every = restyle.restyle_dataset(source, tmp_path / "every", "camera", workers=1, progress=False,
+                                    effects=",".join(reversed(restyle.CAMERA_EFFECTS)))
+    assert _files(every) == _files(_restyled(source, tmp_path / "default", "camera"))  # all named = the default
+    out = restyle.restyle_dataset(source, tmp_path / "jpeg", "camera", workers=1, progress=False, effects=["jpeg"])
+    entry = json.loads((out / "dataset.json").read_text())["restyle"]
+    assert entry["effects"] == ["jpeg"]
+    for name in SPLITS["test"]:
+        draws = entry["sequences"][name]
+        assert 40 <= draws["jpeg_quality"] <= 80 and draws["gamma"] == 1.0 and draws["full_well"] == 0.0
+        for image in sorted((source / "images" / name).iterdir()):
+            original = cv2.imread(str(image), cv2.IMREAD_COLOR)
+            ok, data = cv2.imencode(".jpg", original, [cv2.IMWRITE_JPEG_QUALITY, draws["jpeg_quality"]])
+            expected = cv2.imdecode(data, cv2.IMREAD_COLOR)  # the JPEG round trip and nothing else
+            assert np.array_equal(cv2.imread(str(out / "images" / name / image.name), cv2.IMREAD_COLOR), expected)
+
+
+def test_unknown_effects_and_effects_of_another_look_are_refused(source, tmp_path):
+    from spacepose.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"--effects sepia: expected one or more of defocus, bloom, .*jpeg"):
+        restyle.restyle_dataset(source, tmp_path / "a", "camera", effects="sepia", progress=False)
+    with pytest.raises(ConfigError, match="only the camera look"):
+        restyle.restyle_dataset(source, tmp_path / "b", "polygons", effects="jpeg", progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

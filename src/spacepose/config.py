@@ -51,6 +51,11 @@ class AugmentConfig:
     vignetting: float = 0.0  # radial darkening 1 - v' r^2, v' uniform in [0, v]
     style_prob: float = 0.0  # probability of a colour mixing + low-frequency shading texture
     frame_jitter: float = 0.0  # extra gain per frame, uniform in [1 - j, 1 + j] (breaks brightness constancy)
+    # Compression, last (after the sensor noise), as a camera's encoder comes last: with probability
+    # jpeg_prob a window's frames go through a JPEG round trip at one quality, an integer uniform in
+    # [jpeg_quality_min, 95]. Off by default; footage is rarely stored uncompressed.
+    jpeg_prob: float = 0.0
+    jpeg_quality_min: int = 30
     jitter_law: Literal["uniform", "mmpose"] = "uniform"  # uniform, or mmpose 0.x's clipped normals (data.jitter)
     rotation_prob: float = 1.0  # share of crops rotated (mmpose: 0.6); at 1 no extra number is drawn
 
@@ -600,13 +605,17 @@ def config_from_dict(data: dict[str, Any], source: str = "config") -> Config:
     """Rebuild a Config from ``config_to_dict`` output (e.g. the copy saved in a checkpoint).
 
     A key the dict lacks (a checkpoint of an earlier spacepose) takes its value from the preset the
-    dict names (``name``), never from a default no preset uses; a dict that lacks keys and names no
-    preset is a ConfigError listing them."""
+    dict names (``name``), or, when it names none, the value every preset agrees on (a key added
+    later with one value everywhere, e.g. an augmentation off in all presets); never from a default
+    no preset uses. A dict that lacks a key the presets disagree on and names no preset is a
+    ConfigError listing the keys."""
     missing = _missing_keys(Config(), data)
     if not missing:
         cfg = Config()
     elif isinstance(data, dict) and data.get("name") in preset_names():
         cfg = load_config(str(data["name"]))
+    elif (agreed := _preset_agreeing_on(missing)) is not None:
+        cfg = agreed
     else:
         raise ConfigError(f"{source}: lacks {', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''} and names no "
                           f"preset to take them from (name = {data.get('name') if isinstance(data, dict) else None!r}); "
@@ -614,6 +623,19 @@ def config_from_dict(data: dict[str, Any], source: str = "config") -> Config:
     _apply(cfg, data, "", source)
     validate_config(cfg)
     return cfg
+
+
+def _preset_agreeing_on(keys: list[str]) -> Config | None:
+    """A preset's config when every preset sets each dotted key in ``keys`` to the same value, else None."""
+    presets = [load_config(name) for name in preset_names()]
+
+    def value(cfg: Config, key: str) -> Any:
+        for part in key.split("."):
+            cfg = getattr(cfg, part)
+        return cfg
+
+    agreed = all(value(cfg, key) == value(presets[0], key) for key in keys for cfg in presets[1:])
+    return presets[0] if agreed else None
 
 
 def _missing_keys(obj: Any, data: Any, prefix: str = "") -> list[str]:
@@ -703,6 +725,8 @@ _AUGMENT_RANGES = {
     "vignetting": (0.0, 1.0, True, False, "a darkening at the crop corner"),
     "style_prob": (0.0, 1.0, True, True, "a probability"),
     "frame_jitter": (0.0, 1.0, True, False, "a per-frame gain spread"),
+    "jpeg_prob": (0.0, 1.0, True, True, "a probability"),
+    "jpeg_quality_min": (5, 95, True, True, "the lowest JPEG quality drawn (the highest is 95)"),
 }
 
 

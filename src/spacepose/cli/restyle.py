@@ -19,6 +19,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="test", metavar="NAME[,NAME]",
                         help="the split(s) whose images are restyled, comma separated (default test); "
                              "the others are copied unchanged")
+    parser.add_argument("--effects", default=None, metavar="NAME[,NAME]",
+                        help="camera look only: keep these of its effects, the others neutral (default all: "
+                             "defocus, bloom, vignetting, colour-cast, noise, gamma, jpeg)")
     common.add_workers(parser, default=0)
     common.add_no_progress(parser)
 
@@ -27,11 +30,12 @@ def run(args: argparse.Namespace) -> int:
     from spacepose.synthetic.restyle import restyle_dataset
 
     out = restyle_dataset(args.data, args.out, args.look, seed=args.seed, splits=args.split,
-                          workers=args.workers, progress=not args.no_progress)
+                          workers=args.workers, progress=not args.no_progress, effects=args.effects)
     entry = json.loads((out / "dataset.json").read_text(encoding="utf-8"))["restyle"]
     if entry.get("points_match_model") is False:
         print("note: points.json is not the Proba-2-like model's keypoints; the polygon looks draw the "
               "Proba-2-like mesh at the labelled poses, so the labels describe another spacecraft")
+    effects = f", effects {', '.join(entry['effects'])}" if args.effects is not None else ""
     print(f"restyled {len(entry['sequences'])} sequence(s) of split(s) {', '.join(entry['splits'])} "
-          f"in look {entry['look']!r} (seed {entry['seed']}) into {out}")
+          f"in look {entry['look']!r} (seed {entry['seed']}{effects}) into {out}")
     return 0

@@ -56,6 +56,8 @@ data:
     vignetting: 0.0  # ViTPose: no photometric augmentation
     style_prob: 0.0  # ViTPose: no photometric augmentation
     frame_jitter: 0.0  # ViTPose: no photometric augmentation
+    jpeg_prob: 0.0  # ViTPose: no photometric augmentation
+    jpeg_quality_min: 30  # spacepose's choice: unused while jpeg_prob is 0
 model:
   motion_aware: true  # the paper: the motion-aware model (MA); N-MA is its single-frame ablation
   encoder:

@@ -29,6 +29,16 @@ brightness constancy (a measured variant) but still gives a frame that is the ta
 gain. There is one implementation, in torch, shared by both paths; parameters come from a CPU
 ``torch.Generator`` (the per-sample path seeds one from its numpy Generator), and nothing is drawn
 while every window op is off, so the other augmentations draw exactly what they drew before.
+
+Compression (``data.augment.jpeg_prob``), last, after the sensor noise, as a camera's encoder comes
+last: a window picked with that probability has each of its frames sent through OpenCV's JPEG
+encoder and decoder (its default 4:2:0 chroma subsampling) at one quality shared by the window, an
+integer uniform in [``jpeg_quality_min``, 95]. Identical frames stay identical (the codec is
+deterministic). The round trip is on the crop, so its 8x8 blocks are 8 crop px, where footage's
+are 8 image px: the same artefacts at the crop's scale, not the footage's. Nothing is drawn while
+``jpeg_prob`` is 0. Why it is there: the demo's models lost 11-12 points of PCK@10 on their own
+test images saved as JPEG at quality 40-80, and 1.8 points even at quality 100
+(benchmarks/results/domain_shift.md).
 """
 
 from __future__ import annotations
@@ -49,6 +59,8 @@ from spacepose.config import AugmentConfig
 # Generator.standard_normal (8 bits of noise is all an 8-bit image can hold).
 _NORMAL_BINS = np.array([NormalDist().inv_cdf((k + 0.5) / 256.0) for k in range(256)])
 _NORMAL_BINS /= _NORMAL_BINS.std()
+
+JPEG_QUALITY_MAX = 95  # the compression's best quality drawn: at 95 the artefacts are below 8 bits' noise
 
 
 @dataclass(frozen=True)
@@ -117,7 +129,7 @@ def apply_photometric(
 
     Blur and tone curve are shared; then, with ``cfg`` and any of its window ops on, those ops
     (``apply_window_photometric``, one seed drawn from ``rng``); noise is drawn per image from
-    ``rng`` in list order.
+    ``rng`` in list order; last, with ``cfg.jpeg_prob`` > 0, the compression step (two draws).
     """
     if params.blur_sigma >= 0.1:
         images = [cv2.GaussianBlur(image, (0, 0), params.blur_sigma) for image in images]
@@ -126,7 +138,26 @@ def apply_photometric(
     images = [cv2.LUT(image, lut) for image in images]
     if cfg is not None and window_photometric_enabled(cfg):
         images = _window_photometric_uint8(images, cfg, rng)
-    return [add_noise(image, params.noise_std, rng) for image in images]
+    images = [add_noise(image, params.noise_std, rng) for image in images]
+    if cfg is not None and cfg.jpeg_prob > 0:
+        picked, quality = rng.random() < cfg.jpeg_prob, jpeg_quality(float(rng.random()), cfg)
+        if picked:
+            images = [jpeg_round_trip(image, quality) for image in images]
+    return images
+
+
+def jpeg_quality(uniform: float, cfg: AugmentConfig) -> int:
+    """The JPEG quality of a uniform draw in [0, 1): an integer uniform in [jpeg_quality_min, 95]."""
+    low = int(cfg.jpeg_quality_min)
+    return min(JPEG_QUALITY_MAX, low + int(uniform * (JPEG_QUALITY_MAX - low + 1)))
+
+
+def jpeg_round_trip(image: np.ndarray, quality: int) -> np.ndarray:
+    """uint8 (H, W, 3) BGR -> the same image encoded and decoded as JPEG at ``quality`` (1-100)."""
+    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("OpenCV could not encode a JPEG")
+    return cv2.imdecode(data, cv2.IMREAD_COLOR)
 
 
 def _window_photometric_uint8(
@@ -174,7 +205,8 @@ def apply_photometric_batch(
     ``blur_prob``) and the tone curve are shared by a triplet's frames, noise is drawn per frame.
     One difference from ``apply_photometric``: the pivot ``m`` is the mean over all F frames, so a
     repeated frame counts twice. The window ops (``apply_window_photometric``) follow the tone
-    curve, before the noise. Returns float (B, F, 3, H, W) in [0, 1] (not yet quantised).
+    curve, before the noise; the compression step (``jpeg_prob``) follows the noise. Returns float
+    (B, F, 3, H, W) in [0, 1] (quantised to 8 bits only in the windows that were compressed).
     """
     batch, frames = images.shape[:2]
     device = images.device
@@ -203,8 +235,28 @@ def apply_photometric_batch(
     noise = torch.randn(out.shape, generator=generator, dtype=out.dtype).to(device)
     target_noise = noise[:, frames // 2 : frames // 2 + 1].expand_as(noise)
     noise = torch.where(same_as_target.to(device).view(batch, frames, 1, 1, 1), target_noise, noise)
-    out = out + noise * noise_std.to(out.dtype).view(view)
-    return out.clamp(0.0, 1.0)
+    out = (out + noise * noise_std.to(out.dtype).view(view)).clamp(0.0, 1.0)
+    if cfg.jpeg_prob > 0:
+        out = _jpeg_batch(out, cfg, generator)
+    return out
+
+
+def _jpeg_batch(images: torch.Tensor, cfg: AugmentConfig, generator: torch.Generator) -> torch.Tensor:
+    """The compression step on (B, F, 3, H, W) float RGB in [0, 1]: each picked window's frames
+    quantised to 8 bits and sent through ``jpeg_round_trip`` (on the CPU: OpenCV's codec) at the
+    window's quality; the other windows unchanged."""
+    draws = torch.rand((images.shape[0], 2), generator=generator, dtype=torch.float64)
+    picked = torch.nonzero(draws[:, 0] < cfg.jpeg_prob).flatten().tolist()
+    if not picked:
+        return images
+    out = images.clone()
+    windows = (images[picked] * 255.0).round_().clamp_(0, 255).to(torch.uint8).cpu()
+    for row, window in zip(picked, windows):
+        quality = jpeg_quality(float(draws[row, 1]), cfg)
+        frames = window.permute(0, 2, 3, 1).numpy()[..., ::-1]  # RGB -> OpenCV's BGR
+        decoded = np.stack([jpeg_round_trip(np.ascontiguousarray(frame), quality)[..., ::-1] for frame in frames])
+        out[row] = torch.from_numpy(np.ascontiguousarray(decoded)).permute(0, 3, 1, 2).to(out.device, out.dtype) / 255.0
+    return out
 
 
 def _blur_batch(images: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:

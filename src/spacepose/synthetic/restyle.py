@@ -39,6 +39,10 @@ the image diagonal and added back x 0.5-1.5), vignetting (x (1 - v r^2), r = 1 a
 to 0.4), colour cast (per-channel gains 0.8-1.2), sensor noise (shot: variance x / N with N 300-3000
 electrons at full range; read: sigma 0.2-1 %), gamma (x^g, g 0.7-1.4), 8 bits, then JPEG at quality
 40-80 (encoded and decoded by OpenCV). The camera is fixed over a sequence; only noise changes.
+``effects`` (``CAMERA_EFFECTS``: defocus, bloom, vignetting, colour-cast, noise, gamma, jpeg; all by
+default) keeps some of them and makes the others neutral (``only_effects``: a defocus radius,
+bloom strength, vignetting and JPEG quality of 0, unit gains and gamma, no shot or read noise), to
+measure what each costs a model; the draws are the same either way.
 
 Randomness: sequence i (its position among the sorted names of every sequence of the dataset)
 draws from ``default_rng(SeedSequence([seed, i, LOOK_SALT[look]]))``; the k-th frame of the sequence
@@ -74,6 +78,8 @@ NEAR_M = 0.05  # triangles with a vertex closer than this (camera z, metres) are
 SUBPIXEL_BITS = 4  # fillConvexPoly's shift: vertices at 1/16 px
 GROW_PX = 0.5  # each triangle grows this much about its centroid (seamless LINE_AA neighbours)
 DISPLAY_GAMMA = 2.2
+CameraEffect = Literal["defocus", "bloom", "vignetting", "colour-cast", "noise", "gamma", "jpeg"]
+CAMERA_EFFECTS: tuple[str, ...] = get_args(CameraEffect)
 
 
 def check_look(look: str) -> Look:
@@ -81,6 +87,20 @@ def check_look(look: str) -> Look:
     if look not in LOOKS:
         raise ConfigError(f"--look {look!r}: unknown look; expected one of {', '.join(LOOKS)}")
     return look  # type: ignore[return-value]
+
+
+def check_effects(effects: str | list[str] | tuple[str, ...] | None, look: Look) -> tuple[str, ...]:
+    """The camera look's effects to keep, in ``CAMERA_EFFECTS`` order (None: all); ConfigError
+    naming --effects for an unknown name, an empty list or a look other than camera."""
+    if effects is None:
+        return CAMERA_EFFECTS
+    names = [e.strip() for e in (effects.split(",") if isinstance(effects, str) else effects) if e.strip()]
+    unknown = [e for e in names if e not in CAMERA_EFFECTS]
+    if unknown or not names:
+        raise ConfigError(f"--effects {','.join(names) or repr('')}: expected one or more of {', '.join(CAMERA_EFFECTS)}")
+    if look != "camera":
+        raise ConfigError(f"--effects: only the camera look has effects to choose; --look is {look}")
+    return tuple(e for e in CAMERA_EFFECTS if e in names)
 
 
 def sequence_seed(seed: int, index: int, look: Look) -> np.random.SeedSequence:
@@ -115,7 +135,8 @@ class PolygonDraws:
 
 @dataclass(frozen=True)
 class CameraDraws:
-    """One sequence's camera (module docstring): units are pixels and fractions of full range."""
+    """One sequence's camera (module docstring): units are pixels and fractions of full range; a
+    defocus radius, full well or JPEG quality of 0 means no defocus, no shot noise, no JPEG."""
 
     defocus_radius_px: float
     bloom_threshold: float
@@ -197,6 +218,15 @@ def draw_camera_look(rng: np.random.Generator) -> CameraDraws:
         gamma=float(rng.uniform(0.7, 1.4)),
         jpeg_quality=int(rng.integers(40, 81)),
     )
+
+
+def only_effects(draws: CameraDraws, effects: tuple[str, ...]) -> CameraDraws:
+    """``draws`` with every effect not in ``effects`` made neutral (module docstring)."""
+    neutral = {"defocus": dict(defocus_radius_px=0.0), "bloom": dict(bloom_strength=0.0),
+               "vignetting": dict(vignetting=0.0), "colour-cast": dict(gains=(1.0, 1.0, 1.0)),
+               "noise": dict(full_well=0.0, read_sigma=0.0), "gamma": dict(gamma=1.0), "jpeg": dict(jpeg_quality=0)}
+    changes = {key: value for effect, fields in neutral.items() if effect not in effects for key, value in fields.items()}
+    return dataclasses.replace(draws, **changes)
 
 
 def sequence_draws(seed: int, index: int, look: Look) -> PolygonDraws | CameraDraws:
@@ -398,7 +428,8 @@ def wide_blur(x: np.ndarray, sigma: float) -> np.ndarray:
 
 def camera_optics(x: np.ndarray, draws: CameraDraws) -> np.ndarray:
     """Defocus, bloom, vignetting and colour cast on float32 (H, W, 3) values in [0, 1]."""
-    x = cv2.filter2D(x, -1, disk_kernel(draws.defocus_radius_px), borderType=cv2.BORDER_REFLECT)
+    if draws.defocus_radius_px > 0:
+        x = cv2.filter2D(x, -1, disk_kernel(draws.defocus_radius_px), borderType=cv2.BORDER_REFLECT)
     height, width = x.shape[:2]
     excess = np.maximum(x - np.float32(draws.bloom_threshold), 0.0)
     bloom = wide_blur(excess, draws.bloom_sigma_frac * float(np.hypot(width, height)))
@@ -412,10 +443,12 @@ def camera_look(rgb: np.ndarray, draws: CameraDraws, rng: np.random.Generator) -
     """uint8 (H, W, 3) RGB -> the same scene through the sequence's camera, uint8 RGB."""
     x = camera_optics(rgb.astype(np.float32) / np.float32(255.0), draws)
     x = np.clip(x, 0.0, None)
-    variance = x / np.float32(draws.full_well) + np.float32(draws.read_sigma**2)
-    x += rng.standard_normal(x.shape, dtype=np.float32) * np.sqrt(variance)
+    shot = x / np.float32(draws.full_well) if draws.full_well > 0 else np.zeros_like(x)
+    x += rng.standard_normal(x.shape, dtype=np.float32) * np.sqrt(shot + np.float32(draws.read_sigma**2))
     x = np.clip(x, 0.0, 1.0) ** np.float32(draws.gamma)
     quantised = np.clip(np.rint(255.0 * x), 0, 255).astype(np.uint8)
+    if draws.jpeg_quality <= 0:
+        return quantised
     ok, data = cv2.imencode(".jpg", cv2.cvtColor(quantised, cv2.COLOR_RGB2BGR),
                             [cv2.IMWRITE_JPEG_QUALITY, draws.jpeg_quality])
     if not ok:
@@ -439,6 +472,7 @@ class SequenceJob:
     frames: tuple[Frame, ...]
     positions: tuple[int, ...]
     targets: tuple[str, ...]
+    effects: tuple[str, ...] = CAMERA_EFFECTS  # the camera look's effects kept (``only_effects``)
 
 
 def read_rgb(path: Path) -> np.ndarray:
@@ -462,9 +496,15 @@ def encode_image(rgb: np.ndarray, name: str) -> bytes:
     return data.tobytes()
 
 
+def job_draws(seed: int, index: int, look: Look, effects: tuple[str, ...]) -> PolygonDraws | CameraDraws:
+    """``sequence_draws`` with the camera look's effects outside ``effects`` made neutral."""
+    draws = sequence_draws(seed, index, look)
+    return only_effects(draws, effects) if isinstance(draws, CameraDraws) else draws
+
+
 def restyle_job(job: SequenceJob) -> int:
     """Restyle and write the job's frames; returns how many. A pure function of the job."""
-    draws = sequence_draws(job.seed, job.index, job.look)
+    draws = job_draws(job.seed, job.index, job.look, job.effects)
     cam = job.camera
     background = albedo = None
     if isinstance(draws, PolygonDraws):
@@ -484,7 +524,8 @@ def _worker_init() -> None:
     cv2.setNumThreads(1)  # the pool runs one process per core
 
 
-def plan_jobs(dataset: Dataset, splits: list[str], out: Path, look: Look, seed: int) -> list[SequenceJob]:
+def plan_jobs(dataset: Dataset, splits: list[str], out: Path, look: Look, seed: int,
+              effects: tuple[str, ...] = CAMERA_EFFECTS) -> list[SequenceJob]:
     """The restyle work of ``splits``: one job per ``FRAMES_PER_JOB`` frames of a sequence."""
     names = sorted({s.name for sequences in dataset.splits.values() for s in sequences})
     index_of = {name: i for i, name in enumerate(names)}
@@ -498,7 +539,7 @@ def plan_jobs(dataset: Dataset, splits: list[str], out: Path, look: Look, seed: 
                 targets = tuple(str(out / image_relpath(f)) for f in frames)
                 positions = tuple(range(start, start + len(frames)))
                 jobs.append(SequenceJob(look, seed, index_of[sequence.name], sequence.name, dataset.camera,
-                                        frames, positions, targets))
+                                        frames, positions, targets, effects))
     return jobs
 
 
@@ -595,7 +636,7 @@ def parse_splits(text: str | list[str] | tuple[str, ...], dataset: Dataset) -> l
 
 
 def restyle_info(look: Look, seed: int, splits: list[str], dataset: Dataset, jobs: list[SequenceJob],
-                 previous: dict | None) -> dict:
+                 previous: dict | None, effects: tuple[str, ...] = CAMERA_EFFECTS) -> dict:
     """dataset.json's "restyle" entry."""
     from spacepose import __version__
 
@@ -603,7 +644,7 @@ def restyle_info(look: Look, seed: int, splits: list[str], dataset: Dataset, job
     sequences = {}
     for job in jobs:
         if job.name not in sequences:
-            draws = dataclasses.asdict(sequence_draws(seed, job.index, look))
+            draws = dataclasses.asdict(job_draws(seed, job.index, look, effects))
             sequences[job.name] = {"split": split_of[job.name], "index": job.index, **draws}
     info = {
         "look": look, "seed": int(seed), "splits": splits, "version": __version__,
@@ -611,7 +652,9 @@ def restyle_info(look: Look, seed: int, splits: list[str], dataset: Dataset, job
         "unchanged": "labels, camera.json, points.json, splits/, extras/ and the other splits' images",
         "sequences": sequences,
     }
-    if look != "camera":
+    if look == "camera":
+        info["effects"] = list(effects)
+    else:
         info["model"] = "proba2-like"
         info["points_match_model"] = points_match_model(dataset)
     if previous is not None:
@@ -629,8 +672,9 @@ def points_match_model(dataset: Dataset) -> bool:
 
 def restyle_dataset(data: Path, out: Path, look: str, seed: int = 0,
                     splits: str | list[str] | tuple[str, ...] = DEFAULT_SPLITS, workers: int = 0,
-                    progress: bool = True) -> Path:
-    """Write ``data`` restyled in ``look`` into ``out`` (module docstring) and return ``out``.
+                    progress: bool = True, effects: str | list[str] | tuple[str, ...] | None = None) -> Path:
+    """Write ``data`` restyled in ``look`` into ``out`` (module docstring) and return ``out``;
+    ``effects``: the camera look's effects to keep (None: all, ``check_effects``).
 
     Raises ConfigError for a bad look, seed or worker count and DataError for unusable folders.
     With several workers they are spawned processes: a calling script needs the
@@ -639,6 +683,7 @@ def restyle_dataset(data: Path, out: Path, look: str, seed: int = 0,
     from spacepose.data.neutral import write_dataset_json
 
     look = check_look(look)
+    kept = check_effects(effects, look)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"--seed {seed!r}: expected an integer >= 0")
     if workers < 0:
@@ -650,12 +695,12 @@ def restyle_dataset(data: Path, out: Path, look: str, seed: int = 0,
                           "draw the built-in Proba-2-like model; expected --look camera for it")
     chosen = parse_splits(splits, dataset)
     out = Path(out)
-    jobs = plan_jobs(dataset, chosen, out, look, seed)  # refuses unlabelled frames before writing
+    jobs = plan_jobs(dataset, chosen, out, look, seed, kept)  # refuses unlabelled frames before writing
     prepare_out(data, out)
     skip = {image_relpath(f) for job in jobs for f in job.frames}
     copy_unchanged(Path(data), out, skip)
     run_jobs(jobs, workers, progress)
-    entry = restyle_info(look, seed, chosen, dataset, jobs, info.get("restyle"))
+    entry = restyle_info(look, seed, chosen, dataset, jobs, info.get("restyle"), kept)
     write_dataset_json(out / "dataset.json", {**info, "restyle": entry})
     return out
 
