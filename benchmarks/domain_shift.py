@@ -159,14 +159,14 @@ def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool, folder: s
 
     for model_name in ("ma", "n-ma"):
         model, cfg = None, None
-        for test_set, folder in sets.items():
+        for test_set, data in sets.items():
             out = arm_dir / folder / model_name / test_set
             if (out / "metrics.json").exists():
                 continue
             if model is None:
                 model, cfg = load_model(arm_dir / model_name / "best.pt")
             print(f"[shift] evaluating {arm_dir.name} {model_name} on {test_set}", flush=True)
-            evaluate_model(model, cfg, load_dataset(folder), "test", out, device=torch.device("cpu"), overlays=4,
+            evaluate_model(model, cfg, load_dataset(data), "test", out, device=torch.device("cpu"), overlays=4,
                            info={"checkpoint": str(arm_dir / model_name / "best.pt"), "test_set": test_set},
                            progress=progress)
 

@@ -36,9 +36,10 @@ encoder and decoder (its default 4:2:0 chroma subsampling) at one quality shared
 integer uniform in [``jpeg_quality_min``, 95]. Identical frames stay identical (the codec is
 deterministic). The round trip is on the crop, so its 8x8 blocks are 8 crop px, where footage's
 are 8 image px: the same artefacts at the crop's scale, not the footage's. Nothing is drawn while
-``jpeg_prob`` is 0. Why it is there: the demo's models lost 11-12 points of PCK@10 on their own
-test images saved as JPEG at quality 40-80, and 1.8 points even at quality 100
-(benchmarks/results/domain_shift.md).
+``jpeg_prob`` is 0. Why it is there, and why it is off in every preset: JPEG alone is what costs
+the domain-shift benchmark's models most of their loss through another camera, yet half the
+windows compressed at 800 steps won back only 1-2 points of it and cost 0.4-1.6 points in-domain
+(benchmarks/results/domain_shift.md, "Which camera effect costs what").
 """
 
 from __future__ import annotations
