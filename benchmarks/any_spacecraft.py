@@ -1,7 +1,8 @@
 """Any spacecraft: the demo's plan on targets no zoo entry has seen, from each zoo start.
 
     python benchmarks/any_spacecraft.py --out runs/any [--starts zoo:cpu-single-frame ...] \
-        [--targets rocket-body cubesat] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R]
+        [--targets rocket-body cubesat] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R] \
+        [--heatmap-sigma S]
     python benchmarks/any_spacecraft.py --table runs/any [OUT ...]
 
 Two targets are built here from primitives with trimesh and saved as mesh files, as a user would
@@ -119,13 +120,15 @@ def start_label(start: str, whole: bool) -> str:
 
 
 def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool,
-               lr_ratio: float | None) -> None:
+               lr_ratio: float | None, heatmap_sigma: float | None = None) -> None:
     folder = out / name
     mesh, flags = write_target(name, meshes / name / "mesh")
     if whole:
         flags = [*flags, "--whole-start"]
     if lr_ratio is not None:
         flags = [*flags, "--lr-ratio", str(lr_ratio)]
+    if heatmap_sigma is not None:
+        flags = [*flags, "--heatmap-sigma", str(heatmap_sigma)]
     for start in starts:
         label = start_label(start, whole)
         if (folder / f"{label}-summary.json").exists():
@@ -146,7 +149,8 @@ def _row(target: str, summary: dict) -> str:
     res, cam = summary["results"], summary.get("shifted", {}).get("camera", {})
     whole = "" if summary["plan"].get("encoder_only", True) else " (whole model)"
     rate = f", lr x{summary['plan'].get('lr_ratio', 0.5)}"  # runs before the option fine-tuned at x0.5
-    cells = [target, f"`{summary['plan']['start']}`{whole}{rate}"]
+    sigma = f", sigma {summary['plan'].get('heatmap_sigma') or 2.0:g}"  # runs before it: the preset's 2
+    cells = [target, f"`{summary['plan']['start']}`{whole}{rate}{sigma}"]
     for label in ("MA", "N-MA"):
         m = res[label]
         cells.append(f"{m['pck10_pred']:.2f} / {m['pck5_pred']:.2f} / {m['e_q_deg']:.2f} / {m['e_q_deg_median']:.2f}")
@@ -180,6 +184,8 @@ def main() -> None:
                         help="the arms take the start's whole model, not its encoder alone (spacepose demo --whole-start)")
     parser.add_argument("--lr-ratio", type=float, default=None,
                         help="the arms' rate over the cpu preset's train.lr (spacepose demo --lr-ratio; default the demo's)")
+    parser.add_argument("--heatmap-sigma", type=float, default=None,
+                        help="the arms' heatmap sigma (spacepose demo --heatmap-sigma; default the demo's)")
     parser.add_argument("--meshes", type=Path, default=None,
                         help="where the target files are (default OUT); another run's OUT shares its meshes, and "
                              "so its generated data once copied into OUT/<target>/demo")
@@ -190,7 +196,8 @@ def main() -> None:
         print(table(args.table or [args.out]), end="")
         return
     for name in args.targets:
-        run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start, args.lr_ratio)
+        run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start, args.lr_ratio,
+                   args.heatmap_sigma)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,7 @@ class Arm:
     appearance: str
     augment: tuple[str, ...]
     start: str
+    heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the cpu preset's 2)
 
 
 ARMS = {
@@ -81,6 +82,8 @@ ARMS = {
     # Half the training sequences in each look (the same scenes, so the same labels).
     "mix+aug+zoo-dr": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr"),
     "mix+aug+jpeg+zoo-dr": Arm("mixed", AUGMENT_STRONG_JPEG, "zoo:cpu-single-frame-dr"),
+    # The mixed arm on the narrower heatmaps a mesh's demo arms use (pipeline.demo.MESH_HEATMAP_SIGMA).
+    "mix+aug+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
     # The mixed looks from the default-look encoder, the more precise start in-domain.
     "mix+aug": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame"),
 }
@@ -89,7 +92,7 @@ METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_me
 
 def arm_plan(seed: int, arm: Arm) -> DemoPlan:
     """The demo plan an arm trains with (its data come from ``arm_data``)."""
-    return DemoPlan(seed=seed, overrides=arm.augment, start=arm.start, long_sequences=0)
+    return DemoPlan(seed=seed, overrides=arm.augment, start=arm.start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma)
 
 
 def test_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:

@@ -481,5 +481,13 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     assert [p.lr_ratio for p in plans] == [demo.MESH_LR_RATIO, demo.LR_RATIO, demo.MESH_LR_RATIO]
     demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--lr-ratio", "0.5"]))
     assert plans[-1].lr_ratio == 0.5
+    # ...and with narrower heatmaps; the built-in model keeps the preset's.
+    assert [p.heatmap_sigma for p in plans] == [demo.MESH_HEATMAP_SIGMA, None, demo.MESH_HEATMAP_SIGMA, demo.MESH_HEATMAP_SIGMA]
+    sigmas = [demo.stage_config(p, demo.demo_stages(p, tmp_path)[0]).data.heatmap.sigma for p in plans[:2]]
+    assert sigmas == [demo.MESH_HEATMAP_SIGMA, 2.0]
+    demo_cli.run(parser.parse_args(["--heatmap-sigma", "1.5"]))
+    assert plans[-1].heatmap_sigma == 1.5
+    with pytest.raises(ConfigError, match="--heatmap-sigma"):
+        demo.DemoPlan(heatmap_sigma=0.1)
     with pytest.raises(ConfigError, match="--model"):
         demo_cli.run(parser.parse_args(["--units", "cm"]))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from spacepose.cli import common
 from spacepose.config import ConfigError
-from spacepose.pipeline.demo import LR_RATIO, MESH_LR_RATIO, MESH_START, ZOO_START, DemoPlan
+from spacepose.pipeline.demo import LR_RATIO, MESH_HEATMAP_SIGMA, MESH_LR_RATIO, MESH_START, ZOO_START, DemoPlan
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lr-ratio", type=float, default=None,
                         help=f"the arms' learning rate over the cpu preset's train.lr (default {LR_RATIO}; "
                              f"with --model, {MESH_LR_RATIO})")
+    parser.add_argument("--heatmap-sigma", type=float, default=None,
+                        help="the arms' heatmap Gaussian sigma in heatmap px (default: the cpu preset's; "
+                             f"with --model, {MESH_HEATMAP_SIGMA})")
     parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
                         help="train the single-frame start from random weights first (3,800 steps unless given)")
     parser.add_argument("--whole-start", dest="encoder_only", action="store_false",
@@ -58,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
                     steps=args.steps, start=args.start or (MESH_START if args.model else ZOO_START),
                     lr_ratio=args.lr_ratio if args.lr_ratio is not None else (MESH_LR_RATIO if args.model else LR_RATIO),
+                    heatmap_sigma=args.heatmap_sigma if args.heatmap_sigma is not None else (
+                        MESH_HEATMAP_SIGMA if args.model else None),
                     scratch_steps=args.from_scratch, threads=args.threads,
                     encoder_only=args.encoder_only, **target)
     from spacepose.pipeline.demo import run_demo

@@ -57,6 +57,11 @@ MESH_START = "zoo:cpu-single-frame-dr"
 # targets of benchmarks/results/any_spacecraft.md (PCK@10 +3.3 and +3.5 points over 0.5).
 LR_RATIO = 0.5
 MESH_LR_RATIO = 2.0
+# The heatmaps' Gaussian sigma (heatmap px, data.heatmap.sigma) for a mesh's arms; the built-in
+# model's demo keeps the cpu preset's 2.0 (its record). On 16x16 maps sigma 2 spreads a keypoint
+# over a quarter of the map; of 1, 1.5, 2 and 3, the narrowest gave the best N-MA on the validation
+# splits of both targets of benchmarks/results/any_spacecraft.md.
+MESH_HEATMAP_SIGMA = 1.0
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,7 @@ class DemoPlan:
     steps: int = 800  # optimiser steps of each arm (MA and N-MA), batch 32
     start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
     lr_ratio: float = LR_RATIO  # the arms' rate over the preset's train.lr (MESH_LR_RATIO for a mesh)
+    heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the preset's; MESH_HEATMAP_SIGMA for a mesh)
     scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
     # True: the arms take only the start's encoder (as the paper takes ImageNet's encoder), their
     # decoders and fusions fresh; False: the whole start (both MA pair decoders from its decoder).
@@ -108,6 +114,8 @@ class DemoPlan:
                 f"with {self.val_sequences} val and {self.test_sequences} test sequences held out")
         if not 0 < self.lr_ratio <= 10:
             raise ConfigError(f"--lr-ratio {self.lr_ratio} must be in (0, 10]: the arms' rate over the preset's train.lr")
+        if self.heatmap_sigma is not None and not 0.5 <= self.heatmap_sigma <= 8:
+            raise ConfigError(f"--heatmap-sigma {self.heatmap_sigma} must be in [0.5, 8] heatmap px")
         if self.steps < 1 or self.scratch_steps < 0:
             raise ConfigError(f"--steps {self.steps} must be >= 1 and --scratch-steps {self.scratch_steps} >= 0")
         if self.model is not None and any(look.startswith("polygons") for look in self.shifted_looks):
@@ -165,6 +173,8 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
     if stage.init_from is not None:
         start = f"model.encoder.weights={stage.init_from}" if plan.encoder_only else f"train.init_from={stage.init_from}"
         overrides += [start, f"train.lr={preset.lr * plan.lr_ratio}", "train.warmup_steps=20"]
+    if plan.heatmap_sigma is not None:
+        overrides.append(f"data.heatmap.sigma={plan.heatmap_sigma}")
     return load_config("cpu", overrides + list(plan.overrides))
 
 
