@@ -52,15 +52,22 @@ AUGMENT_BEFORE = (
     "data.augment.noise_std=0.02", "data.augment.blur_prob=0.2", "data.augment.blur_sigma=1.0",
     "data.augment.color_cast=0.0", "data.augment.erase_prob=0.0", "data.augment.flare_prob=0.0",
     "data.augment.vignetting=0.0", "data.augment.style_prob=0.0", "data.augment.frame_jitter=0.0",
-    "data.augment.jpeg_prob=0.0",
+    "data.augment.jpeg_prob=0.0", "data.augment.grayscale_prob=0.0", "data.augment.chroma_blur_prob=0.0",
 )
 # The stronger recipe (SPNv2 / SPEC2021 style), the zoo's: wider tone and noise, colour cast, random
 # erasing, sun flares, vignetting and style randomisation, one draw per window.
-AUGMENT_STRONG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0")
+COLOUR_OFF = ("data.augment.grayscale_prob=0.0", "data.augment.chroma_blur_prob=0.0")
+AUGMENT_STRONG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0") + COLOUR_OFF
 # The strong recipe and, for half the windows, a JPEG round trip at quality 30-95 (the camera look's
 # JPEG at 40-80 alone had cost the mixed arm 11-12 points of PCK@10).
 AUGMENT_STRONG_JPEG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.5",
-                                             "data.augment.jpeg_quality_min=30")
+                                             "data.augment.jpeg_quality_min=30") + COLOUR_OFF
+# The strong recipe and the colour ops: a quarter of the windows in luma alone, half with their
+# chroma blurred (sigma up to 3 crop px). The models had leant on colour edges: JPEG's chroma alone
+# (its luma kept) cost zoo:cpu-single-frame 11 points of PCK@10, its luma alone 1.5, grayscale 69.
+AUGMENT_STRONG_COLOUR = STRONG_AUGMENTATION + (
+    "data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0", "data.augment.grayscale_prob=0.25",
+    "data.augment.chroma_blur_prob=0.5", "data.augment.chroma_blur_sigma=3.0")
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,8 @@ ARMS = {
     "mix+aug+jpeg+zoo-dr": Arm("mixed", AUGMENT_STRONG_JPEG, "zoo:cpu-single-frame-dr"),
     # The mixed arm on the narrower heatmaps a mesh's demo arms use (pipeline.demo.MESH_HEATMAP_SIGMA).
     "mix+aug+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
+    # ...and trained not to lean on colour (AUGMENT_STRONG_COLOUR).
+    "mix+aug+colour+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
     # The mixed looks from the default-look encoder, the more precise start in-domain.
     "mix+aug": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame"),
 }

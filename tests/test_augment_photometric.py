@@ -1,5 +1,5 @@
-"""The window ops of data.augment (style, colour cast, flare, vignetting, frame jitter, erasing) and
-the compression step (JPEG): off by default without a draw, one draw per window, the same law on the
+"""The window ops of data.augment (style, colour cast, flare, vignetting, frame jitter, erasing, the
+colour ops grayscale and chroma blur) and the compression step (JPEG): off by default without a draw, one draw per window, the same law on the
 per-sample and batch paths, and their config keys checked."""
 
 import re
@@ -30,9 +30,10 @@ OPS = {
     "vignetting": dict(vignetting=0.8),
     "frame_jitter": dict(frame_jitter=0.3),
     "erase": dict(erase_prob=1.0),
+    "grayscale": dict(grayscale_prob=1.0),
 }
 ALL_ON = dict(style_prob=0.5, color_cast=0.2, flare_prob=0.5, vignetting=0.5, frame_jitter=0.1, erase_prob=0.5,
-              jpeg_prob=0.5)
+              grayscale_prob=0.3, chroma_blur_prob=0.5, jpeg_prob=0.5)
 
 
 def windows(batch: int = 8, frames: int = 3, size: int = 32, seed: int = 0, repeated: bool = True) -> torch.Tensor:
@@ -142,6 +143,44 @@ def test_flare_tint_is_warm_and_vignetting_darkens_corners():
     assert dark[..., 0, 0].mean() < dark[..., 14:18, 14:18].mean()
 
 
+LUMA = torch.tensor([0.299, 0.587, 0.114]).view(1, 1, 3, 1, 1)
+
+
+def test_grayscale_is_the_luma_in_every_channel():
+    images = windows(repeated=False)
+    same = torch.zeros(8, 3, dtype=torch.bool)
+    out = apply_window_photometric(images, same, AugmentConfig(grayscale_prob=1.0), torch.Generator().manual_seed(6))
+    assert torch.equal(out[:, :, 0], out[:, :, 1]) and torch.equal(out[:, :, 1], out[:, :, 2])
+    assert torch.allclose(out[:, :, :1], (images * LUMA).sum(dim=2, keepdim=True), atol=1e-6)
+
+
+def test_chroma_blur_keeps_the_luma_and_smooths_the_colour():
+    images = windows(batch=16, repeated=False)  # in [0.1, 0.9]: no blurred colour leaves the cube
+    same = torch.zeros(16, 3, dtype=torch.bool)
+    cfg = AugmentConfig(chroma_blur_prob=1.0, chroma_blur_sigma=4.0)
+    out = apply_window_photometric(images, same, cfg, torch.Generator().manual_seed(7))
+    assert torch.allclose((out * LUMA).sum(dim=2), (images * LUMA).sum(dim=2), atol=1e-5)
+
+    def roughness(x: torch.Tensor) -> torch.Tensor:  # per window: mean |horizontal step| of the chroma
+        chroma = x - (x * LUMA).sum(dim=2, keepdim=True)
+        return (chroma[..., 1:] - chroma[..., :-1]).abs().mean(dim=(1, 2, 3, 4))
+
+    blurred = (out - images).abs().amax(dim=(1, 2, 3, 4)) > 1e-4  # sigma below 0.1 px: left as it is
+    assert blurred.sum() >= 12 and (roughness(out)[blurred] < 0.7 * roughness(images)[blurred]).all()
+    grey = images.mean(dim=2, keepdim=True).expand_as(images).contiguous()  # no colour: nothing to blur
+    assert torch.allclose(apply_window_photometric(grey, same, cfg, torch.Generator().manual_seed(7)), grey, atol=1e-6)
+
+
+def test_the_colour_ops_draw_last():
+    images = windows(repeated=False)
+    same = torch.zeros(8, 3, dtype=torch.bool)
+    before = AugmentConfig(style_prob=1.0, erase_prob=1.0)
+    never = AugmentConfig(style_prob=1.0, erase_prob=1.0, grayscale_prob=1e-12, chroma_blur_prob=1e-12)
+    a = apply_window_photometric(images, same, before, torch.Generator().manual_seed(8))
+    b = apply_window_photometric(images, same, never, torch.Generator().manual_seed(8))
+    assert torch.equal(a, b)
+
+
 def per_channel_gain(crops: np.ndarray, clean: np.ndarray) -> np.ndarray:
     """Mean per-channel gain of each crop over the bright pixels of ``clean``."""
     bright = clean.mean(axis=-3, keepdims=True) > 60
@@ -187,6 +226,7 @@ def test_per_sample_and_batch_paths_share_the_law(tmp_path):
     ("vignetting", 1.0, "[0, 1)"), ("style_prob", 2.0, "[0, 1]"),
     ("frame_jitter", 1.0, "[0, 1)"), ("jpeg_prob", 1.2, "[0, 1]"),
     ("jpeg_quality_min", 4, "[5, 95]"), ("jpeg_quality_min", 96, "[5, 95]"),
+    ("grayscale_prob", 1.5, "[0, 1]"), ("chroma_blur_prob", -0.1, "[0, 1]"), ("chroma_blur_sigma", 9, "[0, 8]"),
 ])
 def test_config_refuses_values_out_of_range(key, value, interval):
     with pytest.raises(ConfigError, match=rf"data\.augment\.{key} = .*; expected .* in {re.escape(interval)}$"):

@@ -51,6 +51,11 @@ class AugmentConfig:
     vignetting: float = 0.0  # radial darkening 1 - v' r^2, v' uniform in [0, v]
     style_prob: float = 0.0  # probability of a colour mixing + low-frequency shading texture
     frame_jitter: float = 0.0  # extra gain per frame, uniform in [1 - j, 1 + j] (breaks brightness constancy)
+    # Colour the sensor and encoder lose, after erasing: a monochrome camera, and chroma smeared as
+    # 4:2:0 storage, Bayer demosaicing and JPEG smear it (a network that reads colour edges breaks there).
+    grayscale_prob: float = 0.0  # probability that a window is seen in luma alone (BT.601), as by a monochrome camera
+    chroma_blur_prob: float = 0.0  # probability of a Gaussian blur of the chroma (Cb, Cr) alone
+    chroma_blur_sigma: float = 3.0  # its sigma: uniform in [0, s] crop px
     # Compression, last (after the sensor noise), as a camera's encoder comes last: with probability
     # jpeg_prob a window's frames go through a JPEG round trip at one quality, an integer uniform in
     # [jpeg_quality_min, 95]. Off by default; footage is rarely stored uncompressed.
@@ -725,6 +730,9 @@ _AUGMENT_RANGES = {
     "vignetting": (0.0, 1.0, True, False, "a darkening at the crop corner"),
     "style_prob": (0.0, 1.0, True, True, "a probability"),
     "frame_jitter": (0.0, 1.0, True, False, "a per-frame gain spread"),
+    "grayscale_prob": (0.0, 1.0, True, True, "a probability"),
+    "chroma_blur_prob": (0.0, 1.0, True, True, "a probability"),
+    "chroma_blur_sigma": (0.0, 8.0, True, True, "the largest chroma blur sigma in crop px"),
     "jpeg_prob": (0.0, 1.0, True, True, "a probability"),
     "jpeg_quality_min": (5, 95, True, True, "the lowest JPEG quality drawn (the highest is 95)"),
 }

@@ -56,6 +56,9 @@ data:
     vignetting: 0.0  # ViTPose: no photometric augmentation
     style_prob: 0.0  # ViTPose: no photometric augmentation
     frame_jitter: 0.0  # ViTPose: no photometric augmentation
+    grayscale_prob: 0.0  # ViTPose: no photometric augmentation
+    chroma_blur_prob: 0.0  # ViTPose: no photometric augmentation
+    chroma_blur_sigma: 3.0  # spacepose's choice: unused while chroma_blur_prob is 0
     jpeg_prob: 0.0  # ViTPose: no photometric augmentation
     jpeg_quality_min: 30  # spacepose's choice: unused while jpeg_prob is 0
 model:

@@ -30,6 +30,16 @@ gain. There is one implementation, in torch, shared by both paths; parameters co
 ``torch.Generator`` (the per-sample path seeds one from its numpy Generator), and nothing is drawn
 while every window op is off, so the other augmentations draw exactly what they drew before.
 
+Colour ops (``data.augment.grayscale_prob``, ``chroma_blur_prob`` and ``chroma_blur_sigma``), the
+last window ops, after erasing: what a sensor and its encoder do to colour. A window picked for
+grayscale is seen in luma alone (BT.601 weights, all three channels equal), as by a monochrome
+camera; a window picked for chroma blur keeps its luma exactly and has its chroma (RGB minus luma,
+the span of Cb and Cr) blurred by one Gaussian, as 4:2:0 storage, demosaicing and JPEG's coarse
+chroma quantisation smear colour and not brightness. Why: models trained on the generator's images
+read colour edges; JPEG's chroma alone (its luma put back) cost ``zoo:cpu-single-frame`` 11 points
+of PCK@10 where its luma alone cost 1.5, and a grayscale camera 69 (``benchmarks/colour_reliance.py``,
+benchmarks/results/domain_shift.md).
+
 Compression (``data.augment.jpeg_prob``), last, after the sensor noise, as a camera's encoder comes
 last: a window picked with that probability has each of its frames sent through OpenCV's JPEG
 encoder and decoder (its default 4:2:0 chroma subsampling) at one quality shared by the window, an
@@ -287,9 +297,10 @@ _TEXTURE_CELLS = 4  # the shading field's grid: a few smooth blobs across the cr
 
 
 def window_photometric_enabled(cfg: AugmentConfig) -> bool:
-    """Whether any window op (style, colour cast, flare, vignetting, frame jitter, erasing) is on."""
+    """Whether any window op (style, colour cast, flare, vignetting, frame jitter, erasing, the
+    colour ops: grayscale and chroma blur) is on."""
     return (cfg.style_prob > 0 or cfg.color_cast > 0 or cfg.flare_prob > 0 or cfg.vignetting > 0
-            or cfg.frame_jitter > 0 or cfg.erase_prob > 0)
+            or cfg.frame_jitter > 0 or cfg.erase_prob > 0 or cfg.grayscale_prob > 0 or cfg.chroma_blur_prob > 0)
 
 
 class _Draws:
@@ -315,9 +326,11 @@ def apply_window_photometric(
     images: (B, F, 3, H, W) float RGB, nominally in [0, 1] (F frames of a window, the target at
     F // 2); same_as_target: (B, F) bool, frames that are the target itself: they get the target's
     ``frame_jitter`` gain too (every other op is shared by the window). The result is
-    clamp((mix(x) * shading * cast + flare) * vignetting * jitter), then erased: style and colour
-    cast (scene), flare and vignetting (optics), frame jitter (exposure), erasing (an occluder in
-    front of it all). Draws from ``generator`` (CPU) only for the ops that are on. Returns
+    clamp((mix(x) * shading * cast + flare) * vignetting * jitter), then erased, then the colour
+    ops: style and colour cast (scene), flare and vignetting (optics), frame jitter (exposure),
+    erasing (an occluder in front of it all), grayscale and chroma blur (the sensor and encoder,
+    which see the occluder too). Draws from ``generator`` (CPU) only for the ops that are on, the
+    colour ops last, so turning them on leaves every other op's draws as they were. Returns
     ``images`` itself when every op is off, else a new float (B, F, 3, H, W) in [0, 1].
     """
     if not window_photometric_enabled(cfg):
@@ -344,7 +357,36 @@ def apply_window_photometric(
     out.clamp_(0.0, 1.0)
     if cfg.erase_prob > 0:
         out = _erase(out, cfg.erase_prob, cfg.erase_max_area, draw)
+    if cfg.grayscale_prob > 0 or cfg.chroma_blur_prob > 0:
+        out = _colour_loss(out, cfg, draw)
     return out
+
+
+# BT.601 (JPEG's YCbCr): luma weights; chroma is (B - Y) / 1.772 and (R - Y) / 1.402.
+_LUMA = (0.299, 0.587, 0.114)
+
+
+def _colour_loss(images: torch.Tensor, cfg: AugmentConfig, draw: _Draws) -> torch.Tensor:
+    """The colour ops on (B, F, 3, H, W) RGB in [0, 1], one draw per window: with probability
+    ``grayscale_prob`` the window is replaced by its BT.601 luma in all three channels (a
+    monochrome camera); with probability ``chroma_blur_prob`` its chroma Cb, Cr is blurred by a
+    Gaussian of sigma uniform in [0, ``chroma_blur_sigma``] crop px while its luma stays exact (4:2:0
+    storage, demosaicing and JPEG blur colour, not brightness). Three uniforms per window whether
+    picked or not. Returns a new tensor: the picked windows clamped to [0, 1] (a blurred chroma can
+    leave the RGB cube), the others unchanged."""
+    batch = images.shape[0]
+    p = draw.uniform((batch, 3))  # grayscale picked, chroma blur picked, sigma
+    weights = torch.tensor(_LUMA, device=images.device, dtype=images.dtype).view(1, 1, 3, 1, 1)
+    luma = (images * weights).sum(dim=2, keepdim=True)  # (B, F, 1, H, W)
+    chroma = images - luma  # RGB minus luma: zero for a grey pixel, the same subspace as Cb, Cr
+    sigma = torch.where(p[:, 1] < cfg.chroma_blur_prob, p[:, 2] * cfg.chroma_blur_sigma, torch.zeros_like(p[:, 2]))
+    sigma = torch.where(sigma >= 0.1, sigma, torch.zeros_like(sigma))
+    if bool((sigma > 0).any()):
+        chroma = _blur_batch(chroma, sigma.to(torch.float64))
+    gray = p[:, 0] < cfg.grayscale_prob
+    recoloured = (luma + chroma * (~gray).to(images.dtype).view(batch, 1, 1, 1, 1)).clamp_(0.0, 1.0)
+    # Windows neither op picked stay bit-exact (luma + chroma rounds in the last bit).
+    return torch.where((gray | (sigma > 0)).view(batch, 1, 1, 1, 1), recoloured, images)
 
 
 def _frame_jitter(same_as_target: torch.Tensor, spread: float, draw: _Draws) -> torch.Tensor:
