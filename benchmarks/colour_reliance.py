@@ -1,6 +1,6 @@
 """How much a model leans on colour: one test split redrawn with its luma or its chroma degraded.
 
-    python benchmarks/colour_reliance.py --data runs/shift/seed0/default --out runs/colour \
+    python benchmarks/colour_reliance.py --data runs/shift/seed0/default/data --out runs/colour \
         --model cpu-single-frame=zoo:cpu-single-frame --model mixed-ma=runs/shift/seed0/arms/X/ma/best.pt
     python benchmarks/colour_reliance.py --out runs/colour --table
 
@@ -96,7 +96,10 @@ def write_variant(data: Path, split: str, name: str, quality: int, out: Path) ->
         return data
     if (out / "dataset.json").exists():
         return out
-    sequences = set((data / "splits" / f"{split}.txt").read_text().split())
+    listing = data / "splits" / f"{split}.txt"
+    if not listing.is_file():
+        raise SystemExit(f"{listing}: no such split list; expected a spacepose dataset folder with split {split!r}")
+    sequences = set(listing.read_text().split())
     out.mkdir(parents=True, exist_ok=True)
     for entry in data.iterdir():
         if entry.name not in ("images", "dataset.json"):

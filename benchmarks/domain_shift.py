@@ -40,7 +40,7 @@ from spacepose.pipeline.demo import (
     generate_demo_data,
     train_stages,
 )
-from spacepose.weights.zoo import STRONG_AUGMENTATION
+from spacepose.weights.zoo import CPU_SINGLE_FRAME_DR, STRONG_AUGMENTATION, ZooEntry, ZooRecipe
 
 LOOKS = ("polygons", "polygons-hard", "camera")
 TEST_SETS = ("in-domain", "randomized") + LOOKS
@@ -62,22 +62,49 @@ AUGMENT_STRONG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.a
 # JPEG at 40-80 alone had cost the mixed arm 11-12 points of PCK@10).
 AUGMENT_STRONG_JPEG = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.5",
                                              "data.augment.jpeg_quality_min=30") + COLOUR_OFF
+# The strong recipe with every window in luma alone: a model for a monochrome camera.
+AUGMENT_STRONG_MONO = STRONG_AUGMENTATION + (
+    "data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0", "data.augment.grayscale_prob=1.0",
+    "data.augment.chroma_blur_prob=0.0")
 # The strong recipe and the colour ops: a quarter of the windows in luma alone, half with their
 # chroma blurred (sigma up to 3 crop px). The models had leant on colour edges: JPEG's chroma alone
-# (its luma kept) cost zoo:cpu-single-frame 11 points of PCK@10, its luma alone 1.5, grayscale 69.
+# (its luma kept) cost zoo:cpu-single-frame 12.9 points of PCK@10, its luma alone 0.2, grayscale 75.
 AUGMENT_STRONG_COLOUR = STRONG_AUGMENTATION + (
     "data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0", "data.augment.grayscale_prob=0.25",
     "data.augment.chroma_blur_prob=0.5", "data.augment.chroma_blur_sigma=3.0")
 
 
+# A start no zoo entry ships, built by the benchmark (``pipeline.zoo.reproduce`` into
+# OUT/starts/NAME: generate, train, evaluate, package): zoo:cpu-single-frame-dr fine-tuned for 3,000
+# more steps on its own recipe's data (seed 2000, randomised looks) with the colour ops added.
+DR_COLOUR_START = ZooEntry(
+    name="cpu-single-frame-dr-colour",
+    filename="cpu-single-frame-dr-colour.safetensors",
+    sha256="",
+    summary="cpu-single-frame-dr fine-tuned with the colour ops (built by benchmarks/domain_shift.py)",
+    recipe=ZooRecipe(
+        generate=dict(CPU_SINGLE_FRAME_DR.recipe.generate),
+        preset="cpu",
+        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=3000",
+                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=4000",
+                   "train.val_every=1") + STRONG_AUGMENTATION + (
+                   "data.augment.grayscale_prob=0.25", "data.augment.chroma_blur_prob=0.5",
+                   "data.augment.chroma_blur_sigma=3.0"),
+        steps=3000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~2.1 epochs
+    ),
+)
+
+
 @dataclass(frozen=True)
 class Arm:
-    """One training recipe: the training data's look, the augmentation, the encoder's start."""
+    """One training recipe: the training data's look, the augmentation, the encoder's start (a zoo
+    entry or checkpoint path, or ``built_start``: a recipe the benchmark builds first)."""
 
     appearance: str
     augment: tuple[str, ...]
-    start: str
+    start: str = ""
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the cpu preset's 2)
+    built_start: ZooEntry | None = None
 
 
 ARMS = {
@@ -93,15 +120,32 @@ ARMS = {
     "mix+aug+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
     # ...and trained not to lean on colour (AUGMENT_STRONG_COLOUR).
     "mix+aug+colour+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
+    # ...from a start fine-tuned with the colour ops too (DR_COLOUR_START).
+    "mix+aug+colour+zoo-drc+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0, built_start=DR_COLOUR_START),
+    # ...and trained on luma alone, for a monochrome camera (its test sets are in colour: read its
+    # numbers on benchmarks/colour_reliance.py's grayscale variant).
+    "mix+aug+mono+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG_MONO, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
     # The mixed looks from the default-look encoder, the more precise start in-domain.
     "mix+aug": Arm("mixed", AUGMENT_STRONG, "zoo:cpu-single-frame"),
 }
 METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_median")
 
 
-def arm_plan(seed: int, arm: Arm) -> DemoPlan:
-    """The demo plan an arm trains with (its data come from ``arm_data``)."""
-    return DemoPlan(seed=seed, overrides=arm.augment, start=arm.start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma)
+def arm_plan(seed: int, arm: Arm, start: str) -> DemoPlan:
+    """The demo plan an arm trains with from ``start`` (its data come from ``arm_data``)."""
+    return DemoPlan(seed=seed, overrides=arm.augment, start=start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma)
+
+
+def arm_start(out: Path, arm: Arm, progress: bool) -> str:
+    """The arm's start: ``arm.start``, or its built start's best checkpoint (built when missing)."""
+    if arm.built_start is None:
+        return arm.start
+    from spacepose.pipeline.zoo import reproduce
+
+    folder = out / "starts" / arm.built_start.name
+    if not (folder / Path(arm.built_start.filename).name).exists():
+        reproduce(arm.built_start, folder, progress=progress)
+    return str(folder / "run" / "best.pt")
 
 
 def test_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:
@@ -151,11 +195,14 @@ def arm_data(root: Path, seed: int, arm: Arm, progress: bool) -> Path:
 
 
 def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
-    """MA and N-MA of one arm (kept when already trained); returns the arm's folder."""
+    """MA and N-MA of one arm (kept when already trained); returns the arm's folder. ``root`` is
+    the seed's folder; a built start lives beside the seeds (it depends on no seed)."""
     from spacepose.data import load_dataset
 
-    plan = arm_plan(seed, ARMS[name])
     out = root / "arms" / name
+    if all((out / folder / "best.pt").exists() for folder in ("ma", "n-ma")):
+        return out
+    plan = arm_plan(seed, ARMS[name], arm_start(root.parent, ARMS[name], progress))
     stages = [s for s in demo_stages(plan, out) if not (out / s.folder / "best.pt").exists()]
     if stages:
         dataset = load_dataset(arm_data(root, seed, ARMS[name], progress))

@@ -36,16 +36,17 @@ grayscale is seen in luma alone (BT.601 weights, all three channels equal), as b
 camera; a window picked for chroma blur keeps its luma exactly and has its chroma (RGB minus luma,
 the span of Cb and Cr) blurred by one Gaussian, as 4:2:0 storage, demosaicing and JPEG's coarse
 chroma quantisation smear colour and not brightness. Why: models trained on the generator's images
-read colour edges; JPEG's chroma alone (its luma put back) cost ``zoo:cpu-single-frame`` 11 points
-of PCK@10 where its luma alone cost 1.5, and a grayscale camera 69 (``benchmarks/colour_reliance.py``,
-benchmarks/results/domain_shift.md).
+read colour edges; on the demo's seed-0 test split JPEG's chroma alone (its luma put back) cost
+``zoo:cpu-single-frame`` 12.9 points of PCK@10 where its luma alone cost 0.2, and a grayscale camera
+75 (``benchmarks/colour_reliance.py``, benchmarks/results/domain_shift.md).
 
 Compression (``data.augment.jpeg_prob``), last, after the sensor noise, as a camera's encoder comes
 last: a window picked with that probability has each of its frames sent through OpenCV's JPEG
 encoder and decoder (its default 4:2:0 chroma subsampling) at one quality shared by the window, an
 integer uniform in [``jpeg_quality_min``, 95]. Identical frames stay identical (the codec is
 deterministic). The round trip is on the crop, so its 8x8 blocks are 8 crop px, where footage's
-are 8 image px: the same artefacts at the crop's scale, not the footage's. Nothing is drawn while
+are 8 image px: the same artefacts at the crop's scale, not the footage's (nearly the same for the
+demo's data, whose crops of a median 70 image px become 64). Nothing is drawn while
 ``jpeg_prob`` is 0. Why it is there, and why it is off in every preset: JPEG alone is what costs
 the domain-shift benchmark's models most of their loss through another camera, yet half the
 windows compressed at 800 steps won back only 1-2 points of it and cost 0.4-1.6 points in-domain
