@@ -2,7 +2,7 @@
 self-training against test-time adaptation, MA against N-MA.
 
     python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera] \
-        [--arm baseline --synthetic default]
+        [--arm baseline --synthetic default] [--models MA N-MA] [KEY=VALUE ...]
 
 Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
 MA and N-MA models of ``--arm``, default the baseline; ``--synthetic``: the labelled set mixed in,
@@ -53,7 +53,8 @@ def evaluated(checkpoint: Path, dataset: Dataset, out: Path) -> dict:
     return json.loads((out / "metrics.json").read_text())["metrics"]
 
 
-def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, out: Path, plan: AdaptPlan) -> dict:
+def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, out: Path, plan: AdaptPlan,
+            overrides: list[str]) -> dict:
     record_path = out / "adapt.json"
     if record_path.exists() and "kept" in json.loads(record_path.read_text()) and (out / "adapted.pt").exists():
         return json.loads(record_path.read_text())
@@ -61,28 +62,29 @@ def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, o
     if mode == "tta":
         record = adapt_statistics(checkpoint, footage, "test", out, synthetic=synthetic, plan=plan)
     else:
-        record = adapt(checkpoint, footage, "test", synthetic, out, plan, progress=False)
+        record = adapt(checkpoint, footage, "test", synthetic, out, plan, overrides=overrides, progress=False)
     record["benchmark_minutes"] = (time.monotonic() - t0) / 60
     record_path.write_text(json.dumps(record, indent=1) + "\n")
     return record
 
 
 def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm: str = "baseline",
-             synthetic_set: str = "default") -> list[dict]:
+             synthetic_set: str = "default", models: tuple[str, ...] = tuple(MODELS),
+             overrides: list[str] | None = None) -> list[dict]:
     root = shift / f"seed{seed}"
     default = load_dataset(root / "default" / "data")
     synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
     in_domain = dataclasses.replace(default, splits={"test": default.split("test")})
     footage, held_out = halves(load_dataset(root / "looks" / look))
     rows = []
-    for label, folder in MODELS.items():
+    for label, folder in ((label, MODELS[label]) for label in models):
         start = root / "arms" / arm / folder / "best.pt"
         base = out / f"seed{seed}" / arm / look / folder if arm != "baseline" else out / f"seed{seed}" / look / folder
         row = {"seed": seed, "look": look, "model": label, "arm": arm, "synthetic": synthetic_set,
                "before": evaluated(start, held_out, base / "eval-before"),
                "before_in_domain": evaluated(start, in_domain, base / "eval-before-in-domain")}
         for mode in ("self-training", "tta"):
-            record = adapted(mode, start, footage, synthetic, base / mode, plan)
+            record = adapted(mode, start, footage, synthetic, base / mode, plan, overrides or [])
             row[mode] = {"record": record, "after": evaluated(base / mode / "adapted.pt", held_out, base / f"eval-{mode}"),
                          "after_in_domain": evaluated(base / mode / "adapted.pt", in_domain,
                                                       base / f"eval-{mode}-in-domain")}
@@ -140,7 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arm", default="baseline", help="domain_shift.py's arm whose models start (default baseline)")
     parser.add_argument("--synthetic", default="default", choices=("default", "randomized", "mixed"),
                         help="the labelled set mixed with the pseudo-labels (default: the default look's)")
+    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                        help="overrides of the self-training rounds (spacepose adapt's), e.g. track.sure_confidence=0.5")
     args = parser.parse_args(argv)
     results = args.out / "results.json"
     rows = json.loads(results.read_text()) if results.exists() else []
@@ -149,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         done = {(r["seed"], r.get("arm", "baseline"), r["look"]) for r in rows}
         for look in args.looks:
             if (args.seed, args.arm, look) not in done:
-                rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic))
+                rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,
+                                                tuple(args.models), args.overrides))
     print(table(rows), end="")
     return 0
 

@@ -40,7 +40,7 @@ from spacepose.pipeline.demo import (
     generate_demo_data,
     train_stages,
 )
-from spacepose.weights.zoo import CPU_SINGLE_FRAME_DR, STRONG_AUGMENTATION, ZooEntry, ZooRecipe
+from spacepose.weights.zoo import CPU_SINGLE_FRAME_DR, STRONG_AUGMENTATION, ZooEntry
 
 LOOKS = ("polygons", "polygons-hard", "camera")
 TEST_SETS = ("in-domain", "randomized") + LOOKS
@@ -77,14 +77,12 @@ AUGMENT_STRONG_COLOUR = STRONG_AUGMENTATION + (
 # A start no zoo entry ships, built by the benchmark (``pipeline.zoo.reproduce`` into
 # OUT/starts/NAME: generate, train, evaluate, package): zoo:cpu-single-frame-dr fine-tuned for 3,000
 # more steps on its own recipe's data (seed 2000, randomised looks) with the colour ops added.
-DR_COLOUR_START = ZooEntry(
-    name="cpu-single-frame-dr-colour",
-    filename="cpu-single-frame-dr-colour.safetensors",
-    sha256="",
+DR_COLOUR_START = dataclasses.replace(
+    CPU_SINGLE_FRAME_DR,
+    name="cpu-single-frame-dr-colour", filename="cpu-single-frame-dr-colour.safetensors", sha256="", held_out={},
     summary="cpu-single-frame-dr fine-tuned with the colour ops (built by benchmarks/domain_shift.py)",
-    recipe=ZooRecipe(
-        generate=dict(CPU_SINGLE_FRAME_DR.recipe.generate),
-        preset="cpu",
+    recipe=dataclasses.replace(
+        CPU_SINGLE_FRAME_DR.recipe,
         overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=3000",
                    "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=4000",
                    "train.val_every=1") + STRONG_AUGMENTATION + (

@@ -171,3 +171,26 @@ def test_the_benchmark_keeps_rows_another_run_wrote_meanwhile(tmp_path) -> None:
     rows = benchmark.merged(results, [{**row, "value": 2}])  # the same row again replaces it
     assert sorted((r["seed"], r["value"]) for r in rows) == [(0, 2), (1, 1)]
     assert json.loads(results.read_text()) == rows
+
+
+def test_a_footage_with_no_sure_frame_says_where_its_confidences_lie():
+    from types import SimpleNamespace
+
+    from spacepose.config import load_config
+
+    cfg = load_config("cpu")
+    confidence = np.array([[0.5, 0.7], [0.6, 0.6], [np.nan, 0.2]])  # frame means 0.6, 0.6, 0.1
+    run = SimpleNamespace(predictions=SimpleNamespace(confidence=confidence))
+    note = adapt_module._confidence_note(run, cfg)
+    assert note.startswith("the keypoints' mean confidence reached at most 0.60 against track.sure_confidence 0.8, "
+                           "median 0.60; a lower track.sure_confidence")
+
+
+def test_track_overrides_steer_the_tracking(setting, tmp_path) -> None:
+    synthetic, footage, checkpoint = setting  # its config: every frame sure (track.sure_confidence 0)
+    plan = adapt_module.AdaptPlan(rounds=1, steps=1)
+    record = adapt_module.adapt(checkpoint, load_dataset(footage), "test", load_dataset(synthetic), tmp_path / "a",
+                                plan, overrides=QUICK + ["track.sure_confidence=1.0"], progress=False)
+    assert record["rounds"][0]["supported_share"] == 0.0 and len(record["rounds"]) == 1
+    assert "against track.sure_confidence 1," in record["stopped"]
+    assert record["kept"] == str(checkpoint)

@@ -36,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     common.add_device(parser)
     common.add_no_progress(parser)
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                        help="training settings for the rounds, e.g. train.batch_size=16")
+                        help="settings for the rounds, e.g. train.batch_size=16; eval.*, infer.* and track.* "
+                             "ones steer the tracking too, e.g. track.sure_confidence=0.5")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -42,7 +42,7 @@ import torch
 
 from spacepose import metrics
 from spacepose.atomic import atomic_write_text
-from spacepose.config import Config, ConfigError, with_overrides
+from spacepose.config import INFERENCE_SECTIONS, Config, ConfigError, with_overrides
 from spacepose.data.records import Dataset, DataError, Frame, Sequence
 from spacepose.geometry import project_points
 from spacepose.inference.track import TrackRun, track_split
@@ -123,6 +123,16 @@ def tracked_poses(run: TrackRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     track = run.smoothed if run.smoothed is not None else run.online
     kept = track.supported & np.all(np.isfinite(track.q), axis=1) & np.all(np.isfinite(track.t), axis=1)
     return track.q, track.t, kept
+
+
+def _confidence_note(run: TrackRun, cfg: Config) -> str:
+    """Where the footage's confidences lie against ``track.sure_confidence``: a model trained on
+    narrower heatmaps (data.heatmap.sigma) peaks lower, and may never reach a threshold set for wider ones."""
+    mean = np.nan_to_num(np.asarray(run.predictions.confidence, dtype=np.float64)).mean(axis=-1)
+    highest = float(mean.max()) if mean.size else 0.0
+    return (f"the keypoints' mean confidence reached at most {highest:.2f} against track.sure_confidence "
+            f"{cfg.track.sure_confidence:g}, median {float(np.median(mean)) if mean.size else 0.0:.2f}; "
+            "a lower track.sure_confidence=VALUE is an override of adapt")
 
 
 def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confidence: float) -> list[Sequence]:
@@ -329,10 +339,11 @@ def _load_record(out: Path) -> dict[str, Any]:
         raise DataError(f"{path}: not valid JSON ({exc}); remove it to start the adaptation again") from None
 
 
-def _track(checkpoint: Path | str, footage: Dataset, split: str, device: torch.device) -> TrackRun:
+def _track(checkpoint: Path | str, footage: Dataset, split: str, device: torch.device,
+           overrides: list[str]) -> TrackRun:
     from spacepose.inference.options import model_for_inference
 
-    model, cfg, _ = model_for_inference(checkpoint, str(device))
+    model, cfg, _ = model_for_inference(checkpoint, str(device), overrides)
     return track_split(model, cfg, footage, split, device, smooth=True, progress=False)
 
 
@@ -344,13 +355,16 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
 
     device = torch.device(device)
     check_inputs(checkpoint, footage, split, synthetic)
-    _, cfg, _ = model_for_inference(checkpoint, str(device))
+    # eval.*, infer.* and track.* overrides also steer the tracking (e.g. track.sure_confidence);
+    # every override goes into the rounds' configs, so their checkpoints track the same way.
+    tracking = [text for text in overrides or [] if text.startswith(INFERENCE_SECTIONS)]
+    _, cfg, _ = model_for_inference(checkpoint, str(device), tracking)
     footage = _as_trained(footage, cfg, checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     record = _load_record(out)
     kept = Path(record.get("kept", str(checkpoint)))
     start = time.monotonic()
-    current = _track(kept, footage, split, device)
+    current = _track(kept, footage, split, device, tracking)
     if not record["rounds"]:
         record["rounds"].append({"round": 0, "checkpoint": str(checkpoint), **consistency(current),
                                  "pseudo_label_error": pseudo_label_error(current)})
@@ -361,12 +375,13 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
         k = len(record["rounds"])
         pseudo = pseudo_sequences(current, footage, split, plan.visible_confidence)
         if not pseudo:
-            record["stopped"] = f"round {k}: no frame of the track is supported by a sure frame; nothing to learn from"
+            record["stopped"] = (f"round {k}: no frame of the track is supported by a sure frame; nothing to learn "
+                                 f"from ({_confidence_note(current, cfg)})")
             break
         t0 = time.monotonic()
         candidate = run_round(round_config(cfg, kept, plan, k, overrides or []), synthetic, pseudo, out / f"round-{k}",
                               device, progress)
-        after = _track(candidate, footage, split, device)
+        after = _track(candidate, footage, split, device, tracking)
         entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,
                  "trained_on_pseudo_labels": sum(len(s) for s in pseudo), **consistency(after),
                  **compare_rounds(after, current),
