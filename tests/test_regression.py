@@ -1,10 +1,11 @@
 """Same results before and after a refactoring: a fixed checkpoint and dataset give the recorded
 predictions and training outcome (tests/regression/make_expected.py wrote them).
 
-Bit for bit where the recording's torch version and CPU kernels (``get_cpu_capability``) are this
-machine's; other builds and instruction sets round differently, so there the keypoints and the
-crop boxes made from them must agree to 1e-3 px and the poses to 1e-5, absolute or relative (and
-the training's weights are not compared).
+Not bit for bit: the last bits depend on the CPU beyond its torch build and instruction set (two
+AMD EPYC machines with the same torch and AVX512 kernels differ by ~1e-6 px), so the keypoints and
+the crop boxes made from them must agree to 1e-3 px, the poses to 1e-5, absolute or relative, and
+the training's validation metrics to 1e-6 relative; the training's weights are not compared (their
+fingerprint is a hash of every bit).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "regression"))
 
@@ -22,8 +22,6 @@ import make_expected  # noqa: E402
 from test_evaluate import write_dataset  # noqa: E402
 
 EXPECTED = np.load(make_expected.EXPECTED)
-SAME_BUILD = (str(EXPECTED["torch_version"]) == torch.__version__
-              and str(EXPECTED["cpu_capability"]) == torch.backends.cpu.get_cpu_capability())
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +31,7 @@ def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _assert_same(name: str, got: np.ndarray, expected: np.ndarray) -> None:
-    if SAME_BUILD or got.dtype == bool:
+    if got.dtype == bool:
         np.testing.assert_array_equal(got, expected, err_msg=name)
     else:
         pixels = "keypoints" in name or "boxes" in name  # pixel quantities; the rest are poses
@@ -54,5 +52,3 @@ def test_training_steps_and_validation_are_the_recorded_ones(data_root: Path, tm
     got = make_expected.training_outcome(data_root, tmp_path / "run")
     assert list(got["train/metric_names"]) == list(EXPECTED["train/metric_names"])
     np.testing.assert_allclose(got["train/metric_values"], EXPECTED["train/metric_values"], rtol=1e-6, equal_nan=True)
-    if SAME_BUILD:
-        assert str(got["train/fingerprint"]) == str(EXPECTED["train/fingerprint"])
