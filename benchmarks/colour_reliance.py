@@ -32,19 +32,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from spacepose.data.jpeg import jpeg_round_trip
+
 VARIANTS = ("clean", "jpeg", "jpeg-444", "jpeg-luma", "jpeg-chroma", "subsample-420", "chroma-blur", "grayscale")
 CHROMA_BLUR_SIGMA_PX = 4.0
-
-
-def jpeg(bgr: np.ndarray, quality: int, subsample: bool = True) -> np.ndarray:
-    """uint8 BGR -> its OpenCV JPEG round trip at ``quality``, 4:2:0 (OpenCV's default) or 4:4:4."""
-    params = [cv2.IMWRITE_JPEG_QUALITY, quality]
-    if not subsample:
-        params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
-    ok, data = cv2.imencode(".jpg", bgr, params)
-    if not ok:
-        raise RuntimeError("OpenCV could not encode a JPEG")
-    return cv2.imdecode(data, cv2.IMREAD_COLOR)
 
 
 def merge_luma_chroma(luma_from: np.ndarray, chroma_from: np.ndarray) -> np.ndarray:
@@ -73,13 +64,13 @@ def variant_image(name: str, bgr: np.ndarray, quality: int) -> np.ndarray:
     if name == "clean":
         return bgr
     if name == "jpeg":
-        return jpeg(bgr, quality)
+        return jpeg_round_trip(bgr, quality)
     if name == "jpeg-444":
-        return jpeg(bgr, quality, subsample=False)
+        return jpeg_round_trip(bgr, quality, subsample=False)
     if name == "jpeg-luma":
-        return merge_luma_chroma(jpeg(bgr, quality), bgr)
+        return merge_luma_chroma(jpeg_round_trip(bgr, quality), bgr)
     if name == "jpeg-chroma":
-        return merge_luma_chroma(bgr, jpeg(bgr, quality))
+        return merge_luma_chroma(bgr, jpeg_round_trip(bgr, quality))
     if name == "subsample-420":
         return map_chroma(bgr, subsample_420)
     if name == "chroma-blur":

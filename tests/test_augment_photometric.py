@@ -16,9 +16,9 @@ from spacepose.data.augment import (
     apply_photometric_batch,
     apply_window_photometric,
     jpeg_quality,
-    jpeg_round_trip,
 )
 from spacepose.data.cache import CachedTriplets
+from spacepose.data.jpeg import jpeg_round_trip
 from spacepose.data.samples import TripletDataset
 
 # Only the window ops: the tone curve, blur, noise and geometry off.

@@ -65,6 +65,7 @@ import torch
 import torch.nn.functional as F
 
 from spacepose.config import AugmentConfig
+from spacepose.data.jpeg import jpeg_round_trip
 
 # Standard-normal quantiles at the centres of 256 equal-probability bins, rescaled to unit
 # variance: indexing them with uniform random bytes draws Gaussian noise ~10x faster than
@@ -162,14 +163,6 @@ def jpeg_quality(uniform: float, cfg: AugmentConfig) -> int:
     """The JPEG quality of a uniform draw in [0, 1): an integer uniform in [jpeg_quality_min, 95]."""
     low = int(cfg.jpeg_quality_min)
     return min(JPEG_QUALITY_MAX, low + int(uniform * (JPEG_QUALITY_MAX - low + 1)))
-
-
-def jpeg_round_trip(image: np.ndarray, quality: int) -> np.ndarray:
-    """uint8 (H, W, 3) BGR -> the same image encoded and decoded as JPEG at ``quality`` (1-100)."""
-    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise RuntimeError("OpenCV could not encode a JPEG")
-    return cv2.imdecode(data, cv2.IMREAD_COLOR)
 
 
 def _window_photometric_uint8(

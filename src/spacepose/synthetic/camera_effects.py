@@ -24,6 +24,7 @@ import functools
 import cv2
 import numpy as np
 
+from spacepose.data.jpeg import jpeg_round_trip
 from spacepose.synthetic.appearance import CameraLook
 
 RENDER_GAMMA = 2.2
@@ -108,8 +109,5 @@ def apply_camera(rgb: np.ndarray, look: CameraLook, rng: np.random.Generator) ->
     levels = np.rint(np.clip(linear, 0.0, 1.0) * _DISPLAY_LEVELS).astype(np.uint16)
     out = display_table(look.gamma)[levels]
     if look.jpeg_quality > 0:
-        ok, data = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(look.jpeg_quality)])
-        if not ok:
-            raise RuntimeError("OpenCV could not encode a JPEG")
-        out = cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1]
+        out = jpeg_round_trip(out[..., ::-1], look.jpeg_quality)[..., ::-1]  # RGB through OpenCV's BGR
     return np.ascontiguousarray(out)

@@ -67,6 +67,7 @@ import numpy as np
 
 from spacepose.atomic import atomic_write_bytes
 from spacepose.config import ConfigError
+from spacepose.data.jpeg import jpeg_round_trip
 from spacepose.data.records import Camera, DataError, Dataset, Frame
 
 Look = Literal["polygons", "polygons-hard", "camera"]
@@ -449,11 +450,8 @@ def camera_look(rgb: np.ndarray, draws: CameraDraws, rng: np.random.Generator) -
     quantised = np.clip(np.rint(255.0 * x), 0, 255).astype(np.uint8)
     if draws.jpeg_quality <= 0:
         return quantised
-    ok, data = cv2.imencode(".jpg", cv2.cvtColor(quantised, cv2.COLOR_RGB2BGR),
-                            [cv2.IMWRITE_JPEG_QUALITY, draws.jpeg_quality])
-    if not ok:
-        raise RuntimeError("OpenCV could not encode a JPEG")
-    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    bgr = jpeg_round_trip(cv2.cvtColor(quantised, cv2.COLOR_RGB2BGR), draws.jpeg_quality)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 # --------------------------------------------------------------------------------------- the jobs
