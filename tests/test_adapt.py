@@ -183,7 +183,7 @@ def test_a_footage_with_no_sure_frame_says_where_its_confidences_lie():
     run = SimpleNamespace(predictions=SimpleNamespace(confidence=confidence))
     note = adapt_module._confidence_note(run, cfg)
     assert note.startswith("the keypoints' mean confidence reached at most 0.60 against track.sure_confidence 0.8, "
-                           "median 0.60; a lower track.sure_confidence")
+                           "median 0.60; track.confidence_scale=validation")
 
 
 def test_track_overrides_steer_the_tracking(setting, tmp_path) -> None:
@@ -194,3 +194,24 @@ def test_track_overrides_steer_the_tracking(setting, tmp_path) -> None:
     assert record["rounds"][0]["supported_share"] == 0.0 and len(record["rounds"]) == 1
     assert "against track.sure_confidence 1," in record["stopped"]
     assert record["kept"] == str(checkpoint)
+
+
+def test_every_round_is_tracked_at_the_starting_models_resolved_sure_threshold(setting, tmp_path) -> None:
+    from spacepose.config import config_to_dict
+    from spacepose.models.network import build_model
+    from spacepose.weights.checkpoint import save_checkpoint
+
+    synthetic, footage, _ = setting
+    cfg = tiny_config()
+    cfg.track.confidence_scale = "validation"  # read on the model's scale: 0.8 x 0.0 / 0.97, every frame sure
+    torch.manual_seed(0)
+    start = tmp_path / "scaled.pt"
+    save_checkpoint(start, {"model": build_model(cfg).state_dict(), "config": config_to_dict(cfg),
+                            "metrics": {"confidence_median": 0.0}})
+    plan = adapt_module.AdaptPlan(rounds=1, steps=1)
+    record = adapt_module.adapt(start, load_dataset(footage), "test", load_dataset(synthetic), tmp_path / "a", plan,
+                                overrides=QUICK, progress=False)
+    assert record["rounds"][0]["supported_share"] > 0.0 and len(record["rounds"]) == 2
+    # the round's own validation scale is another; its track uses the start's threshold, stated absolutely
+    _, round_cfg = load_model(tmp_path / "a" / "round-1" / "best.pt")
+    assert (round_cfg.track.confidence_scale, round_cfg.track.sure_confidence) == ("absolute", 0.0)

@@ -134,6 +134,7 @@ def test_run_folder_contents(tiny_dataset, tmp_path):
         assert (run / name).exists(), name
     state = load_checkpoint(run / "last.pt")
     assert state["epoch"] == 3 and "pck10" in state["metrics"]
+    assert 0.0 <= state["metrics"]["confidence_median"] < 2.0  # the scale track.confidence_scale reads
     assert any(p.name.startswith("events") for p in (run / "tb").iterdir())
 
 

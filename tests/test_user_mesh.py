@@ -483,8 +483,10 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     assert plans[-1].lr_ratio == 0.5
     # ...and with narrower heatmaps; the built-in model keeps the preset's.
     assert [p.heatmap_sigma for p in plans] == [demo.MESH_HEATMAP_SIGMA, None, demo.MESH_HEATMAP_SIGMA, demo.MESH_HEATMAP_SIGMA]
-    sigmas = [demo.stage_config(p, demo.demo_stages(p, tmp_path)[0]).data.heatmap.sigma for p in plans[:2]]
-    assert sigmas == [demo.MESH_HEATMAP_SIGMA, 2.0]
+    configs = [demo.stage_config(p, demo.demo_stages(p, tmp_path)[0]) for p in plans[:2]]
+    assert [c.data.heatmap.sigma for c in configs] == [demo.MESH_HEATMAP_SIGMA, 2.0]
+    # other heatmaps, another confidence scale: the tracker reads its thresholds on the model's own
+    assert [c.track.confidence_scale for c in configs] == ["validation", "absolute"]
     demo_cli.run(parser.parse_args(["--heatmap-sigma", "1.5"]))
     assert plans[-1].heatmap_sigma == 1.5
     with pytest.raises(ConfigError, match="--heatmap-sigma"):

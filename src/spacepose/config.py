@@ -304,6 +304,12 @@ class InferConfig:
     threads: int = 0  # torch intra-op threads on the CPU; 0 leaves torch's default (capped by the cores)
 
 
+# The median frame confidence (keypoints' mean heatmap peak, one view) of zoo:cpu-single-frame on
+# the demo's validation split (640 frames, benchmarks/results/tracking.md): the scale the
+# track.*_confidence thresholds are stated for.
+CPU_CONFIDENCE_MEDIAN = 0.97
+
+
 @dataclass
 class TrackConfig:
     """``spacepose track``: the SE(3) filter over per-frame poses and its look-alike hypotheses
@@ -335,6 +341,17 @@ class TrackConfig:
     reinit_after: int = 5
     reinit_after_unsure: int = 2
     sure_confidence: float = 0.8
+    # A heatmap's peak, and so the confidence, depends on how the model was trained: the keypoints'
+    # mean confidence of a model's typical frame is 0.96 for the cpu preset's sigma-2 heatmaps and
+    # 0.64 (single-frame) or 0.81 (motion-aware, whose targets stretch along the motion) for sigma-1
+    # ones, which never reach 0.8. confidence_scale "validation" reads sure_confidence as stated for
+    # a model of the cpu preset's scale (CPU_CONFIDENCE_MEDIAN): when a checkpoint is loaded it
+    # becomes sure_confidence x its validation's median frame confidence (the checkpoint's
+    # metrics.confidence_median) / CPU_CONFIDENCE_MEDIAN, and confidence_scale "absolute", so the
+    # loaded config, and an export of it, state the threshold used. "absolute": as it is. The
+    # re-detection and detection thresholds below stay absolute: scaled too, they kept crops that
+    # had lost the spacecraft (benchmarks/results/tracking.md, 2026-12-24).
+    confidence_scale: Literal["absolute", "validation"] = "absolute"
     max_coast: int = 60
     # Look-alike attitudes (body rotation vectors, deg) tried beside each measured pose: the three
     # body half-turns of a box-like spacecraft (Proba-2's, whose wings look alike under each), plus

@@ -43,5 +43,6 @@ def run(args: argparse.Namespace) -> int:
     if result["frames"] and result["sure_frames_pct"] < 50.0:
         print(f"note: only {result['sure_frames_pct']:.0f} % of frames reach track.sure_confidence {sure}; an "
               f"unsure frame never re-initialises a track (it waits track.max_coast frames): for a model this "
-              f"unsure, consider track.sure_confidence below {sure}")
+              f"unsure, consider track.confidence_scale=validation (the threshold on the model's own confidence "
+              f"scale) or track.sure_confidence below {sure}")
     return 0

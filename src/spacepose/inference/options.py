@@ -94,12 +94,18 @@ def model_for_inference(checkpoint: Path | str, device: str | None, overrides: l
                         test_rotations: int | None = None) -> tuple[torch.nn.Module, Config, torch.device]:
     """A checkpoint's model in eval mode on its inference device, its config with the command's
     ``eval.*`` / ``infer.*`` / ``track.*`` overrides and ``--test-rotations``, torch threads set
-    per ``infer.threads``. CheckpointError and ConfigError name the file or key."""
+    per ``infer.threads``; ``track.confidence_scale`` resolved against the checkpoint's validation
+    (``models.loading.with_confidence_scale``). CheckpointError and ConfigError name the file or key."""
     from spacepose.config import with_inference_overrides
-    from spacepose.models.loading import load_model
+    from spacepose.models.loading import load_model, with_confidence_scale
+    from spacepose.weights.checkpoint import load_checkpoint
 
     model, cfg = load_model(checkpoint, "cpu")
     cfg = with_test_rotations(with_inference_overrides(cfg, overrides or []), test_rotations)
+    # Asked for by an override (the checkpoint's own setting was resolved by load_model).
+    if cfg.track.confidence_scale != "absolute":
+        state = {} if str(checkpoint).endswith(".onnx") else load_checkpoint(checkpoint)
+        cfg = with_confidence_scale(cfg, state, checkpoint)
     torch_device = inference_device(device, cfg)
     set_inference_threads(cfg, torch_device)
     return model.to(torch_device).eval(), cfg, torch_device

@@ -7,12 +7,14 @@ is ``spacepose.models.network.build_model``'s. This module joins the two.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 
 import torch
 
 from spacepose.atomic import atomic_output
-from spacepose.config import Config
+from spacepose.config import CPU_CONFIDENCE_MEDIAN, Config
 from spacepose.models.network import build_model
 from spacepose.weights.checkpoint import (
     CheckpointError,
@@ -38,7 +40,7 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn
         return load_onnx_model(path)
 
     state = load_checkpoint(path, map_location="cpu")
-    cfg = config_of(state, path)
+    cfg = with_confidence_scale(config_of(state, path), state, path)
     model = build_model(cfg, load_weights=False)
     result = model.load_state_dict(state["model"], strict=False)
     if result.missing_keys or result.unexpected_keys:
@@ -47,6 +49,25 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn
             f"(missing {result.missing_keys[:5]}, unexpected {result.unexpected_keys[:5]})"
         )
     return model.to(device).eval(), cfg
+
+
+def with_confidence_scale(cfg: Config, state: dict, path: Path | str) -> Config:
+    """``cfg`` with ``track.confidence_scale`` "validation" resolved: ``track.sure_confidence`` times
+    the checkpoint's median validation confidence (``state["metrics"]["confidence_median"]``, written
+    by training's validation) over ``CPU_CONFIDENCE_MEDIAN`` (at most 1), and ``confidence_scale``
+    "absolute"; otherwise ``cfg`` itself. A checkpoint that records no such median (a zoo entry, an
+    export, one trained before it was recorded) is a CheckpointError naming the file."""
+    if cfg.track.confidence_scale == "absolute":
+        return cfg
+    median = (state.get("metrics") or {}).get("confidence_median")
+    if median is None or not math.isfinite(float(median)):
+        raise CheckpointError(
+            f"{path}: track.confidence_scale = validation asks for the checkpoint's median validation confidence, "
+            "which it does not record (a zoo entry, an exported model or a checkpoint trained before it was "
+            "recorded); set track.confidence_scale=absolute and track.sure_confidence=VALUE instead")
+    sure = round(min(1.0, cfg.track.sure_confidence * float(median) / CPU_CONFIDENCE_MEDIAN), 4)
+    track = dataclasses.replace(cfg.track, sure_confidence=sure, confidence_scale="absolute")
+    return dataclasses.replace(cfg, track=track)
 
 
 def export_safetensors(model: torch.nn.Module, cfg: Config, path: Path) -> None:

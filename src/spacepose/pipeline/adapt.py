@@ -132,7 +132,8 @@ def _confidence_note(run: TrackRun, cfg: Config) -> str:
     highest = float(mean.max()) if mean.size else 0.0
     return (f"the keypoints' mean confidence reached at most {highest:.2f} against track.sure_confidence "
             f"{cfg.track.sure_confidence:g}, median {float(np.median(mean)) if mean.size else 0.0:.2f}; "
-            "a lower track.sure_confidence=VALUE is an override of adapt")
+            "track.confidence_scale=validation (the threshold on the model's own confidence scale) or a lower "
+            "track.sure_confidence=VALUE is an override of adapt")
 
 
 def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confidence: float) -> list[Sequence]:
@@ -359,6 +360,10 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
     # every override goes into the rounds' configs, so their checkpoints track the same way.
     tracking = [text for text in overrides or [] if text.startswith(INFERENCE_SECTIONS)]
     _, cfg, _ = model_for_inference(checkpoint, str(device), tracking)
+    # Every round is tracked at the starting model's sure threshold (track.confidence_scale
+    # resolved once, here), so that the rounds' supported shares compare.
+    fixed = ["track.confidence_scale=absolute", f"track.sure_confidence={cfg.track.sure_confidence}"]
+    tracking, overrides = tracking + fixed, list(overrides or []) + fixed
     footage = _as_trained(footage, cfg, checkpoint)
     out.mkdir(parents=True, exist_ok=True)
     record = _load_record(out)
@@ -379,7 +384,7 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
                                  f"from ({_confidence_note(current, cfg)})")
             break
         t0 = time.monotonic()
-        candidate = run_round(round_config(cfg, kept, plan, k, overrides or []), synthetic, pseudo, out / f"round-{k}",
+        candidate = run_round(round_config(cfg, kept, plan, k, overrides), synthetic, pseudo, out / f"round-{k}",
                               device, progress)
         after = _track(candidate, footage, split, device, tracking)
         entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,

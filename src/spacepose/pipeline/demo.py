@@ -174,7 +174,8 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
         start = f"model.encoder.weights={stage.init_from}" if plan.encoder_only else f"train.init_from={stage.init_from}"
         overrides += [start, f"train.lr={preset.lr * plan.lr_ratio}", "train.warmup_steps=20"]
     if plan.heatmap_sigma is not None:
-        overrides.append(f"data.heatmap.sigma={plan.heatmap_sigma}")
+        # Other heatmaps, another confidence scale: the tracker's sure threshold on the model's own.
+        overrides += [f"data.heatmap.sigma={plan.heatmap_sigma}", "track.confidence_scale=validation"]
     return load_config("cpu", overrides + list(plan.overrides))
 
 

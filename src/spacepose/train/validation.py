@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
@@ -28,14 +29,19 @@ def validation_metrics(predictions: Predictions) -> dict[str, float]:
     """Validation metrics of ``predictions`` over its labelled frames, for training logs.
 
     ``metrics.summarize`` keys, plus ``pck1``, ``pck5``, ``pck10``: the ground-truth-box PCK (stable
-    for choosing checkpoints: a predicted box can grow with bad predictions). Without solved poses
-    the pose keys are left out.
+    for choosing checkpoints: a predicted box can grow with bad predictions), and
+    ``confidence_median``: the median over the labelled frames of the keypoints' mean confidence,
+    the scale of this model's heatmap peaks (``track.confidence_scale`` "validation" states the
+    tracker's sure threshold against it). Without solved poses the pose keys are left out.
     """
     fm = predictions.frame_metrics()
-    labelled = fm.subset(fm.has_pose | fm.visible.any(axis=1))
+    labelled_mask = fm.has_pose | fm.visible.any(axis=1)
+    labelled = fm.subset(labelled_mask)
     out = metrics.summarize(labelled)
     for k in labelled.thresholds:
         out[f"pck{metrics.threshold_key(k)}"] = out[f"pck{metrics.threshold_key(k)}_gt"]
+    frame_confidence = np.nan_to_num(np.asarray(predictions.confidence, dtype=np.float64)).mean(axis=-1)
+    out["confidence_median"] = float(np.median(frame_confidence[labelled_mask])) if labelled_mask.any() else float("nan")
     if predictions.poses is None:
         out = {k: v for k, v in out.items() if k not in POSE_KEYS}
     return {k: float(v) for k, v in out.items()}
