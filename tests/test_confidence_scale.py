@@ -78,3 +78,16 @@ def test_a_checkpoint_without_the_scale_is_refused_by_name(tmp_path: Path) -> No
         model_for_inference("zoo:cpu-single-frame", "cpu", ["track.confidence_scale=validation"])
     with pytest.raises(ConfigError, match="track.confidence_scale"):
         with_overrides(load_config("cpu"), ["track.confidence_scale=model"])
+
+
+def test_training_says_when_its_model_would_rarely_be_sure() -> None:
+    from spacepose.cli.train import confidence_scale_note
+
+    cfg = load_config("cpu")
+    note = confidence_scale_note(cfg, {"pck10": 90.0, "confidence_median": 0.64})
+    assert "median validation confidence is 0.64, below track.sure_confidence 0.8" in note
+    assert "track.confidence_scale=validation" in note
+    assert confidence_scale_note(cfg, {"confidence_median": 0.96}) == ""  # the cpu preset's scale
+    assert confidence_scale_note(with_overrides(cfg, ["track.confidence_scale=validation"]),
+                                 {"confidence_median": 0.64}) == ""  # already on its own scale
+    assert confidence_scale_note(cfg, {}) == ""  # trained without validation

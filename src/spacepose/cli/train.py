@@ -106,9 +106,23 @@ def run(args: argparse.Namespace) -> int:
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps({"run_dir": str(result.run_dir), "epochs": result.epochs, "steps": result.steps,
                           "best": result.best_metric, "val": result.last_metrics}, indent=2))
+        note = confidence_scale_note(cfg, result.last_metrics)
+        if note:
+            print(note)
     if dist.is_initialized():
         dist.destroy_process_group()
     return 0
+
+
+def confidence_scale_note(cfg, val_metrics: dict[str, float]) -> str:
+    """A note when the model's typical frame (its validation's median confidence) falls below the
+    tracker's absolute sure threshold: tracked, few of its frames would be sure."""
+    median = val_metrics.get("confidence_median")
+    if cfg.track.confidence_scale != "absolute" or median is None or not median < cfg.track.sure_confidence:
+        return ""
+    return (f"note: this model's median validation confidence is {median:.2f}, below track.sure_confidence "
+            f"{cfg.track.sure_confidence:g}: tracked, most of its frames would not be sure; `spacepose track` "
+            "and `spacepose adapt` take track.confidence_scale=validation to read the threshold on its own scale")
 
 
 def _val_split(requested: str | None, train_split: str, dataset) -> str | None:
