@@ -33,19 +33,15 @@ from spacepose.data import load_dataset
 from spacepose.inference.options import model_for_inference
 from spacepose.inference.split import predict_split
 from spacepose.metrics import rotation_error
+from spacepose.tracking.tracker import frame_confidence
 from spacepose.weights.checkpoint import load_checkpoint
-
-
-def frame_confidence(predictions) -> np.ndarray:
-    """(F,) the keypoints' mean confidence per frame, NaN counted as 0 (as the tracker does)."""
-    return np.nan_to_num(np.asarray(predictions.confidence, dtype=np.float64)).mean(axis=-1)
 
 
 def scale_of(checkpoint: str, val_data: Path, device: torch.device, overrides: list[str]) -> float:
     """The median frame confidence on the val split, one view (training validation's figure)."""
     model, cfg, _ = model_for_inference(checkpoint, str(device), ["eval.test_rotations=1", *overrides])
     predictions, _ = predict_split(model, cfg, load_dataset(val_data), "val", device, "annotated", progress=False)
-    return float(np.median(frame_confidence(predictions)))
+    return float(np.median(frame_confidence(predictions.confidence)))
 
 
 def threshold_rows(confidence: np.ndarray, far: np.ndarray, thresholds: dict[str, float]) -> dict[str, dict]:
@@ -69,7 +65,7 @@ def measure(name: str, checkpoint: str, args: argparse.Namespace, device: torch.
     predictions, _ = predict_split(model, cfg, load_dataset(args.data), args.split, device, "annotated", progress=False)
     e_q = np.degrees(rotation_error(predictions.poses.q, predictions.q_gt))
     far = np.where(np.isfinite(e_q), e_q > args.far_deg, True)  # a failed pose counts as far off
-    confidence = frame_confidence(predictions)
+    confidence = frame_confidence(predictions.confidence)
     thresholds = {"absolute 0.8": 0.8, "model's scale": round(min(1.0, 0.8 * median / CPU_CONFIDENCE_MEDIAN), 4)}
     return {"model": name, "checkpoint": checkpoint, "val_median": median, "recorded": recorded is not None,
             "test_median": float(np.median(confidence)), "frames": len(confidence), "far_pct": 100.0 * far.mean(),

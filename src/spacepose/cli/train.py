@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from spacepose.cli import common
-from spacepose.config import ConfigError, load_config
+from spacepose.config import Config, ConfigError, load_config
 from spacepose.data.records import DataError
 
 WARM_START_DIR = "warm-start"  # spacepose.train.warm_start.WARM_START_DIR (checked by a test)
@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def confidence_scale_note(cfg, val_metrics: dict[str, float]) -> str:
+def confidence_scale_note(cfg: Config, val_metrics: dict[str, float]) -> str:
     """A note when the model's typical frame (its validation's median confidence) falls below the
     tracker's absolute sure threshold: tracked, few of its frames would be sure."""
     median = val_metrics.get("confidence_median")

@@ -46,6 +46,7 @@ from spacepose.config import INFERENCE_SECTIONS, Config, ConfigError, with_overr
 from spacepose.data.records import Dataset, DataError, Frame, Sequence
 from spacepose.geometry import project_points
 from spacepose.inference.track import TrackRun, track_split
+from spacepose.tracking.tracker import frame_confidence
 from spacepose.weights.checkpoint import load_checkpoint, save_checkpoint
 
 ADAPT_RECORD = "adapt.json"
@@ -128,7 +129,7 @@ def tracked_poses(run: TrackRun) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _confidence_note(run: TrackRun, cfg: Config) -> str:
     """Where the footage's confidences lie against ``track.sure_confidence``: a model trained on
     narrower heatmaps (data.heatmap.sigma) peaks lower, and may never reach a threshold set for wider ones."""
-    mean = np.nan_to_num(np.asarray(run.predictions.confidence, dtype=np.float64)).mean(axis=-1)
+    mean = frame_confidence(run.predictions.confidence)
     highest = float(mean.max()) if mean.size else 0.0
     return (f"the keypoints' mean confidence reached at most {highest:.2f} against track.sure_confidence "
             f"{cfg.track.sure_confidence:g}, median {float(np.median(mean)) if mean.size else 0.0:.2f}; "

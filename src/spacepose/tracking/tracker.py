@@ -88,10 +88,16 @@ class Track:
     against_network: int = 0  # frames in a row it took a look-alike over the network's own pose
 
 
+def frame_confidence(confidence: np.ndarray) -> np.ndarray:
+    """(F,) the keypoints' mean confidence of each frame from (F, N) heatmap peaks, NaN counted as 0:
+    what ``track.sure_confidence`` is compared with, and a model's scale (its validation median)."""
+    return np.nan_to_num(np.asarray(confidence, dtype=np.float64)).mean(axis=-1)
+
+
 def sure_frames(confidence: np.ndarray, cfg: TrackConfig) -> np.ndarray:
     """(F,) bool: frames whose keypoints' mean confidence (F, N) reaches ``cfg.sure_confidence``
-    (NaN counts as 0); only those re-initialise a track."""
-    return np.nan_to_num(np.asarray(confidence, dtype=np.float64)).mean(axis=-1) >= cfg.sure_confidence
+    (``frame_confidence``); only those re-initialise a track."""
+    return frame_confidence(confidence) >= cfg.sure_confidence
 
 
 def candidate_fits(q: np.ndarray, t: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray,

@@ -19,6 +19,7 @@ from spacepose.inference import (
     predict_annotated,
     with_test_rotations,
 )
+from spacepose.tracking.tracker import frame_confidence
 from spacepose.train.distributed import DistributedContext
 
 POSE_KEYS = ("pose_failures", "failure_rate", "posed_frames", "e_t", "e_t_median", "e_t_rel", "e_q_deg",
@@ -40,8 +41,8 @@ def validation_metrics(predictions: Predictions) -> dict[str, float]:
     out = metrics.summarize(labelled)
     for k in labelled.thresholds:
         out[f"pck{metrics.threshold_key(k)}"] = out[f"pck{metrics.threshold_key(k)}_gt"]
-    frame_confidence = np.nan_to_num(np.asarray(predictions.confidence, dtype=np.float64)).mean(axis=-1)
-    out["confidence_median"] = float(np.median(frame_confidence[labelled_mask])) if labelled_mask.any() else float("nan")
+    per_frame = frame_confidence(predictions.confidence)
+    out["confidence_median"] = float(np.median(per_frame[labelled_mask])) if labelled_mask.any() else float("nan")
     if predictions.poses is None:
         out = {k: v for k, v in out.items() if k not in POSE_KEYS}
     return {k: float(v) for k, v in out.items()}
