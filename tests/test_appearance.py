@@ -36,7 +36,7 @@ def _files(root: Path) -> dict[str, bytes]:
 def looks(tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("looks")
     return {name: generate_dataset(root / name, _tiny(appearance=name), progress=False)
-            for name in ("default", "randomized")}
+            for name in ("default", "randomized", "mixed")}
 
 
 def test_randomized_keeps_the_poses_and_labels_and_changes_the_images(looks):
@@ -59,6 +59,19 @@ def test_dataset_json_records_each_sequence_look(looks):
         assert len(look["materials"]) == len(proba2_model().parts)
     default_info = json.loads((looks["default"] / "dataset.json").read_text())
     assert "appearance" not in default_info["generator"]["options"]  # the default's record is as before
+
+
+def test_mixed_takes_each_sequence_from_the_default_or_the_randomized_dataset(looks):
+    default, randomized, mixed = (_files(looks[name]) for name in ("default", "randomized", "mixed"))
+    assert mixed.keys() == default.keys()
+    for name in ("train.csv", "val.csv", "test.csv", "camera.json", "points.json"):
+        assert mixed[name] == default[name], name
+    sequences = json.loads((looks["mixed"] / "dataset.json").read_text())["sequences"]
+    for index, name in enumerate(sorted(sequences)):
+        source = randomized if index % 2 == 1 else default
+        images = [k for k in mixed if k.startswith(f"images/{name}/")]
+        assert images and all(mixed[k] == source[k] for k in images), name
+        assert ("appearance" in sequences[name]) == (index % 2 == 1), name
 
 
 def test_randomized_same_seed_same_bytes_whatever_the_workers(tmp_path, looks):
@@ -110,7 +123,10 @@ def test_cli_parses_and_refuses_ranges():
     args = parser.parse_args(["--out", "x", "--appearance", "randomized", "--appearance-range", "gamma=2,2.5"])
     options = cli.options_from_args(args)
     assert options.appearance == "randomized" and options.appearance_ranges.gamma == (2.0, 2.5)
-    assert cli.run(parser.parse_args(["--out", "x", "--appearance-range", "gamma=2,2.5"])) == 2  # needs randomized
+    assert cli.run(parser.parse_args(["--out", "x", "--appearance-range", "gamma=2,2.5"])) == 2  # needs a varied look
+    mixed = cli.options_from_args(parser.parse_args(["--out", "x", "--appearance", "mixed", "--appearance-range",
+                                                     "gamma=2,2.5"]))
+    assert mixed.appearance == "mixed" and mixed.appearance_ranges.gamma == (2.0, 2.5)
 
 
 def _test_image() -> np.ndarray:

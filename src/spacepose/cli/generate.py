@@ -115,7 +115,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="deflate level of the PNGs (default 1); 0 stores them: fastest to write and read, largest")
     parser.add_argument("--appearance", choices=APPEARANCES, default=d.appearance,
                         help="default: the generator's own look; randomized: materials, lighting, background "
-                             "and camera drawn per sequence (domain randomisation), same poses as default")
+                             "and camera drawn per sequence (domain randomisation), same poses as default; mixed: randomized on "
+                             "odd-numbered sequences, default on even ones")
     parser.add_argument("--appearance-range", type=parse_appearance_range, action="append", default=[],
                         metavar="KEY=LOW,HIGH", help="change one range of the randomized look (repeatable), "
                         "e.g. exposure=0.5,2 or lab_probability=0.3; see spacepose.synthetic.appearance")
@@ -200,8 +201,8 @@ def print_mesh_summary(out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     options = options_from_args(args)
-    if args.appearance_range and options.appearance != "randomized":
-        print("spacepose generate: error: --appearance-range needs --appearance randomized", file=sys.stderr)
+    if args.appearance_range and options.appearance == "default":
+        print("spacepose generate: error: --appearance-range needs --appearance randomized or mixed", file=sys.stderr)
         return 2
     if mesh_only_flags(args):
         flags = ", ".join(mesh_only_flags(args))

@@ -20,6 +20,11 @@ Every draw comes from ``SeedSequence([seed, sequence, APPEARANCE_SALT])``, a str
 default look draws nothing from it, so default datasets keep their bytes, and a randomised dataset
 is the same bytes for the same seed whatever the number of workers. ``Appearance.info()`` is what
 ``dataset.json`` records per sequence.
+
+``--appearance mixed`` draws the randomised look for the odd-numbered sequences and keeps the
+default look for the even ones: each sequence is byte for byte the one of the same seed's default
+or randomized dataset, so a model trained on it learns the varied looks without losing the
+default look's precision (benchmarks/results/domain_shift.md's mixed arms).
 """
 
 from __future__ import annotations
@@ -33,8 +38,8 @@ import numpy as np
 from spacepose.config import ConfigError
 from spacepose.synthetic.spacecraft import PATTERN_CELLS, Material, Part
 
-AppearanceName = Literal["default", "randomized"]
-APPEARANCES: tuple[str, ...] = ("default", "randomized")
+AppearanceName = Literal["default", "randomized", "mixed"]
+APPEARANCES: tuple[str, ...] = ("default", "randomized", "mixed")
 APPEARANCE_SALT = 0xA99E  # the appearance's own random stream (see the module docstring)
 BACKGROUND_KINDS = ("black", "stars", "earth", "lab")
 
@@ -198,6 +203,11 @@ class Appearance:
             "spot": None if self.spot is None else {k: rounded(v) for k, v in dataclasses.asdict(self.spot).items()},
             "camera": {k: rounded(v) for k, v in dataclasses.asdict(self.camera).items()},
         }
+
+
+def randomizes_sequence(appearance: str, sequence_index: int) -> bool:
+    """Whether sequence ``sequence_index`` of a dataset of ``appearance`` gets a randomised look."""
+    return appearance == "randomized" or (appearance == "mixed" and sequence_index % 2 == 1)
 
 
 def appearance_rng(seed: int, sequence_index: int) -> np.random.Generator:

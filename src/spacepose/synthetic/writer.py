@@ -63,6 +63,7 @@ from spacepose.synthetic.appearance import (
     Appearance,
     AppearanceRanges,
     appearance_rng,
+    randomizes_sequence,
     sample_appearance,
 )
 from spacepose.synthetic.camera_effects import apply_camera
@@ -131,7 +132,8 @@ class GeneratorOptions:
     # and read, files of the raw size.
     png_compression: int = 1
     # "default": the generator's own look (above); "randomized": a look drawn per sequence within
-    # ``appearance_ranges`` (synthetic.appearance), the same poses as "default" for the same seed.
+    # ``appearance_ranges`` (synthetic.appearance), the same poses as "default" for the same seed;
+    # "mixed": the randomised look on odd-numbered sequences, the default on even ones.
     appearance: str = "default"
     appearance_ranges: AppearanceRanges = field(default_factory=AppearanceRanges)
     # The target: None, the built-in Proba-2-like model; or the path of the user's mesh (OBJ, STL,
@@ -189,7 +191,7 @@ class GeneratorOptions:
         check(self.blur_subframes >= 2, "blur_subframes", ">= 2")
         check(0 <= self.png_compression <= 9, "png_compression", "in 0..9")
         check(self.appearance in APPEARANCES, "appearance", " or ".join(APPEARANCES))
-        if self.appearance == "randomized":
+        if self.appearance != "default":
             self.appearance_ranges.validate()
         check(self.units in ("m", "cm", "mm"), "units", "m, cm or mm")
         check(self.up in (None, "y", "z"), "up", "y, z or None (the format's default)")
@@ -331,7 +333,7 @@ def sample_sequence_appearance(
     """The randomised look of sequence ``index`` and its scene with that look's lighting and
     background, or (None, the scene unchanged) for the default look. Drawn from the appearance's
     own stream, so the trajectory and the default draws are those of the default look."""
-    if options.appearance == "default":
+    if not randomizes_sequence(options.appearance, index):
         return None, sequence_scene
     rng = appearance_rng(options.seed, index)
     times = np.arange(options.frames) / options.fps
