@@ -40,7 +40,7 @@ from spacepose.pipeline.demo import (
     generate_demo_data,
     train_stages,
 )
-from spacepose.weights.zoo import CPU_SINGLE_FRAME_DR, STRONG_AUGMENTATION, ZooEntry
+from spacepose.weights.zoo import COLOUR_AUGMENTATION, CPU_SINGLE_FRAME_DR, STRONG_AUGMENTATION, ZooEntry
 
 LOOKS = ("polygons", "polygons-hard", "camera")
 TEST_SETS = ("in-domain", "randomized") + LOOKS
@@ -69,9 +69,8 @@ AUGMENT_STRONG_MONO = STRONG_AUGMENTATION + (
 # The strong recipe and the colour ops: a quarter of the windows in luma alone, half with their
 # chroma blurred (sigma up to 3 crop px). The models had leant on colour edges: JPEG's chroma alone
 # (its luma kept) cost zoo:cpu-single-frame 12.9 points of PCK@10, its luma alone 0.2, grayscale 75.
-AUGMENT_STRONG_COLOUR = STRONG_AUGMENTATION + (
-    "data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0", "data.augment.grayscale_prob=0.25",
-    "data.augment.chroma_blur_prob=0.5", "data.augment.chroma_blur_sigma=3.0")
+AUGMENT_STRONG_COLOUR = STRONG_AUGMENTATION + ("data.augment.frame_jitter=0.0", "data.augment.jpeg_prob=0.0") + (
+    COLOUR_AUGMENTATION)
 
 
 # A start no zoo entry ships, built by the benchmark (``pipeline.zoo.reproduce`` into
@@ -85,9 +84,7 @@ DR_COLOUR_START = dataclasses.replace(
         CPU_SINGLE_FRAME_DR.recipe,
         overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=3000",
                    "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=4000",
-                   "train.val_every=1") + STRONG_AUGMENTATION + (
-                   "data.augment.grayscale_prob=0.25", "data.augment.chroma_blur_prob=0.5",
-                   "data.augment.chroma_blur_sigma=3.0"),
+                   "train.val_every=1") + STRONG_AUGMENTATION + COLOUR_AUGMENTATION,
         steps=3000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~2.1 epochs
     ),
 )
@@ -120,6 +117,9 @@ ARMS = {
     "mix+aug+colour+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
     # ...from a start fine-tuned with the colour ops too (DR_COLOUR_START).
     "mix+aug+colour+zoo-drc+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0, built_start=DR_COLOUR_START),
+    # ...from the start trained at length on mixed looks with the colour ops (zoo:cpu-single-frame-mixed).
+    "mix+aug+colour+zoo-mixed+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",
+                                           heatmap_sigma=1.0),
     # ...and trained on luma alone, for a monochrome camera (its test sets are in colour: read its
     # numbers on benchmarks/colour_reliance.py's grayscale variant).
     "mix+aug+mono+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG_MONO, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),

@@ -133,7 +133,35 @@ CPU_GENERIC = ZooEntry(
               "e_pose": 2.273},
 )
 
-ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR, CPU_GENERIC)
+# The colour ops (spacepose.data.augment): a quarter of the windows in luma alone, half with their
+# chroma blurred by up to 3 crop px. Models trained without them leant on colour edges, which a
+# JPEG camera's quantised chroma breaks (benchmarks/results/domain_shift.md, "Colour").
+COLOUR_AUGMENTATION = ("data.augment.grayscale_prob=0.25", "data.augment.chroma_blur_prob=0.5",
+                       "data.augment.chroma_blur_sigma=3.0")
+# cpu-single-frame-dr trained at length on mixed looks (odd sequences randomised, even ones in the
+# default look) with the strong augmentation and the colour ops: a start that keeps the default
+# look's precision and has seen the varied ones for as many steps as cpu-single-frame saw one.
+# Data: seed 5000, disjoint from every demo plan and every other entry's data.
+CPU_SINGLE_FRAME_MIXED = ZooEntry(
+    name="cpu-single-frame-mixed",
+    filename="cpu-single-frame-mixed.safetensors",
+    sha256="635d2c5538dc49e1b253e02496cb4b968cd43f0391983364b49b609e91cbc9a4",
+    summary="cpu-single-frame-dr trained at length on mixed looks with strong augmentation and the colour ops",
+    recipe=ZooRecipe(
+        generate=dict(sequences=3000, frames=16, width=256, height=192, seed=5000, splits=(2900.0, 50.0, 50.0),
+                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="mixed"),
+        preset="cpu",
+        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=30000",
+                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=5000",
+                   "train.val_every=2") + STRONG_AUGMENTATION + COLOUR_AUGMENTATION,
+        steps=30000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~20.7 epochs
+    ),
+    # The recipe's test split (mixed looks): 50 sequences, 800 frames, four test-time turns.
+    held_out={"pck10_pred": 91.39, "pck5_pred": 87.18, "e_t": 0.259, "e_q_deg": 18.96, "e_q_deg_median": 3.48,
+              "e_pose": 0.362},
+)
+
+ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR, CPU_GENERIC, CPU_SINGLE_FRAME_MIXED)
 
 
 def zoo_entry(name: str) -> ZooEntry:
