@@ -12,8 +12,8 @@ runs a reduced plan with one and two threads and holds the metrics within
 3. train, from the same start, the motion-aware model (MA) and the single-frame baseline (N-MA)
    for the same number of optimiser steps each, as the paper trains both for the same epochs. As
    the paper initialises its encoder from ImageNet, both arms take the encoder of spacepose's own
-   pretrained single-frame model (``zoo:cpu-single-frame``; ImageNet weights cannot be downloaded
-   here), their decoders, fusions and deformable fusion fresh (``--whole-start``: the start's
+   pretrained single-frame model (``ZOO_START``, ``zoo:cpu-single-frame-mixed``; ImageNet weights
+   cannot be downloaded here), their decoders, fusions and deformable fusion fresh (``--whole-start``: the start's
    decoder too, in both MA pair decoders). ``--from-scratch`` first trains that single-frame
    model from random weights;
 4. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``),
@@ -46,10 +46,14 @@ from spacepose.config import Config, ConfigError, load_config
 
 # Metrics of one plan on two machines or thread counts agree within these (points of PCK, deg).
 REPRODUCIBILITY_TOLERANCE = {"pck10_pred": 1.0, "pck5_pred": 1.0, "e_q_deg": 1.0}
-ZOO_START = "zoo:cpu-single-frame"
+# The arms' start for the built-in model: an encoder trained on mixed looks. Against the
+# default-look zoo:cpu-single-frame, on seeds 0 and 1 of the demo's plan: in-domain PCK@10 -0.29
+# and +1.16 points, the polygon renderer +11.5 and +15.4, another camera +37.7 and +45.8
+# (benchmarks/results/demo.md, "The demo's start").
+ZOO_START = "zoo:cpu-single-frame-mixed"
 # The start for a user's mesh (``--model``): on two targets no entry has seen, 800 steps from this
-# encoder gave the camera look +10.7 points of PCK@10 over ZOO_START's for -0.7 in-domain, and a
-# smoother track (benchmarks/results/any_spacecraft.md).
+# encoder gave the camera look +10.7 points of PCK@10 over zoo:cpu-single-frame's for -0.7
+# in-domain, and a smoother track (benchmarks/results/any_spacecraft.md).
 MESH_START = "zoo:cpu-single-frame-dr"
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
