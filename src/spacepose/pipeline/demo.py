@@ -12,10 +12,10 @@ runs a reduced plan with one and two threads and holds the metrics within
 3. train, from the same start, the motion-aware model (MA) and the single-frame baseline (N-MA)
    for the same number of optimiser steps each, as the paper trains both for the same epochs. As
    the paper initialises its encoder from ImageNet, both arms take the encoder of spacepose's own
-   pretrained single-frame model (``ZOO_START``, ``zoo:cpu-single-frame-mixed``; ImageNet weights
-   cannot be downloaded here), their decoders, fusions and deformable fusion fresh (``--whole-start``: the start's
-   decoder too, in both MA pair decoders). ``--from-scratch`` first trains that single-frame
-   model from random weights;
+   pretrained single-frame model (``ZOO_START``, ``zoo:cpu-single-frame-mixed``; ImageNet
+   weights cannot be downloaded here), their decoders, fusions and deformable fusion fresh
+   (``--whole-start``: the start's decoder too, in both MA pair decoders). ``--from-scratch``
+   first trains that single-frame model from random weights;
 4. evaluate both on the held-out test sequences (every report file of ``spacepose evaluate``),
    write the MA / N-MA comparison (the paper's Table 2 layout) and print a summary with the cost
    of each arm beside its accuracy.
@@ -95,7 +95,7 @@ class DemoPlan:
     # (spacepose track); 0 leaves them out.
     long_sequences: int = 10
     long_frames: int = 150
-    # The training data's look ("default" or "randomized", spacepose generate --appearance) and
+    # The training data's look ("default", "randomized" or "mixed", spacepose generate --appearance) and
     # config overrides every arm trains with (e.g. data.augment.* keys); the test split keeps the
     # data's look.
     appearance: str = "default"

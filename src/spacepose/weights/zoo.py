@@ -140,7 +140,8 @@ COLOUR_AUGMENTATION = ("data.augment.grayscale_prob=0.25", "data.augment.chroma_
                        "data.augment.chroma_blur_sigma=3.0")
 # cpu-single-frame-dr trained at length on mixed looks (odd sequences randomised, even ones in the
 # default look) with the strong augmentation and the colour ops: a start that keeps the default
-# look's precision and has seen the varied ones for as many steps as cpu-single-frame saw one.
+# look's precision and has seen the varied ones for nearly as many steps as cpu-single-frame saw
+# its one (6,000 + 30,000 against 40,600).
 # Data: seed 5000, disjoint from every demo plan and every other entry's data.
 CPU_SINGLE_FRAME_MIXED = ZooEntry(
     name="cpu-single-frame-mixed",
