@@ -177,7 +177,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/any"))
     parser.add_argument("--starts", nargs="+",
-                        default=["zoo:cpu-single-frame", "zoo:cpu-single-frame-dr", "zoo:cpu-generic"])
+                        default=["zoo:cpu-single-frame", "zoo:cpu-single-frame-dr", "zoo:cpu-generic",
+                                 "zoo:cpu-single-frame-mixed"])
     parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS)
     parser.add_argument("--steps", type=int, default=800)
     parser.add_argument("--whole-start", action="store_true",

@@ -52,9 +52,10 @@ REPRODUCIBILITY_TOLERANCE = {"pck10_pred": 1.0, "pck5_pred": 1.0, "e_q_deg": 1.0
 # (benchmarks/results/demo.md, "The demo's start").
 ZOO_START = "zoo:cpu-single-frame-mixed"
 # The start for a user's mesh (``--model``): on two targets no entry has seen, 800 steps from this
-# encoder gave the camera look +10.7 points of PCK@10 over zoo:cpu-single-frame's for -0.7
-# in-domain, and a smoother track (benchmarks/results/any_spacecraft.md).
-MESH_START = "zoo:cpu-single-frame-dr"
+# encoder gave in-domain PCK@10 +1.0 and +1.5 points over zoo:cpu-single-frame-dr's (95.4 and
+# 95.9 %) and the camera look +7.8 and +3.2, for a smoothed track 0.8-1.1 deg further off
+# (benchmarks/results/any_spacecraft.md, "The mixed-look start").
+MESH_START = "zoo:cpu-single-frame-mixed"
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
 # new object to learn in the same 800 steps: of 0.5, 1, 2 and 4, 2 gave the best N-MA on both
