@@ -10,8 +10,9 @@ For each model (``NAME=CHECKPOINT``, a run's best.pt or ``zoo:NAME``):
   view, annotated crops: the checkpoint's own ``metrics.confidence_median`` where it records one
   (training's validation), else measured so on ``--val-data``'s val split (a zoo entry);
 - on ``--data``'s ``--split`` (annotated crops, the model's test-time turns, PnP as evaluate): for the
-  tracker's sure threshold, absolute (``track.sure_confidence`` 0.8) and on the model's scale (0.8 x
-  its median / ``config.CPU_CONFIDENCE_MEDIAN``, what ``track.confidence_scale=validation`` gives),
+  tracker's sure threshold, absolute (``track.sure_confidence`` 0.8) and on the model's scale
+  (``models.loading.scaled_sure_confidence``: 0.8 x its median / ``config.CPU_CONFIDENCE_MEDIAN``,
+  what ``track.confidence_scale=validation`` gives),
   the share of frames that are sure, the share of sure frames posed more than ``--far-deg`` (20) deg
   off, and the share of such far-off frames that are sure (a wrong pose a track would believe).
 
@@ -28,11 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from spacepose.config import CPU_CONFIDENCE_MEDIAN
+from spacepose.config import TrackConfig
 from spacepose.data import load_dataset
 from spacepose.inference.options import model_for_inference
 from spacepose.inference.split import predict_split
 from spacepose.metrics import rotation_error
+from spacepose.models.loading import scaled_sure_confidence
 from spacepose.tracking.tracker import frame_confidence
 from spacepose.weights.checkpoint import load_checkpoint
 
@@ -66,7 +68,8 @@ def measure(name: str, checkpoint: str, args: argparse.Namespace, device: torch.
     e_q = np.degrees(rotation_error(predictions.poses.q, predictions.q_gt))
     far = np.where(np.isfinite(e_q), e_q > args.far_deg, True)  # a failed pose counts as far off
     confidence = frame_confidence(predictions.confidence)
-    thresholds = {"absolute 0.8": 0.8, "model's scale": round(min(1.0, 0.8 * median / CPU_CONFIDENCE_MEDIAN), 4)}
+    sure = TrackConfig().sure_confidence
+    thresholds = {f"absolute {sure:g}": sure, "model's scale": scaled_sure_confidence(sure, median)}
     return {"model": name, "checkpoint": checkpoint, "val_median": median, "recorded": recorded is not None,
             "test_median": float(np.median(confidence)), "frames": len(confidence), "far_pct": 100.0 * far.mean(),
             "thresholds": threshold_rows(confidence, far, thresholds)}

@@ -51,6 +51,12 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn
     return model.to(device).eval(), cfg
 
 
+def scaled_sure_confidence(sure_confidence: float, median: float) -> float:
+    """``sure_confidence`` (stated for the cpu preset's scale) on the scale of a model whose typical
+    frame has confidence ``median``: times ``median / CPU_CONFIDENCE_MEDIAN``, at most 1."""
+    return round(min(1.0, sure_confidence * median / CPU_CONFIDENCE_MEDIAN), 4)
+
+
 def with_confidence_scale(cfg: Config, state: dict, path: Path | str) -> Config:
     """``cfg`` with ``track.confidence_scale`` "validation" resolved: ``track.sure_confidence`` times
     the checkpoint's median validation confidence (``state["metrics"]["confidence_median"]``, written
@@ -65,7 +71,7 @@ def with_confidence_scale(cfg: Config, state: dict, path: Path | str) -> Config:
             f"{path}: track.confidence_scale = validation asks for the checkpoint's median validation confidence, "
             "which it does not record (a zoo entry, an exported model or a checkpoint trained before it was "
             "recorded); set track.confidence_scale=absolute and track.sure_confidence=VALUE instead")
-    sure = round(min(1.0, cfg.track.sure_confidence * float(median) / CPU_CONFIDENCE_MEDIAN), 4)
+    sure = scaled_sure_confidence(cfg.track.sure_confidence, float(median))
     track = dataclasses.replace(cfg.track, sure_confidence=sure, confidence_scale="absolute")
     return dataclasses.replace(cfg, track=track)
 
