@@ -230,6 +230,23 @@ def test_corner_strength_and_exposure_known_answers():
     assert seen[0] == pytest.approx(7 / 8, abs=0.03) and seen[1] == 0.0
 
 
+
+def test_a_dense_mesh_keeps_the_exact_corners_in_bounded_memory(monkeypatch):
+    # A finely tessellated box with a dish: the dense path (a coarse pass, then exact sums for the
+    # screened vertices, in slices of pairs) finds the strengths one exact pass finds.
+    body = trimesh.creation.box((1.0, 0.6, 0.4)).subdivide().subdivide()
+    dish = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    dish.apply_translation((0.0, 0.0, 0.5))
+    triangles = trimesh.util.concatenate([body, dish]).triangles
+    points, exact = corner_strength(triangles, 0.05)
+    monkeypatch.setattr(mesh_model, "MAX_EXACT_POINTS", 50)
+    monkeypatch.setattr(mesh_model, "MAX_NEIGHBOUR_PAIRS", 64)
+    points_dense, screened = corner_strength(triangles, 0.05)
+    assert len(points) > 50 and np.array_equal(points, points_dense)
+    strong = exact >= 0.1 * exact.max()  # the candidates auto keypoints may take
+    assert strong.sum() >= 8 and np.allclose(screened[strong], exact[strong])
+    assert np.all(screened[~strong] < 0.1 * exact.max())
+
 def test_auto_keypoints_are_apart_and_fewer_when_the_object_lacks_corners(tmp_path):
     # A box with a small lens on one face: the lens's sharp rim gives at most one keypoint.
     move = trimesh.transformations.translation_matrix

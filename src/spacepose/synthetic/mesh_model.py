@@ -81,6 +81,12 @@ DEFAULT_KEYPOINTS = "auto:11"
 # auto:N keypoints lie at least this share of the object's diagonal apart (~6 px of a 64 px crop,
 # more than the heatmap's 4 px cell); an object with fewer such corners gets fewer keypoints.
 KEYPOINT_SEPARATION = 0.1
+MAX_NEIGHBOUR_PAIRS = 2_000_000  # corner_strength's pairs per slice: ~150 MB of 9 floats each
+# corner_strength sums every vertex's neighbourhood up to this many distinct vertices; on a denser
+# mesh (a CAD export) a pass on cells of a quarter of the radius first keeps the vertices whose cell
+# reaches SCREEN_SHARE of the strongest (candidates need 10 %), then sums theirs exactly.
+MAX_EXACT_POINTS = 20_000
+SCREEN_SHARE = 0.05
 MAX_CANDIDATES = 256  # auto keypoint candidates ray-cast for exposure (cost ~ candidates x triangles)
 BOUNDS_TOLERANCE = 0.02  # user keypoints may lie this share of the bounding-box diagonal outside it
 NEUTRAL_MATERIAL = Material((0.5, 0.5, 0.5), (0.12, 0.12, 0.12), 30.0)
@@ -417,8 +423,6 @@ def corner_strength(triangles: np.ndarray, radius: float) -> tuple[np.ndarray, n
     capped rod's tip (cap and sides within the radius); about 0 along an edge or a cylinder's
     rim (normals in one plane: which rim vertex is which depends on the faceting) and on flat or
     smooth stretches."""
-    from scipy.spatial import cKDTree
-
     corners = triangles.reshape(-1, 3)
     edges_a = np.roll(triangles, -1, axis=1) - triangles
     edges_b = np.roll(triangles, 1, axis=1) - triangles
@@ -432,17 +436,52 @@ def corner_strength(triangles: np.ndarray, radius: float) -> tuple[np.ndarray, n
     points, inverse = np.unique(corners, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
 
-    def summed(owner: np.ndarray, values: np.ndarray) -> np.ndarray:
-        return np.stack([np.bincount(owner, weights=values[:, c], minlength=len(points)) for c in range(9)], axis=1)
+    own = _summed(inverse, scatter, len(points))  # each distinct point's own corners
+    strength = np.zeros(len(points))
+    screened = np.arange(len(points))
+    if len(points) > MAX_EXACT_POINTS:  # a dense mesh (a CAD export): only near the corners of a coarse pass
+        cell = np.unique(np.floor(points / (radius / 4.0)).astype(np.int64), axis=0, return_inverse=True)[1].reshape(-1)
+        count = np.bincount(cell).astype(np.float64)
+        centre = _summed(cell, points, len(count)) / count[:, None]
+        coarse = _eigen_ratio(_neighbourhood_sums(centre, _summed(cell, own, len(count)), centre, radius))[cell]
+        screened = np.flatnonzero(coarse >= SCREEN_SHARE * coarse.max())
+    strength[screened] = _eigen_ratio(_neighbourhood_sums(points, own, points[screened], radius))
+    return points, strength
 
-    own = summed(inverse, scatter)  # each distinct point's own corners
-    neighbours = cKDTree(points).query_ball_point(points, radius)
-    counts = np.fromiter(map(len, neighbours), dtype=np.int64, count=len(points))
-    total = summed(np.repeat(np.arange(len(points)), counts), own[np.concatenate(neighbours).astype(np.int64)])
-    total = total.reshape(-1, 3, 3)
-    trace = np.trace(total, axis1=1, axis2=2)
-    strength = np.where(trace > 0, np.linalg.eigvalsh(total)[:, 0] / np.maximum(trace, 1e-300), 0.0)
-    return points, np.maximum(strength, 0.0)
+
+def _eigen_ratio(scatter: np.ndarray) -> np.ndarray:
+    """(P,) the smallest eigenvalue over the trace of each flattened 3 x 3 scatter (P, 9), >= 0."""
+    matrices = scatter.reshape(-1, 3, 3)
+    trace = np.trace(matrices, axis1=1, axis2=2)
+    ratio = np.where(trace > 0, np.linalg.eigvalsh(matrices)[:, 0] / np.maximum(trace, 1e-300), 0.0)
+    return np.maximum(ratio, 0.0)
+
+
+def _summed(owner: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
+    """(size, C): the rows of ``values`` (R, C) summed by ``owner`` (R,) in 0..size-1."""
+    return np.stack([np.bincount(owner, weights=values[:, c], minlength=size) for c in range(values.shape[1])], axis=1)
+
+
+def _neighbourhood_sums(points: np.ndarray, values: np.ndarray, queries: np.ndarray, radius: float) -> np.ndarray:
+    """(Q, C): for each of ``queries`` (Q, 3), the sum of ``values`` (P, C) over the ``points``
+    (P, 3) within ``radius`` of it. Taken a slice of queries at a time, at most
+    ``MAX_NEIGHBOUR_PAIRS`` pairs each, so that a dense mesh (a thousand vertices in each ball)
+    needs memory for one slice, not for every pair at once."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    counts = tree.query_ball_point(queries, radius, return_length=True)
+    pairs_before = np.concatenate([[0], np.cumsum(counts)])  # pairs of the queries before each
+    sums = np.empty((len(queries), values.shape[1]))
+    start = 0
+    while start < len(queries):
+        limit = pairs_before[start] + MAX_NEIGHBOUR_PAIRS
+        stop = max(start + 1, int(np.searchsorted(pairs_before, limit, side="right")) - 1)
+        neighbours = tree.query_ball_point(queries[start:stop], radius)
+        owner = np.repeat(np.arange(stop - start), counts[start:stop])
+        sums[start:stop] = _summed(owner, values[np.concatenate(neighbours).astype(np.int64)], stop - start)
+        start = stop
+    return sums
 
 
 def fibonacci_directions(count: int) -> np.ndarray:
