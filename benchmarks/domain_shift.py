@@ -100,6 +100,7 @@ class Arm:
     start: str = ""
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the cpu preset's 2)
     built_start: ZooEntry | None = None
+    encoder_only: bool = True  # False: the whole start, its decoder too (DemoPlan.encoder_only)
 
 
 ARMS = {
@@ -120,6 +121,10 @@ ARMS = {
     # ...from the start trained at length on mixed looks with the colour ops (zoo:cpu-single-frame-mixed).
     "mix+aug+colour+zoo-mixed+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",
                                            heatmap_sigma=1.0),
+    # ...from the whole start, its decoder too, on the heatmaps it was trained on (sigma 2): the
+    # start alone had read every look as well as the encoder-only arm's 800 steps.
+    "mix+aug+colour+zoo-mixed+whole": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",
+                                          encoder_only=False),
     # ...and trained on luma alone, for a monochrome camera (its test sets are in colour: read its
     # numbers on benchmarks/colour_reliance.py's grayscale variant).
     "mix+aug+mono+zoo-dr+sigma1": Arm("mixed", AUGMENT_STRONG_MONO, "zoo:cpu-single-frame-dr", heatmap_sigma=1.0),
@@ -131,7 +136,8 @@ METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_me
 
 def arm_plan(seed: int, arm: Arm, start: str) -> DemoPlan:
     """The demo plan an arm trains with from ``start`` (its data come from ``arm_data``)."""
-    return DemoPlan(seed=seed, overrides=arm.augment, start=start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma)
+    return DemoPlan(seed=seed, overrides=arm.augment, start=start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma,
+                    encoder_only=arm.encoder_only)
 
 
 def arm_start(out: Path, arm: Arm, progress: bool) -> str:
