@@ -16,11 +16,14 @@ Everything is defined by steps and seeds. Resumable: a finished training run (``
 evaluation (``metrics.json``) is kept. ``--table`` prints the record's tables from what is there.
 ``--camera-effects`` evaluates trained arms on the default test split through the camera look with
 one of its effects at a time (``spacepose restyle --effects``), to see which costs what.
+``--starts zoo:NAME`` evaluates a single-frame start as it is, untrained on the seed's scenes (arm
+``start=NAME``, its model in the N-MA rows): what an arm's 800 steps add to it.
 
     python benchmarks/domain_shift.py --out runs/shift --seeds 0 1 --arms baseline dr+aug+zoo-dr
     python benchmarks/domain_shift.py --out runs/shift --seeds 0 --arms aug dr dr+aug
     python benchmarks/domain_shift.py --out runs/shift --table
     python benchmarks/domain_shift.py --out runs/shift --seeds 0 --arms mix+aug+zoo-dr --camera-effects
+    python benchmarks/domain_shift.py --out runs/shift --seeds 0 1 --arms --starts zoo:cpu-single-frame-mixed
 """
 
 from __future__ import annotations
@@ -215,22 +218,26 @@ def train_arm(root: Path, seed: int, name: str, progress: bool) -> Path:
     return out
 
 
-def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool, folder: str = "eval") -> None:
+def evaluate_arm(arm_dir: Path, sets: dict[str, Path], progress: bool, folder: str = "eval",
+                 checkpoints: dict[str, str] | None = None) -> None:
+    """Each of the arm's models (``checkpoints``, default its MA and N-MA best.pt) on every test set
+    into ``arm_dir/folder/<model>/<test set>``; what is there is kept."""
     from spacepose.data import load_dataset
     from spacepose.models.loading import load_model
     from spacepose.pipeline.evaluate import evaluate_model
 
-    for model_name in ("ma", "n-ma"):
+    checkpoints = checkpoints or {name: str(arm_dir / name / "best.pt") for name in ("ma", "n-ma")}
+    for model_name, checkpoint in checkpoints.items():
         model, cfg = None, None
         for test_set, data in sets.items():
             out = arm_dir / folder / model_name / test_set
             if (out / "metrics.json").exists():
                 continue
             if model is None:
-                model, cfg = load_model(arm_dir / model_name / "best.pt")
+                model, cfg = load_model(checkpoint)
             print(f"[shift] evaluating {arm_dir.name} {model_name} on {test_set}", flush=True)
             evaluate_model(model, cfg, load_dataset(data), "test", out, device=torch.device("cpu"), overlays=4,
-                           info={"checkpoint": str(arm_dir / model_name / "best.pt"), "test_set": test_set},
+                           info={"checkpoint": checkpoint, "test_set": test_set},
                            progress=progress)
 
 
@@ -286,7 +293,8 @@ def markdown(rows: list[dict]) -> str:
     for seed in sorted({r["seed"] for r in rows}):
         lines += [f"### Seed {seed}", "", "| arm | model | " + " | ".join(TEST_SETS) + " |",
                   "|---|---|" + "---|" * len(TEST_SETS)]
-        for arm in ARMS:
+        found = {r["arm"] for r in rows if r["seed"] == seed}
+        for arm in [a for a in ARMS if a in found] + sorted(found - set(ARMS)):  # then the starts as they are
             for model in ("ma", "n-ma"):
                 cells = {r["test_set"]: r for r in rows if (r["seed"], r["arm"], r["model"]) == (seed, arm, model)}
                 if not cells:
@@ -306,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--table", action="store_true", help="only print the tables of what is there")
     parser.add_argument("--camera-effects", action="store_true",
                         help="evaluate the arms' trained models with each camera effect alone, and print that table")
+    parser.add_argument("--starts", nargs="*", default=[], metavar="START",
+                        help="also evaluate these single-frame starts (zoo:NAME or a checkpoint) as they are, "
+                             "untrained on the seed's scenes, as arm 'start=NAME'")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     if args.camera_effects:
@@ -323,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
             sets = test_sets(root, seed, not args.no_progress)
             for name in args.arms:
                 evaluate_arm(train_arm(root, seed, name, not args.no_progress), sets, not args.no_progress)
+            for start in args.starts:
+                name = "start=" + Path(start.removeprefix("zoo:")).stem
+                evaluate_arm(root / "arms" / name, sets, not args.no_progress, checkpoints={"n-ma": start})
     rows = collect(args.out)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
     print(markdown(rows))
