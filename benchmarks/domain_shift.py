@@ -314,8 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--table", action="store_true", help="only print the tables of what is there")
     parser.add_argument("--camera-effects", action="store_true",
                         help="evaluate the arms' trained models with each camera effect alone, and print that table")
-    parser.add_argument("--starts", nargs="*", default=[], metavar="START",
-                        help="also evaluate these single-frame starts (zoo:NAME or a checkpoint) as they are, "
+    parser.add_argument("--starts", nargs="*", default=[], metavar="[NAME=]START",
+                        help="also evaluate these single-frame starts (zoo:NAME, or NAME=CHECKPOINT) as they are, "
                              "untrained on the seed's scenes, as arm 'start=NAME'")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -335,8 +335,8 @@ def main(argv: list[str] | None = None) -> int:
             for name in args.arms:
                 evaluate_arm(train_arm(root, seed, name, not args.no_progress), sets, not args.no_progress)
             for start in args.starts:
-                name = "start=" + Path(start.removeprefix("zoo:")).stem
-                evaluate_arm(root / "arms" / name, sets, not args.no_progress, checkpoints={"n-ma": start})
+                name, _, checkpoint = start.partition("=") if "=" in start else (start.removeprefix("zoo:"), "", start)
+                evaluate_arm(root / "arms" / f"start={name}", sets, not args.no_progress, checkpoints={"n-ma": checkpoint})
     rows = collect(args.out)
     (args.out / "results.json").write_text(json.dumps(rows, indent=2))
     print(markdown(rows))
