@@ -422,7 +422,9 @@ def corner_strength(triangles: np.ndarray, radius: float) -> tuple[np.ndarray, n
     1/3 at a box corner, sin^2 of the half-angle at a cone's apex (0.08 at 17 deg), high at a thin
     capped rod's tip (cap and sides within the radius); about 0 along an edge or a cylinder's
     rim (normals in one plane: which rim vertex is which depends on the faceting) and on flat or
-    smooth stretches."""
+    smooth stretches. Above ``MAX_EXACT_POINTS`` distinct vertices only those near a coarse pass's
+    corners (``SCREEN_SHARE``) get their exact strength, the others 0: the same candidates at a
+    fraction of the pairs."""
     corners = triangles.reshape(-1, 3)
     edges_a = np.roll(triangles, -1, axis=1) - triangles
     edges_b = np.roll(triangles, 1, axis=1) - triangles
