@@ -1,18 +1,21 @@
 """Any spacecraft: the demo's plan on targets no zoo entry has seen, from each zoo start.
 
     python benchmarks/any_spacecraft.py --out runs/any [--starts zoo:cpu-single-frame ...] \
-        [--targets rocket-body cubesat] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R] \
+        [--targets rocket-body cubesat servicer] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R] \
         [--heatmap-sigma S]
     python benchmarks/any_spacecraft.py --table runs/any [OUT ...]
 
-Two targets are built here from primitives with trimesh and saved as mesh files, as a user would
-bring them (neither is Proba-2, neither is drawn by the fleet generator behind ``zoo:cpu-generic``):
+Three targets are built here from primitives with trimesh and saved as mesh files, as a user would
+bring them (none is Proba-2, none is drawn by the fleet generator behind ``zoo:cpu-generic``):
 
 - ``rocket-body``: a spent upper stage (glTF binary, metres, +Y up as glTF fixes it): a 3.2 m
   white tank, a dark engine bell, a grey payload-adapter ring, two cable raceways and a small
   antenna box at unequal angles, so that only they break the tank's rotational symmetry;
 - ``cubesat``: a 6U CubeSat (OBJ with its MTL, millimetres, +Z up): a 100 x 226 x 340 mm aluminium
-  body, two deployed wings of two panels each, unequal in length, a whip antenna and a camera lens.
+  body, two deployed wings of two panels each, unequal in length, a whip antenna and a camera lens;
+- ``servicer``: a box satellite (PLY with face colours and no materials, centimetres, +Z up): an
+  80 x 56 x 32 cm gold bus, a solar panel of its footprint above it, three whips of unequal length
+  and a camera box (``servicer_mesh``).
 
 For each target and start it runs ``spacepose demo --model FILE --start START`` (generation shared
 between the starts: same plan, same bytes), which trains MA and N-MA for ``--steps`` optimiser
@@ -34,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-TARGETS = ("rocket-body", "cubesat")
+TARGETS = ("rocket-body", "cubesat", "servicer")
 
 
 def _coloured(mesh, rgba: tuple[float, float, float, float], metallic: float, roughness: float, name: str):
@@ -89,6 +92,31 @@ def cubesat_scene():
     return _scene(parts)
 
 
+def servicer_mesh():
+    """A box satellite in centimetres, +Z up, one mesh with face colours (no materials, as a PLY
+    from a CAD tool has): an 80 x 56 x 32 cm gold bus, a solar panel of its footprint 4 cm above
+    its top face, three whip antennas of unequal length (two on the -x face, one on the +x face)
+    and a camera box on the +y face."""
+    import trimesh
+
+    move, turn = trimesh.transformations.translation_matrix, trimesh.transformations.rotation_matrix
+
+    def painted(mesh, rgb):
+        mesh.visual.face_colors = [*rgb, 255]
+        return mesh
+
+    pieces = [painted(trimesh.creation.box((80.0, 56.0, 32.0)), (200, 150, 40)),
+              painted(trimesh.creation.box((80.0, 56.0, 1.5), move([0.0, 0.0, 20.75])), (20, 30, 90)),
+              painted(trimesh.creation.box((6.0, 6.0, 4.0), move([0.0, 0.0, 18.0])), (150, 150, 150)),
+              painted(trimesh.creation.box((10.0, 8.0, 8.0), move([15.0, 32.0, -4.0])), (30, 30, 30))]
+    for x, y, length, tilt in ((-40.0, -20.0, 30.0, 0.5), (-40.0, 18.0, 18.0, -0.4), (40.0, 10.0, 25.0, 0.3)):
+        whip = trimesh.creation.cylinder(0.6, length, sections=8)
+        whip.apply_transform(move([x + np.sign(x) * length / 2 * np.sin(abs(tilt)), y, -8.0 - length / 2 * np.cos(tilt)])
+                             @ turn(np.sign(x) * -abs(tilt), [0, 1, 0]))
+        pieces.append(painted(whip, (210, 210, 205)))
+    return trimesh.util.concatenate(pieces)
+
+
 def _scene(parts: dict):
     import trimesh
 
@@ -112,6 +140,11 @@ def write_target(name: str, folder: Path) -> tuple[Path, list[str]]:
         if not path.exists():
             cubesat_scene().export(path)
         return path, ["--units", "mm"]
+    if name == "servicer":
+        path = folder / "servicer.ply"
+        if not path.exists():
+            servicer_mesh().export(path)
+        return path, ["--units", "cm"]
     raise SystemExit(f"unknown target {name!r}; expected one of {', '.join(TARGETS)}")
 
 
