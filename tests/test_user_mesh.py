@@ -494,6 +494,8 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     demo_cli.run(parser.parse_args([]))
     demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--start", "zoo:cpu-single-frame"]))
     assert [p.start for p in plans[1:]] == [demo.ZOO_START, "zoo:cpu-single-frame"]  # Proba-2 keeps its start
+    # A mesh's plan draws more scenes; the built-in model's keeps its 600 (and its record).
+    assert [p.sequences for p in plans] == [demo.MESH_SEQUENCES, 600, demo.MESH_SEQUENCES]
     # A mesh's arms fine-tune at the preset's whole rate, the built-in model's at half (unchanged).
     assert [p.lr_ratio for p in plans] == [demo.MESH_LR_RATIO, demo.LR_RATIO, demo.MESH_LR_RATIO]
     demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--lr-ratio", "0.5"]))

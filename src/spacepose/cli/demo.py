@@ -7,7 +7,15 @@ from pathlib import Path
 
 from spacepose.cli import common
 from spacepose.config import ConfigError
-from spacepose.pipeline.demo import LR_RATIO, MESH_HEATMAP_SIGMA, MESH_LR_RATIO, MESH_START, ZOO_START, DemoPlan
+from spacepose.pipeline.demo import (
+    LR_RATIO,
+    MESH_HEATMAP_SIGMA,
+    MESH_LR_RATIO,
+    MESH_SEQUENCES,
+    MESH_START,
+    ZOO_START,
+    DemoPlan,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,9 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (default runs/demo)")
     parser.add_argument("--seed", type=int, default=d.seed, help="data and training draws (the zoo's data use 1000)")
     parser.add_argument("--steps", type=int, default=d.steps, help=f"optimiser steps of each arm (default {d.steps})")
-    parser.add_argument("--sequences", type=int, default=d.sequences,
+    parser.add_argument("--sequences", type=int, default=None,
                         help=f"sequences to generate; {d.val_sequences} val and {d.test_sequences} test ones are held out "
-                             f"(default {d.sequences})")
+                             f"(default {d.sequences}; with --model, {MESH_SEQUENCES})")
     parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
     parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
     parser.add_argument("--start", default=None,
@@ -58,7 +66,9 @@ def run(args: argparse.Namespace) -> int:
                   "shifted_looks": ("camera",)}
     elif (args.units, args.up, args.keypoints) != ("m", None, DemoPlan().keypoints):
         raise ConfigError("--units, --up and --keypoints describe a mesh file: give --model FILE")
-    plan = DemoPlan(sequences=args.sequences, frames=args.frames, width=width, height=height, seed=args.seed,
+    sequences = args.sequences if args.sequences is not None else (MESH_SEQUENCES if args.model else DemoPlan().sequences)
+    plan = DemoPlan(sequences=sequences,
+                    frames=args.frames, width=width, height=height, seed=args.seed,
                     steps=args.steps, start=args.start or (MESH_START if args.model else ZOO_START),
                     lr_ratio=args.lr_ratio if args.lr_ratio is not None else (MESH_LR_RATIO if args.model else LR_RATIO),
                     heatmap_sigma=args.heatmap_sigma if args.heatmap_sigma is not None else (

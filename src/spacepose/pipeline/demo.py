@@ -67,6 +67,12 @@ MESH_LR_RATIO = 2.0
 # over a quarter of the map; of 1, 1.5, 2 and 3, the narrowest gave the best N-MA on the validation
 # splits of both targets of benchmarks/results/any_spacecraft.md.
 MESH_HEATMAP_SIGMA = 1.0
+# Sequences generated for a mesh's plan (the built-in model's keeps 600, its record): twice the
+# scenes for the same 800 steps. On the CubeSat and the rocket body of
+# benchmarks/results/any_spacecraft.md, MA on splits neither plan trained on: PCK@10 +0.0 / +0.9
+# points and mean E_q -0.1 / -1.3 deg (validation), +0.4 / +2.2 and -0.1 / -2.7 (test), for ~0.8
+# min more of generation (8.2-8.4 min in all on one core).
+MESH_SEQUENCES = 1200
 
 
 @dataclass(frozen=True)
@@ -74,7 +80,7 @@ class DemoPlan:
     """What the demo generates and how much it trains: work, not minutes."""
 
     # Short sequences with brisk tumbling at a small image size (the cpu preset sees 64x64 crops).
-    sequences: int = 600
+    sequences: int = 600  # MESH_SEQUENCES for a mesh
     frames: int = 16
     width: int = 256
     height: int = 192
