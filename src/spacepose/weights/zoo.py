@@ -66,6 +66,19 @@ class ZooEntry:
         return ZOO_DIR / self.filename
 
 
+# What every entry's data share: the demo's image size and frames, mixed backgrounds and lighting,
+# brisk tumbling; the count, seed, splits and look are each entry's.
+def _zoo_data(sequences: int, seed: int, splits: tuple[float, float, float], **look) -> dict:
+    return dict(sequences=sequences, frames=16, width=256, height=192, seed=seed, splits=splits,
+                background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), **look)
+
+
+# How an entry fine-tunes another, single frame: Adam 1e-3 after 100 warm-up steps, its own seed.
+def _fine_tune(start: str, steps: int, seed: int) -> tuple[str, ...]:
+    return ("model.motion_aware=false", f"train.init_from=zoo:{start}", f"train.steps={steps}", "train.lr=1.0e-3",
+            "train.warmup_steps=100", "train.warm_start=0", f"train.seed={seed}", "train.val_every=2")
+
+
 # The cpu preset's single-frame model, the demo's start (the paper's ImageNet initialisation plays
 # this part there). Data: seed 1000 and 6,000 sequences, disjoint from every demo plan (seed 0..).
 CPU_SINGLE_FRAME = ZooEntry(
@@ -74,8 +87,7 @@ CPU_SINGLE_FRAME = ZooEntry(
     sha256="5ef96ea3ec49f159a33463af40f1236b6c5e7e0b79f4792c1f917754e87166b1",
     summary="cpu preset, single frame (N-MA): ViT 96-d x 4 blocks, conv stem, 64x64 crops, 8 keypoints",
     recipe=ZooRecipe(
-        generate=dict(sequences=6000, frames=16, width=256, height=192, seed=1000, splits=(5800.0, 100.0, 100.0),
-                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0)),
+        generate=_zoo_data(6000, 1000, (5800.0, 100.0, 100.0)),
         preset="cpu",
         overrides=("model.motion_aware=false", "train.epochs=14", "train.seed=1000", "train.val_every=2"),
         steps=14 * 2900,  # 92,800 training frames / batch 32 = 2,900 steps an epoch
@@ -101,12 +113,9 @@ CPU_SINGLE_FRAME_DR = ZooEntry(
     sha256="bb7440cf187c93d2c41fb995c148979d8b66f8454f93960dd3a1ea1c86065f94",
     summary="cpu-single-frame fine-tuned on domain-randomised looks with strong photometric augmentation",
     recipe=ZooRecipe(
-        generate=dict(sequences=3000, frames=16, width=256, height=192, seed=2000, splits=(2900.0, 50.0, 50.0),
-                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="randomized"),
+        generate=_zoo_data(3000, 2000, (2900.0, 50.0, 50.0), appearance="randomized"),
         preset="cpu",
-        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame", "train.steps=6000",
-                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=2000",
-                   "train.val_every=2") + STRONG_AUGMENTATION,
+        overrides=_fine_tune("cpu-single-frame", 6000, 2000) + STRONG_AUGMENTATION,
         steps=6000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~4.1 epochs
     ),
     # The recipe's test split (randomised looks): 50 sequences, 800 frames, four test-time turns.
@@ -120,13 +129,9 @@ CPU_GENERIC = ZooEntry(
     sha256="bd66806345042123191b63fcba73cfdd9b010ee887194072fcffb52f7ef4b917",
     summary="a generic start for a new target: cpu-single-frame-dr fine-tuned on a fleet of procedural spacecraft",
     recipe=ZooRecipe(
-        generate=dict(sequences=1500, frames=16, width=256, height=192, seed=3000, splits=(1420.0, 40.0, 40.0),
-                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="randomized",
-                      fleet=20),
+        generate=_zoo_data(1500, 3000, (1420.0, 40.0, 40.0), appearance="randomized", fleet=20),
         preset="cpu",
-        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=6000",
-                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=3000",
-                   "train.val_every=2") + STRONG_AUGMENTATION,
+        overrides=_fine_tune("cpu-single-frame-dr", 6000, 3000) + STRONG_AUGMENTATION,
         steps=6000,  # 22,720 training frames (20 spacecraft, 71 sequences each) / batch 32 = 710 an epoch
     ),
     held_out={"pck10_pred": 29.39, "pck5_pred": 15.08, "e_t": 2.707, "e_q_deg": 110.11, "e_q_deg_median": 123.05,
@@ -149,12 +154,9 @@ CPU_SINGLE_FRAME_MIXED = ZooEntry(
     sha256="635d2c5538dc49e1b253e02496cb4b968cd43f0391983364b49b609e91cbc9a4",
     summary="cpu-single-frame-dr trained at length on mixed looks with strong augmentation and the colour ops",
     recipe=ZooRecipe(
-        generate=dict(sequences=3000, frames=16, width=256, height=192, seed=5000, splits=(2900.0, 50.0, 50.0),
-                      background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), appearance="mixed"),
+        generate=_zoo_data(3000, 5000, (2900.0, 50.0, 50.0), appearance="mixed"),
         preset="cpu",
-        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-dr", "train.steps=30000",
-                   "train.lr=1.0e-3", "train.warmup_steps=100", "train.warm_start=0", "train.seed=5000",
-                   "train.val_every=2") + STRONG_AUGMENTATION + COLOUR_AUGMENTATION,
+        overrides=_fine_tune("cpu-single-frame-dr", 30000, 5000) + STRONG_AUGMENTATION + COLOUR_AUGMENTATION,
         steps=30000,  # 46,400 training frames / batch 32 = 1,450 steps an epoch: ~20.7 epochs
     ),
     # The recipe's test split (mixed looks): 50 sequences, 800 frames, four test-time turns.
