@@ -29,11 +29,12 @@ OPS = {
     "flare": dict(flare_prob=1.0),
     "vignetting": dict(vignetting=0.8),
     "frame_jitter": dict(frame_jitter=0.3),
+    "exposure": dict(exposure_prob=1.0),
     "erase": dict(erase_prob=1.0),
     "grayscale": dict(grayscale_prob=1.0),
 }
 ALL_ON = dict(style_prob=0.5, color_cast=0.2, flare_prob=0.5, vignetting=0.5, frame_jitter=0.1, erase_prob=0.5,
-              grayscale_prob=0.3, chroma_blur_prob=0.5, jpeg_prob=0.5)
+              grayscale_prob=0.3, chroma_blur_prob=0.5, jpeg_prob=0.5, exposure_prob=0.5)
 
 
 def windows(batch: int = 8, frames: int = 3, size: int = 32, seed: int = 0, repeated: bool = True) -> torch.Tensor:
@@ -129,6 +130,25 @@ def test_erasing_hits_the_same_rectangle_in_every_frame():
         assert 1 / 3.5 <= float(aspect) <= 3.5
     none = apply_window_photometric(images, same, AugmentConfig(erase_prob=1e-9), torch.Generator().manual_seed(5))
     assert torch.equal(none, images)
+
+
+def test_exposure_is_a_gain_in_stops_that_saturates():
+    grey = torch.full((400, 1, 3, 8, 8), 0.4)
+    grey[:, :, :, 0, 0] = 0.9  # a highlight
+    same = torch.zeros(400, 1, dtype=torch.bool)
+    out = apply_window_photometric(grey, same, AugmentConfig(exposure_prob=1.0, exposure_stops=2.0),
+                                   torch.Generator().manual_seed(7))
+    gain = out[:, 0, 0, 4, 4] / 0.4
+    stops = torch.log2(gain)
+    assert stops.min() >= -2.0 - 1e-5 and stops.max() <= 2.0 + 1e-5
+    assert (stops < -1.0).float().mean() > 0.15 and (stops > 1.0).float().mean() > 0.15  # both ways, alike
+    assert abs(float(stops.median())) < 0.3
+    over = stops > 0.2
+    assert torch.all(out[over, 0, :, 0, 0] == 1.0)  # 0.9 x more than 2**0.2 saturates
+    assert torch.allclose(out[:, 0, 0, 0, 0][~over & (stops < 0)], 0.9 * gain[~over & (stops < 0)], atol=1e-5)
+    half = apply_window_photometric(grey, same, AugmentConfig(exposure_prob=0.5), torch.Generator().manual_seed(7))
+    untouched = (half == grey).all(dim=(1, 2, 3, 4)).float().mean()
+    assert 0.4 < float(untouched) < 0.6
 
 
 def test_flare_tint_is_warm_and_vignetting_darkens_corners():
@@ -227,6 +247,7 @@ def test_per_sample_and_batch_paths_share_the_law(tmp_path):
     ("frame_jitter", 1.0, "[0, 1)"), ("jpeg_prob", 1.2, "[0, 1]"),
     ("jpeg_quality_min", 4, "[5, 95]"), ("jpeg_quality_min", 96, "[5, 95]"),
     ("grayscale_prob", 1.5, "[0, 1]"), ("chroma_blur_prob", -0.1, "[0, 1]"), ("chroma_blur_sigma", 9, "[0, 8]"),
+    ("exposure_prob", 1.1, "[0, 1]"), ("exposure_stops", 0, "(0, 4]"), ("exposure_stops", 4.5, "(0, 4]"),
 ])
 def test_config_refuses_values_out_of_range(key, value, interval):
     with pytest.raises(ConfigError, match=rf"data\.augment\.{key} = .*; expected .* in {re.escape(interval)}$"):

@@ -51,6 +51,11 @@ class AugmentConfig:
     vignetting: float = 0.0  # radial darkening 1 - v' r^2, v' uniform in [0, v]
     style_prob: float = 0.0  # probability of a colour mixing + low-frequency shading texture
     frame_jitter: float = 0.0  # extra gain per frame, uniform in [1 - j, 1 + j] (breaks brightness constancy)
+    # A camera's exposure error, in stops: with probability exposure_prob a window's light is scaled
+    # by 2**u, u uniform in [-exposure_stops, exposure_stops], and clipped at full range (saturated
+    # highlights above, a signal sunk in the sensor noise below). ``brightness`` spans +-0.5 stop.
+    exposure_prob: float = 0.0
+    exposure_stops: float = 2.0
     # Colour the sensor and encoder lose, after erasing: a monochrome camera, and chroma smeared as
     # 4:2:0 storage, Bayer demosaicing and JPEG smear it (a network that reads colour edges breaks there).
     grayscale_prob: float = 0.0  # probability that a window is seen in luma alone (BT.601), as by a monochrome camera
@@ -747,6 +752,8 @@ _AUGMENT_RANGES = {
     "vignetting": (0.0, 1.0, True, False, "a darkening at the crop corner"),
     "style_prob": (0.0, 1.0, True, True, "a probability"),
     "frame_jitter": (0.0, 1.0, True, False, "a per-frame gain spread"),
+    "exposure_prob": (0.0, 1.0, True, True, "a probability"),
+    "exposure_stops": (0.0, 4.0, False, True, "the largest exposure error in stops (a gain of 2**stops)"),
     "grayscale_prob": (0.0, 1.0, True, True, "a probability"),
     "chroma_blur_prob": (0.0, 1.0, True, True, "a probability"),
     "chroma_blur_sigma": (0.0, 8.0, True, True, "the largest chroma blur sigma in crop px"),

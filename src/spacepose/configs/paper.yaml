@@ -56,6 +56,8 @@ data:
     vignetting: 0.0  # ViTPose: no photometric augmentation
     style_prob: 0.0  # ViTPose: no photometric augmentation
     frame_jitter: 0.0  # ViTPose: no photometric augmentation
+    exposure_prob: 0.0  # ViTPose: no photometric augmentation
+    exposure_stops: 2.0  # spacepose's choice: unused while exposure_prob is 0
     grayscale_prob: 0.0  # ViTPose: no photometric augmentation
     chroma_blur_prob: 0.0  # ViTPose: no photometric augmentation
     chroma_blur_sigma: 3.0  # spacepose's choice: unused while chroma_blur_prob is 0

@@ -20,7 +20,9 @@ images (the SPEC2021 winners' and SPNv2's augmentations), all off by default: te
 randomisation (a colour mixing matrix near identity and a smooth multiplicative shading field, a
 cheap stand-in for SPNv2's style transfer) and a colour cast (per-channel gain) for the scene; a
 sun flare (glare blob, halo, streaks) and vignetting for the optics; an optional per-frame gain
-jitter; then random erasing (Zhong et al.: one noise-filled rectangle, an occluder or a lost patch).
+jitter and an exposure error in stops (``exposure_prob``, ``exposure_stops``: over-exposed
+highlights saturate at full range, an under-exposed window sinks towards the sensor noise added
+after it); then random erasing (Zhong et al.: one noise-filled rectangle, an occluder or a lost patch).
 They follow the tone curve and precede the sensor noise. One draw per window: every op but
 ``frame_jitter`` applies the same parameters, pattern and, for erasing, the same rectangle in crop
 coordinates and the same fill to each frame, so frames that are the same image stay identical and
@@ -291,10 +293,11 @@ _TEXTURE_CELLS = 4  # the shading field's grid: a few smooth blobs across the cr
 
 
 def window_photometric_enabled(cfg: AugmentConfig) -> bool:
-    """Whether any window op (style, colour cast, flare, vignetting, frame jitter, erasing, the
-    colour ops: grayscale and chroma blur) is on."""
+    """Whether any window op (style, colour cast, flare, vignetting, frame jitter, exposure,
+    erasing, the colour ops: grayscale and chroma blur) is on."""
     return (cfg.style_prob > 0 or cfg.color_cast > 0 or cfg.flare_prob > 0 or cfg.vignetting > 0
-            or cfg.frame_jitter > 0 or cfg.erase_prob > 0 or cfg.grayscale_prob > 0 or cfg.chroma_blur_prob > 0)
+            or cfg.frame_jitter > 0 or cfg.exposure_prob > 0 or cfg.erase_prob > 0 or cfg.grayscale_prob > 0
+            or cfg.chroma_blur_prob > 0)
 
 
 class _Draws:
@@ -320,11 +323,12 @@ def apply_window_photometric(
     images: (B, F, 3, H, W) float RGB, nominally in [0, 1] (F frames of a window, the target at
     F // 2); same_as_target: (B, F) bool, frames that are the target itself: they get the target's
     ``frame_jitter`` gain too (every other op is shared by the window). The result is
-    clamp((mix(x) * shading * cast + flare) * vignetting * jitter), then erased, then the colour
-    ops: style and colour cast (scene), flare and vignetting (optics), frame jitter (exposure),
-    erasing (an occluder in front of it all), grayscale and chroma blur (the sensor and encoder,
-    which see the occluder too). Draws from ``generator`` (CPU) only for the ops that are on, the
-    colour ops last, so turning them on leaves every other op's draws as they were. Returns
+    clamp((mix(x) * shading * cast + flare) * vignetting * jitter * exposure), then erased, then
+    the colour ops: style and colour cast (scene), flare and vignetting (optics), frame jitter and
+    exposure (the shutter: the clamp is where a highlight saturates), erasing (an occluder in front
+    of it all), grayscale and chroma blur (the sensor and encoder, which see the occluder too).
+    Draws from ``generator`` (CPU) only for the ops that are on, the colour ops last, so turning
+    them on leaves every other op's draws as they were. Returns
     ``images`` itself when every op is off, else a new float (B, F, 3, H, W) in [0, 1].
     """
     if not window_photometric_enabled(cfg):
@@ -348,7 +352,9 @@ def apply_window_photometric(
     out = torch.addcmul(light, out, gain)  # a new tensor, even when gain and light are neutral
     if cfg.frame_jitter > 0:
         out.mul_(_frame_jitter(same_as_target, cfg.frame_jitter, draw))
-    out.clamp_(0.0, 1.0)
+    if cfg.exposure_prob > 0:
+        out.mul_(_exposure(batch, cfg.exposure_prob, cfg.exposure_stops, draw))
+    out.clamp_(0.0, 1.0)  # the sensor's full range: an over-exposed highlight saturates here
     if cfg.erase_prob > 0:
         out = _erase(out, cfg.erase_prob, cfg.erase_max_area, draw)
     if cfg.grayscale_prob > 0 or cfg.chroma_blur_prob > 0:
@@ -381,6 +387,15 @@ def _colour_loss(images: torch.Tensor, cfg: AugmentConfig, draw: _Draws) -> torc
     recoloured = (luma + chroma * (~gray).to(images.dtype).view(batch, 1, 1, 1, 1)).clamp_(0.0, 1.0)
     # Windows neither op picked stay bit-exact (luma + chroma rounds in the last bit).
     return torch.where((gray | (sigma > 0)).view(batch, 1, 1, 1, 1), recoloured, images)
+
+
+def _exposure(batch: int, probability: float, stops: float, draw: _Draws) -> torch.Tensor:
+    """Exposure gains (B, 1, 1, 1, 1): with ``probability`` 2**u, u uniform in [-``stops``,
+    ``stops``] (equal odds of over- and under-exposure, by factors of up to 2**stops), else 1.
+    Two uniforms per window whether picked or not."""
+    p = draw.uniform((batch, 2))
+    gain = torch.where(p[:, 0] < probability, torch.exp2((2.0 * p[:, 1] - 1.0) * stops), torch.ones_like(p[:, 1]))
+    return gain.view(batch, 1, 1, 1, 1)
 
 
 def _frame_jitter(same_as_target: torch.Tensor, spread: float, draw: _Draws) -> torch.Tensor:
