@@ -76,13 +76,16 @@ def test_the_shipped_entries_exist_match_their_checksums_and_build():
     assert "zoo:cpu-single-frame" in list_entries()
 
 
-def test_reproduce_runs_a_recipe_end_to_end_and_packages_loadable_weights(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("shipped", ["best", "last"])
+def test_reproduce_runs_a_recipe_end_to_end_and_packages_loadable_weights(tmp_path, monkeypatch, capsys, shipped):
+    import json
+
     from spacepose.pipeline.zoo import reproduce
 
     recipe = zoo.ZooRecipe(
         generate=dict(sequences=4, frames=6, width=128, height=96, seed=5, splits=(2.0, 1.0, 1.0), workers=1),
         preset="cpu", overrides=tuple(TINY + ["model.motion_aware=false", "train.steps=2", "train.batch_size=4",
-                                             "data.workers=0", "train.warmup_steps=1"]), steps=2)
+                                             "data.workers=0", "train.warmup_steps=1"]), steps=2, checkpoint=shipped)
     entry = dataclasses.replace(zoo.CPU_SINGLE_FRAME, name="tiny-recipe", filename=str(tmp_path / "out.safetensors"),
                                 recipe=recipe, held_out={})
     metrics = reproduce(entry, tmp_path / "rebuild", progress=False)
@@ -93,6 +96,11 @@ def test_reproduce_runs_a_recipe_end_to_end_and_packages_loadable_weights(tmp_pa
                                                              sha256=zoo.file_sha256(packaged)),))
     state = load_checkpoint("zoo:tiny-recipe")
     assert state["zoo"]["recipe"]["steps"] == 2 and state["zoo"]["held_out"] == metrics
+    # The checkpoint the recipe names is the one evaluated and shipped.
+    evaluated = json.loads((tmp_path / "rebuild" / "eval" / "metrics.json").read_text())["checkpoint"]
+    assert evaluated == str(tmp_path / "rebuild" / "run" / f"{shipped}.pt")
+    source = load_checkpoint(tmp_path / "rebuild" / "run" / f"{shipped}.pt")
+    assert all(torch.equal(state["model"][k], v) for k, v in source["model"].items())
 
 
 def test_the_cli_lists_the_zoo(capsys):

@@ -12,7 +12,7 @@ runs a reduced plan with one and two threads and holds the metrics within
 3. train, from the same start, the motion-aware model (MA) and the single-frame baseline (N-MA)
    for the same number of optimiser steps each, as the paper trains both for the same epochs. As
    the paper initialises its encoder from ImageNet, both arms take the encoder of spacepose's own
-   pretrained single-frame model (``ZOO_START``, ``zoo:cpu-single-frame-mixed``; ImageNet
+   pretrained single-frame model (``ZOO_START``, ``zoo:cpu-single-frame-exposure``; ImageNet
    weights cannot be downloaded here), their decoders, fusions and deformable fusion fresh
    (``--whole-start``: the start's decoder too, in both MA pair decoders). ``--from-scratch``
    first trains that single-frame model from random weights;
@@ -46,16 +46,19 @@ from spacepose.config import Config, ConfigError, load_config
 
 # Metrics of one plan on two machines or thread counts agree within these (points of PCK, deg).
 REPRODUCIBILITY_TOLERANCE = {"pck10_pred": 1.0, "pck5_pred": 1.0, "e_q_deg": 1.0}
-# The arms' start for the built-in model: an encoder trained on mixed looks. Against the
-# default-look zoo:cpu-single-frame, on seeds 0 and 1 of the demo's plan: in-domain PCK@10 -0.29
-# and +1.16 points, the polygon renderer +11.5 and +15.4, another camera +37.7 and +45.8
-# (benchmarks/results/demo.md, "The demo's start").
-ZOO_START = "zoo:cpu-single-frame-mixed"
-# The start for a user's mesh (``--model``): on two targets no entry has seen, 800 steps from this
-# encoder gave in-domain PCK@10 +1.0 and +1.5 points over zoo:cpu-single-frame-dr's (95.4 and
-# 95.9 %) and the camera look +7.8 and +3.2, for a smoothed track 0.8-1.1 deg further off
-# (benchmarks/results/any_spacecraft.md, "The mixed-look start").
-MESH_START = "zoo:cpu-single-frame-mixed"
+# The arms' start for the built-in model: an encoder trained on mixed looks, then on exposure
+# errors. Against the default-look zoo:cpu-single-frame, on seeds 0 and 1 of the demo's plan (the
+# mixed-look encoder alone): in-domain PCK@10 -0.29 and +1.16 points, the polygon renderer +11.5
+# and +15.4, another camera +37.7 and +45.8; the exposure errors then: in-domain -0.01 and +0.45,
+# the polygons +2.6 and -1.1, the camera +0.2 and +0.3, and seed 1's flipped long track gone
+# (benchmarks/results/demo.md, "The demo's start" and "Exposure errors").
+ZOO_START = "zoo:cpu-single-frame-exposure"
+# The start for a user's mesh (``--model``): on two targets no entry has seen, 800 steps from the
+# mixed-look encoder gave in-domain PCK@10 +1.0 and +1.5 points over zoo:cpu-single-frame-dr's
+# and the camera look +7.8 and +3.2; the exposure errors' encoder then MA's mean E_q -0.2, -0.6 and
+# -0.9 deg on three targets, within 0.3 point of PCK@10 (benchmarks/results/any_spacecraft.md,
+# "The mixed-look start" and "The exposure errors' start").
+MESH_START = "zoo:cpu-single-frame-exposure"
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
 # new object to learn in the same 800 steps: of 0.5, 1, 2 and 4, 2 gave the best N-MA on both

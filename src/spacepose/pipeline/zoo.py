@@ -3,8 +3,9 @@
     spacepose zoo reproduce cpu-single-frame --out runs/zoo   # generate, train, evaluate, package
 
 ``reproduce`` writes ``OUT/data`` (the recipe's generator plan), ``OUT/run`` (``spacepose train``
-with the recipe's overrides), ``OUT/eval`` (``spacepose evaluate`` of the run's best checkpoint
-on the data's test split) and ``OUT/NAME.safetensors`` (the weights with their recipe and held-out
+with the recipe's overrides), ``OUT/eval`` (``spacepose evaluate`` of the run's checkpoint that the
+recipe ships, best.pt or last.pt, on the data's test split) and ``OUT/NAME.safetensors`` (the
+weights with their recipe and held-out
 metrics as metadata, the form shipped in the package); it prints the new file's SHA-256 and its
 held-out metrics beside the shipped entry's. Bit-identical files need the same machine and thread
 count; the metrics agree within run-to-run noise elsewhere.
@@ -59,12 +60,13 @@ def reproduce(entry: ZooEntry, out: Path, progress: bool = True) -> dict[str, fl
     cfg = load_config(entry.recipe.preset, list(entry.recipe.overrides))
     run_dir = out / "run"
     train(cfg, dataset, run_dir, resume=(run_dir / "last.pt").exists(), progress=progress)
-    model, model_cfg = load_model(run_dir / "best.pt")
+    shipped_checkpoint = run_dir / f"{entry.recipe.checkpoint}.pt"
+    model, model_cfg = load_model(shipped_checkpoint)
     report = evaluate_model(model, model_cfg, dataset, "test", out / "eval", device=torch.device("cpu"),
-                            info={"checkpoint": str(run_dir / "best.pt"), "setup": entry.name}, progress=progress)
+                            info={"checkpoint": str(shipped_checkpoint), "setup": entry.name}, progress=progress)
     metrics = {k: float(report["metrics"][k]) for k in HEADLINE_METRICS}
     packaged = out / Path(entry.filename).name
-    sha = package_weights(entry, run_dir / "best.pt", metrics, packaged)
+    sha = package_weights(entry, shipped_checkpoint, metrics, packaged)
     print(f"zoo:{entry.name}: wrote {packaged} (sha256 {sha})")
     for key in HEADLINE_METRICS:
         shipped = entry.held_out.get(key)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from spacepose.atomic import file_sha256
 from spacepose.config import ConfigError
@@ -47,6 +47,8 @@ class ZooRecipe:
     preset: str
     overrides: tuple[str, ...]
     steps: int
+    # The run's checkpoint the entry ships: "best" by validation PCK@10, or "last", the end of the schedule.
+    checkpoint: Literal["best", "last"] = "best"
 
 
 @dataclass(frozen=True)
@@ -73,9 +75,9 @@ def _zoo_data(sequences: int, seed: int, splits: tuple[float, float, float], **l
                 background="mixed", lighting="mixed", rotation_rate_deg_s=(6.0, 20.0), **look)
 
 
-# How an entry fine-tunes another, single frame: Adam 1e-3 after 100 warm-up steps, its own seed.
-def _fine_tune(start: str, steps: int, seed: int) -> tuple[str, ...]:
-    return ("model.motion_aware=false", f"train.init_from=zoo:{start}", f"train.steps={steps}", "train.lr=1.0e-3",
+# How an entry fine-tunes another, single frame: Adam (1e-3 unless said) after 100 warm-up steps, its own seed.
+def _fine_tune(start: str, steps: int, seed: int, lr: str = "1.0e-3") -> tuple[str, ...]:
+    return ("model.motion_aware=false", f"train.init_from=zoo:{start}", f"train.steps={steps}", f"train.lr={lr}",
             "train.warmup_steps=100", "train.warm_start=0", f"train.seed={seed}", "train.val_every=2")
 
 
@@ -164,7 +166,34 @@ CPU_SINGLE_FRAME_MIXED = ZooEntry(
               "e_pose": 0.362},
 )
 
-ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR, CPU_GENERIC, CPU_SINGLE_FRAME_MIXED)
+# Exposure errors (spacepose.data.augment): half the windows over- or under-exposed by up to two
+# stops, highlights saturating. The mixed start lost 5-10 points of PCK@10 on test images 1-2 stops
+# off (benchmarks/stress_looks.py, domain_shift.md "Exposure").
+EXPOSURE_AUGMENTATION = ("data.augment.exposure_prob=0.5", "data.augment.exposure_stops=2.0")
+# cpu-single-frame-mixed trained on on its own data with its augmentation and the exposure errors,
+# at half its rate; the entry is the end of the schedule (validation on the mixed val split peaked
+# at step 2,900, a model that reads every shifted look worse: domain_shift.md). One torch thread,
+# as it was run: bit-identical files need the same thread count.
+CPU_SINGLE_FRAME_EXPOSURE = ZooEntry(
+    name="cpu-single-frame-exposure",
+    filename="cpu-single-frame-exposure.safetensors",
+    sha256="a53fdb815c459c6ca839252acf8237bbeae06c51ee345cb6ba198dcb8177a5af",
+    summary="cpu-single-frame-mixed trained on with exposure errors of up to two stops, highlights saturating",
+    recipe=ZooRecipe(
+        generate=_zoo_data(3000, 5000, (2900.0, 50.0, 50.0), appearance="mixed"),  # cpu-single-frame-mixed's data
+        preset="cpu",
+        overrides=(_fine_tune("cpu-single-frame-mixed", 15000, 6000, lr="5.0e-4") + ("train.threads=1",)
+                   + STRONG_AUGMENTATION + COLOUR_AUGMENTATION + EXPOSURE_AUGMENTATION),
+        steps=15000,  # ~10.3 epochs of 1,450 steps
+        checkpoint="last",
+    ),
+    # The recipe's test split (mixed looks): 50 sequences, 800 frames, four test-time turns.
+    held_out={"pck10_pred": 92.72, "pck5_pred": 89.61, "e_t": 0.244, "e_q_deg": 15.63, "e_q_deg_median": 3.18,
+              "e_pose": 0.302},
+)
+
+ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR, CPU_GENERIC, CPU_SINGLE_FRAME_MIXED,
+                                 CPU_SINGLE_FRAME_EXPOSURE)
 
 
 def zoo_entry(name: str) -> ZooEntry:
