@@ -124,6 +124,9 @@ ARMS = {
     # ...from the start trained at length on mixed looks with the colour ops (zoo:cpu-single-frame-mixed).
     "mix+aug+colour+zoo-mixed+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",
                                            heatmap_sigma=1.0),
+    # ...from that start trained further with exposure errors (zoo:cpu-single-frame-exposure).
+    "mix+aug+colour+zoo-exposure+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
+                                              heatmap_sigma=1.0),
     # ...from the whole start, its decoder too, on the heatmaps it was trained on (sigma 2): the
     # start alone had read every look as well as the encoder-only arm's 800 steps.
     "mix+aug+colour+zoo-mixed+whole": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",

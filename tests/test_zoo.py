@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 import torch
@@ -73,13 +74,16 @@ def test_the_shipped_entries_exist_match_their_checksums_and_build():
         model, cfg = load_model(f"zoo:{entry.name}")
         assert cfg.name == entry.recipe.preset
         assert entry.held_out, "the record's held-out metrics belong in the entry"
+        # The file carries the recipe that made it: the entry's, as stated in the code.
+        recipe = json.loads(json.dumps(dataclasses.asdict(entry.recipe)))
+        shipped = dict(zoo.read_zoo_model(entry.name)["zoo"]["recipe"])
+        shipped.setdefault("checkpoint", "best")  # files packaged before the recipes named it
+        assert shipped == recipe, entry.name
     assert "zoo:cpu-single-frame" in list_entries()
 
 
 @pytest.mark.parametrize("shipped", ["best", "last"])
 def test_reproduce_runs_a_recipe_end_to_end_and_packages_loadable_weights(tmp_path, monkeypatch, capsys, shipped):
-    import json
-
     from spacepose.pipeline.zoo import reproduce
 
     recipe = zoo.ZooRecipe(

@@ -167,10 +167,10 @@ CPU_SINGLE_FRAME_MIXED = ZooEntry(
 )
 
 # Exposure errors (spacepose.data.augment): half the windows over- or under-exposed by up to two
-# stops, highlights saturating. The mixed start lost 5-10 points of PCK@10 on test images 1-2 stops
-# off (benchmarks/stress_looks.py, domain_shift.md "Exposure").
+# stops, highlights saturating. The mixed start lost 4.6-8.5 points of PCK@10 on test images 1-2.3
+# stops off (benchmarks/stress_looks.py; domain_shift.md, "Exposure errors").
 EXPOSURE_AUGMENTATION = ("data.augment.exposure_prob=0.5", "data.augment.exposure_stops=2.0")
-# cpu-single-frame-mixed trained on on its own data with its augmentation and the exposure errors,
+# cpu-single-frame-mixed trained further on its own data with its augmentation and the exposure errors,
 # at half its rate; the entry is the end of the schedule (validation on the mixed val split peaked
 # at step 2,900, a model that reads every shifted look worse: domain_shift.md). One torch thread,
 # as it was run: bit-identical files need the same thread count.
@@ -178,9 +178,9 @@ CPU_SINGLE_FRAME_EXPOSURE = ZooEntry(
     name="cpu-single-frame-exposure",
     filename="cpu-single-frame-exposure.safetensors",
     sha256="a53fdb815c459c6ca839252acf8237bbeae06c51ee345cb6ba198dcb8177a5af",
-    summary="cpu-single-frame-mixed trained on with exposure errors of up to two stops, highlights saturating",
+    summary="cpu-single-frame-mixed trained further with exposure errors of up to two stops, highlights saturating",
     recipe=ZooRecipe(
-        generate=_zoo_data(3000, 5000, (2900.0, 50.0, 50.0), appearance="mixed"),  # cpu-single-frame-mixed's data
+        generate=CPU_SINGLE_FRAME_MIXED.recipe.generate,  # its data: the same plan, the same bytes
         preset="cpu",
         overrides=(_fine_tune("cpu-single-frame-mixed", 15000, 6000, lr="5.0e-4") + ("train.threads=1",)
                    + STRONG_AUGMENTATION + COLOUR_AUGMENTATION + EXPOSURE_AUGMENTATION),
