@@ -170,10 +170,10 @@ CPU_SINGLE_FRAME_MIXED = ZooEntry(
 # stops, highlights saturating. The mixed start lost 4.6-8.5 points of PCK@10 on test images 1-2.3
 # stops off (benchmarks/stress_looks.py; domain_shift.md, "Exposure errors").
 EXPOSURE_AUGMENTATION = ("data.augment.exposure_prob=0.5", "data.augment.exposure_stops=2.0")
-# cpu-single-frame-mixed trained further on its own data with its augmentation and the exposure errors,
-# at half its rate; the entry is the end of the schedule (validation on the mixed val split peaked
-# at step 2,900, a model that reads every shifted look worse: domain_shift.md). One torch thread,
-# as it was run: bit-identical files need the same thread count.
+# cpu-single-frame-mixed trained further on its own data with its augmentation and the exposure
+# errors, at half its rate; the entry is the end of the schedule (validation on the mixed val split
+# peaked at step 2,900, a model that reads all shifted looks but one worse: domain_shift.md). One
+# torch thread, as it was run: bit-identical files need the same thread count.
 CPU_SINGLE_FRAME_EXPOSURE = ZooEntry(
     name="cpu-single-frame-exposure",
     filename="cpu-single-frame-exposure.safetensors",
