@@ -2,7 +2,7 @@
 
     python benchmarks/any_spacecraft.py --out runs/any [--starts zoo:cpu-single-frame ...] \
         [--targets rocket-body cubesat servicer] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R] \
-        [--heatmap-sigma S]
+        [--heatmap-sigma S] [--crop-size PX]
     python benchmarks/any_spacecraft.py --table runs/any [OUT ...]
 
 Three targets are built here from primitives with trimesh and saved as mesh files, as a user would
@@ -153,7 +153,7 @@ def start_label(start: str, whole: bool) -> str:
 
 
 def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool,
-               lr_ratio: float | None, heatmap_sigma: float | None = None) -> None:
+               lr_ratio: float | None, heatmap_sigma: float | None = None, crop_size: int | None = None) -> None:
     folder = out / name
     mesh, flags = write_target(name, meshes / name / "mesh")
     if whole:
@@ -162,8 +162,10 @@ def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path
         flags = [*flags, "--lr-ratio", str(lr_ratio)]
     if heatmap_sigma is not None:
         flags = [*flags, "--heatmap-sigma", str(heatmap_sigma)]
+    if crop_size is not None:
+        flags = [*flags, "--crop-size", str(crop_size)]
     for start in starts:
-        label = start_label(start, whole)
+        label = start_label(start, whole) + (f"-crop{crop_size}" if crop_size is not None else "")
         if (folder / f"{label}-summary.json").exists():
             print(f"{name} / {label}: done before, kept")
             continue
@@ -178,12 +180,21 @@ def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path
         shutil.copy(folder / "demo" / "comparison.md", folder / f"{label}-comparison.md")
 
 
+def _input_size_override(plan: dict) -> int | None:
+    """The crop side of a run that set it as a config override (before DemoPlan.crop_size)."""
+    for override in plan.get("overrides", []):
+        if override.startswith("data.input_size="):
+            return int(override.split("=", 1)[1].strip("[]").split(",")[0])
+    return None
+
+
 def _row(target: str, summary: dict) -> str:
     res, cam = summary["results"], summary.get("shifted", {}).get("camera", {})
     whole = "" if summary["plan"].get("encoder_only", True) else " (whole model)"
     rate = f", lr x{summary['plan'].get('lr_ratio', 0.5)}"  # runs before the option fine-tuned at x0.5
     sigma = f", sigma {summary['plan'].get('heatmap_sigma') or 2.0:g}"  # runs before it: the preset's 2
-    cells = [target, f"`{summary['plan']['start']}`{whole}{rate}{sigma}"]
+    crop = summary["plan"].get("crop_size") or _input_size_override(summary["plan"]) or 64
+    cells = [target, f"`{summary['plan']['start']}`{whole}{rate}{sigma}, crop {crop}"]
     for label in ("MA", "N-MA"):
         m = res[label]
         cells.append(f"{m['pck10_pred']:.2f} / {m['pck5_pred']:.2f} / {m['e_q_deg']:.2f} / {m['e_q_deg_median']:.2f}")
@@ -220,6 +231,8 @@ def main() -> None:
                         help="the arms' rate over the cpu preset's train.lr (spacepose demo --lr-ratio; default the demo's)")
     parser.add_argument("--heatmap-sigma", type=float, default=None,
                         help="the arms' heatmap sigma (spacepose demo --heatmap-sigma; default the demo's)")
+    parser.add_argument("--crop-size", type=int, default=None,
+                        help="the arms' crop side in px (spacepose demo --crop-size; default the cpu preset's 64)")
     parser.add_argument("--meshes", type=Path, default=None,
                         help="where the target files are (default OUT); another run's OUT shares its meshes, and "
                              "so its generated data once copied into OUT/<target>/demo")
@@ -231,7 +244,7 @@ def main() -> None:
         return
     for name in args.targets:
         run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start, args.lr_ratio,
-                   args.heatmap_sigma)
+                   args.heatmap_sigma, args.crop_size)
 
 
 if __name__ == "__main__":

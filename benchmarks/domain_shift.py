@@ -102,6 +102,7 @@ class Arm:
     augment: tuple[str, ...]
     start: str = ""
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the cpu preset's 2)
+    crop_size: int | None = None  # the arms' crop side in px (DemoPlan.crop_size; None: the cpu preset's 64)
     built_start: ZooEntry | None = None
     encoder_only: bool = True  # False: the whole start, its decoder too (DemoPlan.encoder_only)
 
@@ -127,6 +128,9 @@ ARMS = {
     # ...from that start trained further with exposure errors (zoo:cpu-single-frame-exposure).
     "mix+aug+colour+zoo-exposure+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
                                               heatmap_sigma=1.0),
+    # ...and on 80 x 80 crops instead of 64 x 64 (the start's position embedding resampled).
+    "mix+aug+colour+zoo-exposure+sigma1+crop80": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
+                                                     heatmap_sigma=1.0, crop_size=80),
     # ...from the whole start, its decoder too, on the heatmaps it was trained on (sigma 2): the
     # start alone had read every look as well as the encoder-only arm's 800 steps.
     "mix+aug+colour+zoo-mixed+whole": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",
@@ -143,7 +147,7 @@ METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_me
 def arm_plan(seed: int, arm: Arm, start: str) -> DemoPlan:
     """The demo plan an arm trains with from ``start`` (its data come from ``arm_data``)."""
     return DemoPlan(seed=seed, overrides=arm.augment, start=start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma,
-                    encoder_only=arm.encoder_only)
+                    crop_size=arm.crop_size, encoder_only=arm.encoder_only)
 
 
 def arm_start(out: Path, arm: Arm, progress: bool) -> str:

@@ -71,6 +71,21 @@ def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
     assert scratch[1].init_from == str(tmp_path / "single-frame" / "best.pt")
 
 
+def test_the_crop_size_is_the_arms_input_size_and_the_start_loads_into_it():
+    from spacepose.models import build_model
+
+    plan = DemoPlan(crop_size=80)
+    stage = demo_stages(plan, None)[0]
+    cfg = stage_config(plan, stage)
+    assert tuple(cfg.data.input_size) == (80, 80)
+    assert tuple(stage_config(DemoPlan(), stage).data.input_size) == (64, 64)  # the preset's
+    model = build_model(cfg)  # the 64-px start's encoder, its position embedding resampled to 10 x 10
+    assert model.encoder.vit.pos_embed.shape[1] == 100
+    for bad in (70, 24, 512):
+        with pytest.raises(ConfigError, match=f"--crop-size {bad}"):
+            DemoPlan(crop_size=bad)
+
+
 def test_minutes_cut_steps_down_never_up_and_say_so():
     plan = DemoPlan(steps=1000)
     costs = [StageCost(Stage("MA", "ma", 1000, True, "x"), 0.3 / LOOP_OVERHEAD, 0.01),

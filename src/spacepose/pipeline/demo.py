@@ -95,6 +95,9 @@ class DemoPlan:
     start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
     lr_ratio: float = LR_RATIO  # the arms' rate over the preset's train.lr (MESH_LR_RATIO for a mesh)
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the preset's; MESH_HEATMAP_SIGMA for a mesh)
+    # The arms' square crop side in px (data.input_size; None: the preset's 64). The start's position
+    # embedding is resampled to the new grid (spacepose.models.encoder), its weights are kept.
+    crop_size: int | None = None
     scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
     # True: the arms take only the start's encoder (as the paper takes ImageNet's encoder), their
     # decoders and fusions fresh; False: the whole start (both MA pair decoders from its decoder).
@@ -130,6 +133,9 @@ class DemoPlan:
             raise ConfigError(f"--lr-ratio {self.lr_ratio} must be in (0, 10]: the arms' rate over the preset's train.lr")
         if self.heatmap_sigma is not None and not 0.5 <= self.heatmap_sigma <= 8:
             raise ConfigError(f"--heatmap-sigma {self.heatmap_sigma} must be in [0.5, 8] heatmap px")
+        if self.crop_size is not None and not (32 <= self.crop_size <= 256 and self.crop_size % 8 == 0):
+            raise ConfigError(f"--crop-size {self.crop_size} must be a multiple of 8 in [32, 256] px: the cpu preset's 8-px "
+                              "patches and stride-4 heatmaps tile it")
         if self.steps < 1 or self.scratch_steps < 0:
             raise ConfigError(f"--steps {self.steps} must be >= 1 and --scratch-steps {self.scratch_steps} >= 0")
         if self.model is not None and any(look.startswith("polygons") for look in self.shifted_looks):
@@ -190,6 +196,8 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
     if plan.heatmap_sigma is not None:
         # Other heatmaps, another confidence scale: the tracker's sure threshold on the model's own.
         overrides += [f"data.heatmap.sigma={plan.heatmap_sigma}", "track.confidence_scale=validation"]
+    if plan.crop_size is not None:
+        overrides.append(f"data.input_size=[{plan.crop_size},{plan.crop_size}]")
     return load_config("cpu", overrides + list(plan.overrides))
 
 
