@@ -2,7 +2,7 @@
 self-training against test-time adaptation, MA against N-MA.
 
     python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera] \
-        [--arm baseline --synthetic default] [--models MA N-MA] [KEY=VALUE ...]
+        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [KEY=VALUE ...]
 
 Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
 MA and N-MA models of ``--arm``, default the baseline; ``--synthetic``: the labelled set mixed in,
@@ -143,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--synthetic", default="default", choices=("default", "randomized", "mixed"),
                         help="the labelled set mixed with the pseudo-labels (default: the default look's)")
     parser.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    parser.add_argument("--lr-ratio", type=float, default=None,
+                        help="the rounds' rate over the checkpoint's fine-tuning rate (spacepose adapt --lr-ratio; "
+                             "default AdaptPlan's; the records before it ran at 1)")
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                         help="overrides of the self-training rounds (spacepose adapt's), e.g. track.sure_confidence=0.5")
@@ -150,12 +153,14 @@ def main(argv: list[str] | None = None) -> int:
     results = args.out / "results.json"
     rows = json.loads(results.read_text()) if results.exists() else []
     if not args.table:
-        plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed)
-        done = {(r["seed"], r.get("arm", "baseline"), r["look"]) for r in rows}
+        lr_ratio = {} if args.lr_ratio is None else {"lr_ratio": args.lr_ratio}
+        plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed, **lr_ratio)
+        done = {_key(r) for r in rows}
         for look in args.looks:
-            if (args.seed, args.arm, look) not in done:
+            missing = tuple(m for m in args.models if (args.seed, args.arm, look, m) not in done)
+            if missing:
                 rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,
-                                                tuple(args.models), args.overrides))
+                                                missing, args.overrides))
     print(table(rows), end="")
     return 0
 

@@ -105,10 +105,23 @@ def test_the_synthetic_guard_is_measured_against_the_model_before_adaptation() -
         adapt_module.AdaptPlan(synthetic_drop=-1.0)
 
 
-def test_the_help_states_the_plans_synthetic_drop(capsys) -> None:
+def test_the_help_states_the_plans_defaults(capsys) -> None:
     with pytest.raises(SystemExit):
         main(["adapt", "--help"])
-    assert f"(default {adapt_module.AdaptPlan.synthetic_drop})" in " ".join(capsys.readouterr().out.split())
+    shown = " ".join(capsys.readouterr().out.split())
+    assert f"(default {adapt_module.AdaptPlan.synthetic_drop})" in shown
+    assert f"(default {adapt_module.AdaptPlan.lr_ratio})" in shown
+
+
+def test_the_rounds_fine_tune_at_the_plans_share_of_the_checkpoints_rate() -> None:
+    cfg = tiny_config()
+    cfg.train.lr, cfg.train.warm_start_lr_ratio = 1.0e-3, 0.5
+    rates = [adapt_module.round_config(cfg, Path("start.pt"), adapt_module.AdaptPlan(lr_ratio=ratio), 1, []).train.lr
+             for ratio in (1.0, 0.25)]
+    assert rates == pytest.approx([5.0e-4, 1.25e-4])
+    assert adapt_module.round_config(cfg, Path("s.pt"), adapt_module.AdaptPlan(), 1, ["train.lr=0.01"]).train.lr == 0.01
+    with pytest.raises(ConfigError, match="--lr-ratio"):
+        adapt_module.AdaptPlan(lr_ratio=0.0)
 
 
 def test_a_round_that_loses_the_synthetic_set_is_refused(setting, tmp_path, monkeypatch) -> None:

@@ -27,7 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="self-training (fine-tune on tracked pseudo-labels) or tta (re-estimate normalisation statistics)")
     parser.add_argument("--rounds", type=int, default=2, help="self-training rounds (default 2)")
     parser.add_argument("--steps", type=int, default=400, help="optimiser steps per round (default 400)")
-    # The default lives in AdaptPlan (this module must not import torch for --help).
+    # The defaults live in AdaptPlan (this module must not import torch for --help).
+    parser.add_argument("--lr-ratio", type=float, default=None,
+                        help="the rounds' learning rate over the checkpoint's fine-tuning rate (default 0.25)")
     parser.add_argument("--synthetic-drop", type=float, default=None,
                         help="points of PCK@10 on --synthetic's val split a round may lose against the model "
                              "before adaptation (default 0.5)")
@@ -44,8 +46,9 @@ def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
     from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
 
-    drop = {} if args.synthetic_drop is None else {"synthetic_drop": args.synthetic_drop}
-    plan = AdaptPlan(rounds=args.rounds, steps=args.steps, **drop)  # checks the values before any loading
+    given = {"synthetic_drop": args.synthetic_drop, "lr_ratio": args.lr_ratio}
+    plan = AdaptPlan(rounds=args.rounds, steps=args.steps,  # checks the values before any loading
+                     **{key: value for key, value in given.items() if value is not None})
     footage, split = common.load_footage(args)
     synthetic = load_dataset(args.synthetic)
     from spacepose.inference.options import resolve_device

@@ -54,8 +54,8 @@ ADAPT_RECORD = "adapt.json"
 
 @dataclass(frozen=True)
 class AdaptPlan:
-    """How ``adapt`` runs: ``rounds`` of ``steps`` optimiser steps each (batch and rate: the
-    checkpoint's fine-tuning settings, ``train.warm_start_lr_ratio`` x ``train.lr``); a keypoint of
+    """How ``adapt`` runs: ``rounds`` of ``steps`` optimiser steps each (batch: the checkpoint's;
+    rate: ``lr_ratio`` x its fine-tuning rate, ``train.warm_start_lr_ratio`` x ``train.lr``); a keypoint of
     a pseudo-label is visible where the network's confidence reaches ``visible_confidence``; a round
     is kept unless the per-frame poses' mean angle to the smoothed track grows by more than
     ``disagreement_growth`` (a ratio), its supported share falls by more than ``supported_drop``
@@ -65,6 +65,10 @@ class AdaptPlan:
 
     rounds: int = 2
     steps: int = 400
+    # A quarter of the checkpoint's fine-tuning rate: a converged model moved at its full rate lost
+    # 0.5-1.4 points on the labelled synthetic set in a round and the guard refused it; at a
+    # quarter one more round was kept (benchmarks/results/adapt.md, "A quarter of the rate").
+    lr_ratio: float = 0.25
     visible_confidence: float = 0.3
     supported_drop: float = 0.01
     supported_drop_max: float = 0.05
@@ -75,6 +79,9 @@ class AdaptPlan:
     def __post_init__(self) -> None:
         if self.rounds < 1 or self.steps < 1:
             raise ConfigError(f"--rounds {self.rounds} and --steps {self.steps} must be >= 1")
+        if not 0.0 < self.lr_ratio <= 10.0:
+            raise ConfigError(f"--lr-ratio {self.lr_ratio}: expected the rounds' rate over the checkpoint's fine-tuning "
+                              "rate in (0, 10]")
         if not 0.0 <= self.visible_confidence <= 1.0:
             raise ConfigError(f"--visible-confidence {self.visible_confidence}: expected a confidence in [0, 1]")
         if not 0.0 <= self.supported_drop <= self.supported_drop_max <= 1.0:
@@ -299,7 +306,7 @@ def round_config(cfg: Config, start: Path, plan: AdaptPlan, round_index: int, ov
     the end only), then the user's ``overrides``."""
     train = cfg.train
     base = [f"train.init_from={start}", f"train.steps={plan.steps}", "train.warm_start=0",
-            "train.val_every=1000000", f"train.lr={train.lr * train.warm_start_lr_ratio}", "train.warmup_steps=20",
+            "train.val_every=1000000", f"train.lr={train.lr * train.warm_start_lr_ratio * plan.lr_ratio}", "train.warmup_steps=20",
             f"train.seed={plan.seed + round_index}", "model.encoder.weights=null", "model.flow.weights=null"]
     return with_overrides(cfg, base + list(overrides))
 
