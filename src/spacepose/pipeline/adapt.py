@@ -65,9 +65,9 @@ class AdaptPlan:
 
     rounds: int = 2
     steps: int = 400
-    # A quarter of the checkpoint's fine-tuning rate: a converged model moved at its full rate lost
-    # 0.5-1.4 points on the labelled synthetic set in a round and the guard refused it; at a
-    # quarter one more round was kept (benchmarks/results/adapt.md, "A quarter of the rate").
+    # A quarter of the checkpoint's fine-tuning rate: at its full rate a converged model lost 0.5-1.4
+    # points of the labelled synthetic set in a round and the guard refused six rounds of seven; at
+    # a quarter five rows of eight kept one (benchmarks/results/adapt.md, "A quarter of the rate").
     lr_ratio: float = 0.25
     visible_confidence: float = 0.3
     supported_drop: float = 0.01
@@ -305,8 +305,9 @@ def round_config(cfg: Config, start: Path, plan: AdaptPlan, round_index: int, ov
     """The checkpoint's config fine-tuning from ``start`` for ``plan.steps`` steps (validation at
     the end only), then the user's ``overrides``."""
     train = cfg.train
+    rate = train.lr * train.warm_start_lr_ratio * plan.lr_ratio
     base = [f"train.init_from={start}", f"train.steps={plan.steps}", "train.warm_start=0",
-            "train.val_every=1000000", f"train.lr={train.lr * train.warm_start_lr_ratio * plan.lr_ratio}", "train.warmup_steps=20",
+            "train.val_every=1000000", f"train.lr={rate}", "train.warmup_steps=20",
             f"train.seed={plan.seed + round_index}", "model.encoder.weights=null", "model.flow.weights=null"]
     return with_overrides(cfg, base + list(overrides))
 
