@@ -71,11 +71,11 @@ def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
     assert scratch[1].init_from == str(tmp_path / "single-frame" / "best.pt")
 
 
-def test_the_crop_size_is_the_arms_input_size_and_the_start_loads_into_it():
+def test_the_crop_size_is_the_arms_input_size_and_the_start_loads_into_it(tmp_path):
     from spacepose.models import build_model
 
     plan = DemoPlan(crop_size=80)
-    stage = demo_stages(plan, None)[0]
+    stage = demo_stages(plan, tmp_path)[0]
     cfg = stage_config(plan, stage)
     assert tuple(cfg.data.input_size) == (80, 80)
     assert tuple(stage_config(DemoPlan(), stage).data.input_size) == (64, 64)  # the preset's

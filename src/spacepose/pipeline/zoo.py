@@ -6,8 +6,8 @@
 with the recipe's overrides), ``OUT/eval`` (``spacepose evaluate`` of the run's checkpoint that the
 recipe ships, best.pt or last.pt, on the data's test split) and ``OUT/NAME.safetensors`` (the
 weights with their recipe and held-out metrics as metadata, the form shipped in the package); it
-prints the new file's SHA-256 and its held-out metrics beside the shipped entry's. Bit-identical files need the same machine and thread
-count; the metrics agree within run-to-run noise elsewhere.
+prints the new file's SHA-256 and its held-out metrics beside the shipped entry's. Bit-identical
+files need the same machine and thread count; the metrics agree within run-to-run noise elsewhere.
 """
 
 from __future__ import annotations
