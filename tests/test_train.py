@@ -286,6 +286,27 @@ def test_init_from_a_single_frame_run_seeds_the_motion_aware_model(tiny_dataset,
         init_from_checkpoint(torch.nn.Linear(3, 2), single / "best.pt")
 
 
+def test_init_from_a_checkpoint_of_another_crop_size_resamples_its_position_embedding():
+    """A 64-px zoo model seeding an 80-px one: its 8 x 8 position embedding becomes the 10 x 10 one
+    that the 64-px model itself uses on an 80-px input, every other tensor copied as it is."""
+    from spacepose.models.loading import load_model
+
+    source, _ = load_model("zoo:cpu-single-frame")
+    cfg = load_config("cpu", ["model.encoder.weights=null", "model.flow.weights=null", "model.motion_aware=false",
+                              "data.input_size=[80,80]"])
+    model = build_model(cfg)
+    report = init_from_checkpoint(model, "zoo:cpu-single-frame")
+    assert report["resampled"] == ["encoder.vit.pos_embed"] and not report["missing"] and not report["skipped"]
+    assert model.encoder.vit.pos_embed.shape == (1, 100, 96)
+    with torch.no_grad():
+        assert torch.allclose(model.encoder.vit.pos_embed, source.encoder.position_embedding((10, 10)), atol=1e-6)
+    assert torch.equal(model.decoder.final.weight, source.decoder.final.weight)
+    same = build_model(load_config("cpu", ["model.encoder.weights=null", "model.flow.weights=null",
+                                           "model.motion_aware=false"]))
+    assert init_from_checkpoint(same, "zoo:cpu-single-frame")["resampled"] == []
+    assert torch.equal(same.encoder.vit.pos_embed, source.encoder.vit.pos_embed)
+
+
 def test_windows_train_evaluate_and_refuse_checkpoints_of_another_window(tiny_dataset, tmp_path):
     """A causal [-4, -2] model trains from an N-MA start (cached path) and from the live path with
     the flow cache, records its offsets, evaluates; its checkpoint seeds no model of another window."""

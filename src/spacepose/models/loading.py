@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 import torch
+from timm.layers import resample_abs_pos_embed
 
 from spacepose.atomic import atomic_output
 from spacepose.config import CPU_CONFIDENCE_MEDIAN, Config
@@ -22,6 +23,8 @@ from spacepose.weights.checkpoint import (
     config_of,
     load_checkpoint,
 )
+
+POSITION_EMBEDDING = "encoder.vit.pos_embed"  # the ViT encoder's (1, rows x cols, D) grid of positions
 
 
 def load_model(path: Path, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, Config]:
@@ -94,16 +97,20 @@ def init_from_checkpoint(model: torch.nn.Module, path: Path | str) -> dict[str, 
 
     A tensor is copied when the model has one of the same name and shape. One renaming rule
     lets a single-frame (N-MA) run seed a motion-aware one: its ``decoder.*`` also fills every
-    ``decoders.<i>.*`` (the pair decoders have the single-frame decoder's architecture). Returns
-    {"loaded": names filled, "skipped": checkpoint names not used, "missing": model names left at
-    their initialisation}; CheckpointError when nothing fits (a checkpoint of another model) and
-    when a motion-aware checkpoint's window is not the model's (``check_offsets``).
+    ``decoders.<i>.*`` (the pair decoders have the single-frame decoder's architecture). A
+    checkpoint trained at another crop size has another token grid: its encoder's position
+    embedding is resampled to the model's grid (bicubic, as ``model.encoder.weights`` does), where
+    the shape rule alone would leave it at its random initialisation. Returns {"loaded": names
+    filled, "skipped": checkpoint names not used, "missing": model names left at their
+    initialisation, "resampled": names resampled to the model's grid}; CheckpointError when nothing
+    fits (a checkpoint of another model) and when a motion-aware checkpoint's window is not the
+    model's (``check_offsets``).
     """
     state = load_checkpoint(path)
     if getattr(model, "offsets", None) is not None:
         check_offsets(state, path, model.offsets)
-    source = state["model"]
     target = model.state_dict()
+    source, resampled = _position_embedding_on_model_grid(state, path, model, target)
     mapped: dict[str, torch.Tensor] = {}
     used: set[str] = set()
     for name, tensor in source.items():
@@ -122,5 +129,31 @@ def init_from_checkpoint(model: torch.nn.Module, path: Path | str) -> dict[str, 
         "loaded": sorted(mapped),
         "skipped": sorted(set(source) - used),
         "missing": sorted(set(target) - set(mapped)),
+        "resampled": resampled,
     }
+
+
+def _position_embedding_on_model_grid(state: dict, path: Path | str, model: torch.nn.Module,
+                                      target: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """The checkpoint's tensors with ``encoder.vit.pos_embed`` resampled from the checkpoint's token
+    grid (its config's input size over its patch size) to the model's, when the two differ and the
+    embedding width is the same; and the names resampled."""
+    source = dict(state["model"])
+    encoder = getattr(model, "encoder", None)
+    tensor = source.get(POSITION_EMBEDDING)
+    model_tensor = target.get(POSITION_EMBEDDING)
+    if encoder is None or tensor is None or model_tensor is None or tensor.shape == model_tensor.shape:
+        return source, []
+    if tensor.dim() != 3 or tensor.shape[-1] != model_tensor.shape[-1]:
+        return source, []  # another width: another encoder, which the shape rule skips
+    cfg = config_of(state, path)
+    height, width = cfg.data.input_size
+    patch = cfg.model.encoder.patch_size
+    old_grid = [height // patch, width // patch]
+    if old_grid[0] * old_grid[1] != tensor.shape[1]:
+        raise CheckpointError(f"{path}: {POSITION_EMBEDDING} holds {tensor.shape[1]} positions; its config's "
+                              f"{height}x{width} input at patch {patch} gives {old_grid[0]}x{old_grid[1]}")
+    source[POSITION_EMBEDDING] = resample_abs_pos_embed(tensor, new_size=list(encoder.grid_size),
+                                                        old_size=old_grid, num_prefix_tokens=0)
+    return source, [POSITION_EMBEDDING]
 

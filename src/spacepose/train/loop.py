@@ -174,7 +174,8 @@ def _build_model(cfg: Config, run_dir: Path, ctx: DistributedContext, resume: bo
         report = init_from_checkpoint(model, cfg.train.init_from)  # a path or zoo:NAME
         if ctx.is_main:
             atomic_write_text(run_dir / "init_from.json", json.dumps({"checkpoint": cfg.train.init_from, **report}, indent=1))
-            print(f"train.init_from: {len(report['loaded'])} tensors from {cfg.train.init_from}, "
+            resampled = f" ({', '.join(report['resampled'])} resampled to this crop's grid)" if report["resampled"] else ""
+            print(f"train.init_from: {len(report['loaded'])} tensors from {cfg.train.init_from}{resampled}, "
                   f"{len(report['missing'])} left at their initialisation (see {run_dir / 'init_from.json'})")
     model = model.to(ctx.device)
     if ctx.enabled and ctx.device.type == "cuda":
