@@ -131,6 +131,10 @@ ARMS = {
     # ...and on 80 x 80 crops instead of 64 x 64 (the start's position embedding resampled).
     "mix+aug+colour+zoo-exposure+sigma1+crop80": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
                                                      heatmap_sigma=1.0, crop_size=80),
+    # ...from the exposure start trained further on 80 x 80 crops (zoo:cpu-single-frame-exposure-80).
+    "mix+aug+colour+zoo-exposure80+sigma1+crop80": Arm("mixed", AUGMENT_STRONG_COLOUR,
+                                                       "zoo:cpu-single-frame-exposure-80", heatmap_sigma=1.0,
+                                                       crop_size=80),
     # ...from the whole start, its decoder too, on the heatmaps it was trained on (sigma 2): the
     # start alone had read every look as well as the encoder-only arm's 800 steps.
     "mix+aug+colour+zoo-mixed+whole": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-mixed",

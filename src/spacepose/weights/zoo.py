@@ -192,8 +192,30 @@ CPU_SINGLE_FRAME_EXPOSURE = ZooEntry(
               "e_pose": 0.302},
 )
 
+# cpu-single-frame-exposure trained further on 80 x 80 crops (train.init_from resamples its 8 x 8
+# position embedding to 10 x 10): the start of `--crop-size 80` plans, which the 64-px entries serve
+# only through that resampling. Its data, augmentation and rate are its parent's; one torch thread.
+CPU_SINGLE_FRAME_EXPOSURE_80 = ZooEntry(
+    name="cpu-single-frame-exposure-80",
+    filename="cpu-single-frame-exposure-80.safetensors",
+    sha256="0849715af19edf827dddbbbe4dfce6e768c1a31c7e8a3c0511bad3bcecf42696",
+    summary="cpu-single-frame-exposure trained 8,000 more steps on 80x80 crops (10x10 tokens, 20x20 heatmaps)",
+    recipe=ZooRecipe(
+        generate=CPU_SINGLE_FRAME_MIXED.recipe.generate,  # its data: the same plan, the same bytes
+        preset="cpu",
+        overrides=(_fine_tune("cpu-single-frame-exposure", 8000, 7000, lr="5.0e-4")
+                   + ("train.threads=1", "data.input_size=[80,80]")
+                   + STRONG_AUGMENTATION + COLOUR_AUGMENTATION + EXPOSURE_AUGMENTATION),
+        steps=8000,  # ~5.5 epochs of 1,450 steps
+        checkpoint="last",
+    ),
+    # The recipe's test split (mixed looks): 50 sequences, 800 frames, four test-time turns, 80-px crops.
+    held_out={"pck10_pred": 94.13, "pck5_pred": 90.92, "e_t": 0.206, "e_q_deg": 12.86, "e_q_deg_median": 2.66,
+              "e_pose": 0.250},
+)
+
 ENTRIES: tuple[ZooEntry, ...] = (CPU_SINGLE_FRAME, CPU_SINGLE_FRAME_DR, CPU_GENERIC, CPU_SINGLE_FRAME_MIXED,
-                                 CPU_SINGLE_FRAME_EXPOSURE)
+                                 CPU_SINGLE_FRAME_EXPOSURE, CPU_SINGLE_FRAME_EXPOSURE_80)
 
 
 def zoo_entry(name: str) -> ZooEntry:
