@@ -1,6 +1,7 @@
 """The demo's plan: defined by work, reused data only for the same plan, the same metrics whatever
 the thread count, and --minutes as an explicit cut."""
 
+import argparse
 import dataclasses
 import json
 import shutil
@@ -84,6 +85,24 @@ def test_the_crop_size_is_the_arms_input_size_and_the_start_loads_into_it(tmp_pa
     for bad in (70, 24, 512):
         with pytest.raises(ConfigError, match=f"--crop-size {bad}"):
             DemoPlan(crop_size=bad)
+
+
+def test_a_plan_on_80_px_crops_starts_from_the_entry_trained_at_that_size(monkeypatch, tmp_path):
+    from spacepose.cli import demo as demo_cli
+    from spacepose.models import build_model
+    from spacepose.pipeline import demo
+
+    plans = []
+    monkeypatch.setattr(demo, "run_demo", lambda out, plan, progress, minutes: plans.append(plan))
+    parser = argparse.ArgumentParser()
+    demo_cli.add_arguments(parser)
+    for argv in (["--crop-size", "80"], [], ["--crop-size", "72"], ["--crop-size", "80", "--start", "zoo:cpu-single-frame"]):
+        demo_cli.run(parser.parse_args(argv))
+    assert [p.start for p in plans] == [demo.CROP_80_START, demo.ZOO_START, demo.ZOO_START, "zoo:cpu-single-frame"]
+    assert (demo.default_start(True, 80), demo.default_start(True, None)) == (demo.CROP_80_START, demo.MESH_START)
+    model = build_model(stage_config(plans[0], demo_stages(plans[0], tmp_path)[0]))
+    report = model.encoder.load_report
+    assert "pos_embed" in report.matched and not any("resampled pos_embed" in note for note in report.notes)  # its own grid
 
 
 def test_minutes_cut_steps_down_never_up_and_say_so():

@@ -8,13 +8,14 @@ from pathlib import Path
 from spacepose.cli import common
 from spacepose.config import ConfigError
 from spacepose.pipeline.demo import (
+    CROP_80_START,
     LR_RATIO,
     MESH_HEATMAP_SIGMA,
     MESH_LR_RATIO,
     MESH_SEQUENCES,
     MESH_START,
-    ZOO_START,
     DemoPlan,
+    default_start,
 )
 
 
@@ -29,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
     parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
     parser.add_argument("--start", default=None,
-                        help=f"the arms' initialisation (default {d.start}; with --model, {MESH_START})")
+                        help=f"the arms' initialisation (default {d.start}; with --model, {MESH_START}; "
+                             f"with --crop-size 80, {CROP_80_START}, trained on 80-px crops)")
     parser.add_argument("--lr-ratio", type=float, default=None,
                         help=f"the arms' learning rate over the cpu preset's train.lr (default {LR_RATIO}; "
                              f"with --model, {MESH_LR_RATIO})")
@@ -71,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     sequences = args.sequences if args.sequences is not None else (MESH_SEQUENCES if args.model else DemoPlan().sequences)
     plan = DemoPlan(sequences=sequences,
                     frames=args.frames, width=width, height=height, seed=args.seed,
-                    steps=args.steps, start=args.start or (MESH_START if args.model else ZOO_START),
+                    steps=args.steps, start=args.start or default_start(args.model is not None, args.crop_size),
                     lr_ratio=args.lr_ratio if args.lr_ratio is not None else (MESH_LR_RATIO if args.model else LR_RATIO),
                     heatmap_sigma=args.heatmap_sigma if args.heatmap_sigma is not None else (
                         MESH_HEATMAP_SIGMA if args.model else None),

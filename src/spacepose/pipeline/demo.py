@@ -59,6 +59,12 @@ ZOO_START = "zoo:cpu-single-frame-exposure"
 # -0.9 deg on three targets, within 0.3 point of PCK@10 (benchmarks/results/any_spacecraft.md,
 # "The mixed-look start" and "The exposure errors' start").
 MESH_START = "zoo:cpu-single-frame-exposure"
+# The start of plans on 80 x 80 crops (``crop_size=80``), built-in model or mesh: the exposure start
+# trained 8,000 more steps at that size. Against the 64-px start resampled, on three mesh targets
+# MA's mean E_q -0.2, -1.0 and -0.7 deg (two of them within 5 deg), the built-in model's seed 0
+# in-domain within 0.05 point of PCK@10 (benchmarks/results/any_spacecraft.md and demo.md, "A start
+# trained on 80 x 80 crops").
+CROP_80_START = "zoo:cpu-single-frame-exposure-80"
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
 # new object to learn in the same 800 steps: of 0.5, 1, 2 and 4, 2 gave the best N-MA on both
@@ -165,6 +171,15 @@ class Stage:
     steps: int
     motion_aware: bool
     init_from: str | None  # None: from scratch
+
+
+def default_start(mesh: bool, crop_size: int | None) -> str:
+    """The arms' start when the user names none: the zoo entry trained at the plan's crop size
+    where there is one (80 px), else ``MESH_START`` for a mesh and ``ZOO_START`` for the built-in
+    model (both trained at the cpu preset's 64 px)."""
+    if crop_size == 80:
+        return CROP_80_START
+    return MESH_START if mesh else ZOO_START
 
 
 def demo_stages(plan: DemoPlan, out: Path) -> list[Stage]:
