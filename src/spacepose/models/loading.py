@@ -156,4 +156,3 @@ def _position_embedding_on_model_grid(state: dict, path: Path | str, model: torc
     source[POSITION_EMBEDDING] = resample_abs_pos_embed(tensor, new_size=list(encoder.grid_size),
                                                         old_size=old_grid, num_prefix_tokens=0)
     return source, [POSITION_EMBEDDING]
-

@@ -61,9 +61,9 @@ ZOO_START = "zoo:cpu-single-frame-exposure"
 MESH_START = "zoo:cpu-single-frame-exposure"
 # The start of plans on 80 x 80 crops (``crop_size=80``), built-in model or mesh: the exposure start
 # trained 8,000 more steps at that size. Against the 64-px start resampled, on three mesh targets
-# MA's mean E_q -0.2, -1.0 and -0.7 deg (two of them within 5 deg), the built-in model's seed 0
-# in-domain within 0.05 point of PCK@10 (benchmarks/results/any_spacecraft.md and demo.md, "A start
-# trained on 80 x 80 crops").
+# MA's mean E_q -0.2, -1.0 and -0.7 deg (two of them within 5 deg); on the built-in model's seeds 0
+# and 1 in-domain PCK@10 -0.05 and +0.2 points, PCK@1 +2.0 and +1.6 (benchmarks/results/
+# any_spacecraft.md and demo.md, "A start trained on 80 x 80 crops").
 CROP_80_START = "zoo:cpu-single-frame-exposure-80"
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
