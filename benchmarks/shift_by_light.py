@@ -52,17 +52,19 @@ def read_rows(path: Path) -> list[dict[str, str]]:
 
 
 def binned(rows: list[dict[str, str]], angles: dict[str, float]) -> list[dict]:
-    """Per bin of ``BIN_EDGES`` holding sequences: lo, hi, n and the means of pck10, pck5, e_q."""
+    """Per bin of ``BIN_EDGES`` holding sequences: lo, hi, n, the means of pck10, pck5, e_q and the
+    bin's share of the rows' shortfall (sum of 100 - pck10)."""
     angle = np.array([angles[r["sequence"]] for r in rows])
     values = {key: np.array([float(r[column]) for r in rows])
               for key, column in (("pck10", "pck10_pred"), ("pck5", "pck5_pred"), ("e_q", "e_q_deg"))}
+    missed = 100.0 - values["pck10"]
     out = []
     for lo, hi in zip(BIN_EDGES[:-1], BIN_EDGES[1:]):
         inside = (angle >= lo) & (angle < hi)
         if inside.any():
             # nanmean: a sequence whose every pose failed has no E_q
             out.append({"lo": lo, "hi": hi, "n": int(inside.sum()),
-                        "shortfall": float((100.0 - values["pck10"][inside]).sum() / max((100.0 - values["pck10"]).sum(), 1e-9)),
+                        "shortfall": float(missed[inside].sum() / max(missed.sum(), 1e-9)),
                         **{key: float(np.nanmean(v[inside])) for key, v in values.items()}})
     return out
 
