@@ -70,6 +70,7 @@ def binned(rows: list[dict[str, str]], angles: dict[str, float]) -> list[dict]:
 
 
 def markdown(out: Path, seeds: list[int], arm: str) -> str:
+    """The light-direction table: a row per seed, test set and bin holding sequences."""
     lines = ["| seed | test set | light angle (deg) | sequences | MA PCK@10 / PCK@5 / E_q | N-MA PCK@10 / PCK@5 / E_q "
              "| share of MA's shortfall |", "|---|---|---|---|---|---|---|"]
     for seed in seeds:
@@ -81,7 +82,7 @@ def markdown(out: Path, seeds: list[int], arm: str) -> str:
                 path = seed_dir / "arms" / arm / "eval" / model / test_set / "per_sequence.csv"
                 if path.exists():
                     per_model[model] = {(b["lo"], b["hi"]): b for b in binned(read_rows(path), angles)}
-            bins = sorted({key for bins in per_model.values() for key in bins})
+            bins = sorted({key for model_bins in per_model.values() for key in model_bins})
             for key in bins:
                 cells = [f"{b['pck10']:.1f} / {b['pck5']:.1f} / {b['e_q']:.1f}" if (b := per_model.get(m, {}).get(key))
                          else "-" for m in MODELS]
