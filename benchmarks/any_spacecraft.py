@@ -153,7 +153,8 @@ def start_label(start: str, whole: bool) -> str:
 
 
 def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool,
-               lr_ratio: float | None, heatmap_sigma: float | None = None, crop_size: int | None = None) -> None:
+               lr_ratio: float | None, heatmap_sigma: float | None = None, crop_size: int | None = None,
+               test_rotations: int = 4) -> None:
     folder = out / name
     mesh, flags = write_target(name, meshes / name / "mesh")
     if whole:
@@ -170,7 +171,8 @@ def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path
             print(f"{name} / {label}: done before, kept")
             continue
         command = [sys.executable, "-m", "spacepose", "demo", "--model", str(mesh), *flags, "--start", start,
-                   "--steps", str(steps), "--out", str(folder / "demo"), "--no-progress"]
+                   "--steps", str(steps), "--test-rotations", str(test_rotations), "--out", str(folder / "demo"),
+                   "--no-progress"]
         print(" ".join(command), flush=True)
         began = time.time()
         subprocess.run(command, check=True)
@@ -224,7 +226,9 @@ def main() -> None:
                         default=["zoo:cpu-single-frame", "zoo:cpu-single-frame-dr", "zoo:cpu-generic",
                                  "zoo:cpu-single-frame-mixed"])
     parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS)
+    # The record's plan: the demo's steps and test-time turns when it was made (the demo now runs fewer).
     parser.add_argument("--steps", type=int, default=800)
+    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=4)
     parser.add_argument("--whole-start", action="store_true",
                         help="the arms take the start's whole model, not its encoder alone (spacepose demo --whole-start)")
     parser.add_argument("--lr-ratio", type=float, default=None,
@@ -244,7 +248,7 @@ def main() -> None:
         return
     for name in args.targets:
         run_target(name, args.starts, args.out, args.steps, args.meshes or args.out, args.whole_start, args.lr_ratio,
-                   args.heatmap_sigma, args.crop_size)
+                   args.heatmap_sigma, args.crop_size, args.test_rotations)
 
 
 if __name__ == "__main__":

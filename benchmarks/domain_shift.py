@@ -148,10 +148,17 @@ ARMS = {
 METRICS = ("pck10_pred", "pck5_pred", "pck1_pred", "e_t", "e_q_deg", "e_q_deg_median")
 
 
+# The arms' steps and test-time turns: the demo's plan when this record was made (the demo now runs
+# fewer of both to fit a slower core; spacepose.pipeline.demo.STEPS, TEST_ROTATIONS).
+ARM_STEPS = 800
+ARM_TEST_ROTATIONS = 4
+
+
 def arm_plan(seed: int, arm: Arm, start: str) -> DemoPlan:
     """The demo plan an arm trains with from ``start`` (its data come from ``arm_data``)."""
     return DemoPlan(seed=seed, overrides=arm.augment, start=start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma,
-                    crop_size=arm.crop_size, encoder_only=arm.encoder_only)
+                    crop_size=arm.crop_size, encoder_only=arm.encoder_only, steps=ARM_STEPS,
+                    test_rotations=ARM_TEST_ROTATIONS)
 
 
 def arm_start(out: Path, arm: Arm, progress: bool) -> str:

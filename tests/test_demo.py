@@ -72,6 +72,15 @@ def test_every_stage_is_defined_by_steps_and_seed_not_minutes(tmp_path):
     assert scratch[1].init_from == str(tmp_path / "single-frame" / "best.pt")
 
 
+def test_every_evaluation_of_the_arms_averages_the_plans_quarter_turns(tmp_path):
+    plan = DemoPlan()
+    for stage in demo_stages(plan, tmp_path):
+        assert stage_config(plan, stage).eval.test_rotations == plan.test_rotations == 2
+        assert stage_config(dataclasses.replace(plan, test_rotations=4), stage).eval.test_rotations == 4
+    with pytest.raises(ConfigError, match="--test-rotations 3"):
+        DemoPlan(test_rotations=3)
+
+
 def test_the_crop_size_is_the_arms_input_size_and_the_start_loads_into_it(tmp_path):
     from spacepose.models import build_model
 
@@ -138,3 +147,5 @@ def test_a_reduced_plan_gives_the_same_metrics_with_one_and_two_threads(tmp_path
     assert "MA + tracking (smoothed)" in (tmp_path / "one" / "comparison.md").read_text()
     assert set(one["tracking"]) == {"per-frame", "tracked (online)", "tracked (smoothed)"}
     assert (tmp_path / "one" / "track-ma" / "poses.csv").exists()
+    for report in ("eval-ma", "eval-n-ma", "eval-ma-camera"):  # the checkpoints carry the plan's turns
+        assert json.loads((tmp_path / "one" / report / "metrics.json").read_text())["config"]["eval"]["test_rotations"] == 2

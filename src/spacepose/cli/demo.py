@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"with --model, {MESH_HEATMAP_SIGMA})")
     parser.add_argument("--crop-size", type=int, default=None, metavar="PX",
                         help="the arms' square crop side in px, a multiple of 8 (default: the cpu preset's 64)")
+    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=d.test_rotations,
+                        help=f"quarter turns every evaluation of the arms averages (default {d.test_rotations}; "
+                             "the cpu preset's 4 costs more minutes for a little more precision)")
     parser.add_argument("--from-scratch", type=int, nargs="?", const=3800, default=0, metavar="STEPS",
                         help="train the single-frame start from random weights first (3,800 steps unless given)")
     parser.add_argument("--whole-start", dest="encoder_only", action="store_false",
@@ -77,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
                     lr_ratio=args.lr_ratio if args.lr_ratio is not None else (MESH_LR_RATIO if args.model else LR_RATIO),
                     heatmap_sigma=args.heatmap_sigma if args.heatmap_sigma is not None else (
                         MESH_HEATMAP_SIGMA if args.model else None),
-                    crop_size=args.crop_size, scratch_steps=args.from_scratch, threads=args.threads,
+                    crop_size=args.crop_size, test_rotations=args.test_rotations, scratch_steps=args.from_scratch,
+                    threads=args.threads,
                     encoder_only=args.encoder_only, **target)
     from spacepose.pipeline.demo import run_demo
 

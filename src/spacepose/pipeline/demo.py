@@ -82,6 +82,13 @@ MESH_HEATMAP_SIGMA = 1.0
 # points and mean E_q -0.1 / -1.3 deg (validation), +0.4 / +2.2 and -0.1 / -2.7 (test), for ~0.8
 # min more of generation (8.2-8.4 min in all on one core).
 MESH_SEQUENCES = 1200
+# The arms' optimiser steps (batch 32) and the quarter turns every evaluation of them averages
+# (``eval.test_rotations``; the cpu preset's is 4). 800 steps and 4 turns took 20 min on one core
+# of a VM of half the speed of the one the plan was sized on, over the demo's 15 minutes; 600 and 2
+# cut a quarter of the training and half the network time of every evaluation and of the tracked
+# long sequences (benchmarks/results/demo.md, "A plan for a core of half the speed").
+STEPS = 600
+TEST_ROTATIONS = 2
 
 
 @dataclass(frozen=True)
@@ -97,13 +104,15 @@ class DemoPlan:
     test_sequences: int = 80  # 1,280 test frames
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0  # data and training draws
-    steps: int = 800  # optimiser steps of each arm (MA and N-MA), batch 32
+    steps: int = STEPS  # optimiser steps of each arm (MA and N-MA), batch 32
     start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
     lr_ratio: float = LR_RATIO  # the arms' rate over the preset's train.lr (MESH_LR_RATIO for a mesh)
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the preset's; MESH_HEATMAP_SIGMA for a mesh)
     # The arms' square crop side in px (data.input_size; None: the preset's 64). The start's position
     # embedding is resampled to the new grid (spacepose.models.encoder), its weights are kept.
     crop_size: int | None = None
+    # Quarter turns averaged by every evaluation of the arms (1, 2 or 4; saved in their checkpoints).
+    test_rotations: int = TEST_ROTATIONS
     scratch_steps: int = 0  # > 0: first train the single-frame start from scratch for this many steps
     # True: the arms take only the start's encoder (as the paper takes ImageNet's encoder), their
     # decoders and fusions fresh; False: the whole start (both MA pair decoders from its decoder).
@@ -111,8 +120,8 @@ class DemoPlan:
     encoder_only: bool = True
     threads: int = 0  # torch threads (0: the preset's, capped by the usable cores)
     # Held-out long sequences (test only, their own seed) on which MA is tracked against per frame
-    # (spacepose track); 0 leaves them out.
-    long_sequences: int = 10
+    # (spacepose track); 0 leaves them out. 6 (once 10): 900 tracked frames for ~0.4 min on a slow core.
+    long_sequences: int = 6
     long_frames: int = 150
     # The training data's look ("default", "randomized" or "mixed", spacepose generate --appearance) and
     # config overrides every arm trains with (e.g. data.augment.* keys); the test split keeps the
@@ -142,6 +151,8 @@ class DemoPlan:
         if self.crop_size is not None and not (32 <= self.crop_size <= 256 and self.crop_size % 8 == 0):
             raise ConfigError(f"--crop-size {self.crop_size} must be a multiple of 8 in [32, 256] px: the cpu preset's 8-px "
                               "patches and stride-4 heatmaps tile it")
+        if self.test_rotations not in (1, 2, 4):
+            raise ConfigError(f"--test-rotations {self.test_rotations} must be 1, 2 or 4 (evenly spaced quarter turns)")
         if self.steps < 1 or self.scratch_steps < 0:
             raise ConfigError(f"--steps {self.steps} must be >= 1 and --scratch-steps {self.scratch_steps} >= 0")
         if self.model is not None and any(look.startswith("polygons") for look in self.shifted_looks):
@@ -213,6 +224,7 @@ def stage_config(plan: DemoPlan, stage: Stage) -> Config:
         overrides += [f"data.heatmap.sigma={plan.heatmap_sigma}", "track.confidence_scale=validation"]
     if plan.crop_size is not None:
         overrides.append(f"data.input_size=[{plan.crop_size},{plan.crop_size}]")
+    overrides.append(f"eval.test_rotations={plan.test_rotations}")  # saved with the checkpoint: every evaluation's
     return load_config("cpu", overrides + list(plan.overrides))
 
 
@@ -421,17 +433,18 @@ def reserve_minutes(plan: DemoPlan, costs: list[StageCost]) -> float:
     """Expected minutes outside the optimiser steps: each stage's sample cache (every training and
     validation frame decoded once; a measured sample decodes 3 frames for MA, 1 for N-MA) and the
     two evaluations (each test sample decoded, then the network's forward pass, ~1/3 of a training
-    step's per-sample cost, on each of four turned views)."""
+    step's per-sample cost, on each of ``plan.test_rotations`` turned views)."""
     train_frames = (plan.sequences - plan.val_sequences - plan.test_sequences) * plan.frames
     held_out = (plan.val_sequences + plan.test_sequences) * plan.frames
     test_frames = plan.test_sequences * plan.frames
+    views = plan.test_rotations
     total = 0.0
     for cost in costs:
         total += (train_frames + held_out) * cost.sample_s / (3 if cost.stage.motion_aware else 1)
         if cost.stage.folder in ("ma", "n-ma"):  # the test split in the data's look and in each shifted look
-            total += (1 + len(plan.shifted_looks)) * test_frames * (cost.sample_s + 4 * cost.step_s / 32 / 3)
+            total += (1 + len(plan.shifted_looks)) * test_frames * (cost.sample_s + views * cost.step_s / 32 / 3)
         if cost.stage.folder == "ma":  # tracking the long sequences: ~1.5 passes a frame, in small batches
-            total += plan.long_sequences * plan.long_frames * 1.5 * (cost.sample_s + 4 * cost.step_s / 8 / 3)
+            total += plan.long_sequences * plan.long_frames * 1.5 * (cost.sample_s + views * cost.step_s / 8 / 3)
     return total / 60
 
 
