@@ -228,7 +228,8 @@ def main() -> None:
     parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS)
     # The record's plan: the demo's steps and test-time turns when it was made (the demo now runs fewer).
     parser.add_argument("--steps", type=int, default=800)
-    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=4)
+    parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=4,
+                        help="quarter turns the arms' evaluations average (spacepose demo --test-rotations; default 4)")
     parser.add_argument("--whole-start", action="store_true",
                         help="the arms take the start's whole model, not its encoder alone (spacepose demo --whole-start)")
     parser.add_argument("--lr-ratio", type=float, default=None,
