@@ -84,9 +84,10 @@ MESH_HEATMAP_SIGMA = 1.0
 MESH_SEQUENCES = 1200
 # The arms' optimiser steps (batch 32) and the quarter turns every evaluation of them averages
 # (``eval.test_rotations``; the cpu preset's is 4). 800 steps and 4 turns took 20 min on one core
-# of a VM of half the speed of the one the plan was sized on, over the demo's 15 minutes; 600 and 2
+# of a VM 2.5x slower than the one the plan was sized on (8.1 min), over the demo's 15; 600 and 2
 # cut a quarter of the training and half the network time of every evaluation and of the tracked
-# long sequences (benchmarks/results/demo.md, "A plan for a core of half the speed").
+# long sequences, for 0.46 point of MA's PCK@10 in-domain (seed 0; benchmarks/results/demo.md,
+# "A plan for a core of half the speed").
 STEPS = 600
 TEST_ROTATIONS = 2
 
