@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -113,6 +115,41 @@ def test_gross_outlier_with_low_confidence_is_ignored() -> None:
     estimate = solve_pose(uv, conf, points, camera, EvalConfig())
     assert estimate.success and not estimate.inliers[4]
     assert np.linalg.norm(estimate.t - t) < 1e-6
+
+
+@pytest.mark.parametrize("dist", [np.zeros(0), DISTORTION], ids=["pinhole", "distorted"])
+def test_weighted_refinement_with_equal_weights_is_opencvs(dist: np.ndarray) -> None:
+    rng = np.random.default_rng(11)
+    points = _keypoints_3d(seed=12)
+    q, t = _random_pose(rng)
+    rvec = cv2.Rodrigues(quat_to_matrix(q))[0].ravel()
+    uv = project_points(q, t, points, K, dist) + rng.normal(0.0, 0.7, (10, 2))
+    start = (rvec + 0.02, t + np.array([0.03, -0.02, 0.2]))
+    distortion = dist if dist.size else None
+    r_cv, t_cv = pose_module._refine(points, uv, K, distortion, *start)
+    for scale in (1.0, 0.3):  # only the weights' ratios matter
+        r_w, t_w = pose_module.refine_weighted(points, uv, np.full(10, scale), K, distortion, *start)
+        np.testing.assert_allclose(r_w, r_cv, atol=1e-7)
+        np.testing.assert_allclose(t_w, t_cv, atol=1e-6)
+
+
+def test_an_unsure_inlier_pulls_the_confidence_weighted_pose_less() -> None:
+    """One keypoint 6 px off but within RANSAC's threshold: with its peak at 0.1 against 0.9 for
+    the exact others, the weighted refinement lands nearer the true pose than the uniform one."""
+    rng = np.random.default_rng(5)
+    camera = Camera(K=K, dist=np.zeros(0), width=660, height=500)
+    points = _keypoints_3d(seed=6)
+    q, t = _random_pose(rng)
+    uv = project_points(q, t, points, K)
+    uv[3] += [4.0, -4.5]
+    conf = np.full(10, 0.9)
+    conf[3] = 0.1
+    cfg = EvalConfig(ransac_reprojection_px=20.0, min_confidence=0.0)
+    uniform = solve_pose(uv, conf, points, camera, dataclasses.replace(cfg, refine_weights="uniform"))
+    weighted = solve_pose(uv, conf, points, camera, cfg)
+    assert uniform.inliers[3] and weighted.inliers[3]
+    assert _rotation_error_deg(weighted.q, q) < 0.2 * _rotation_error_deg(uniform.q, q)
+    assert np.linalg.norm(weighted.t - t) < 0.2 * np.linalg.norm(uniform.t - t)
 
 
 def test_failures_are_flagged_not_raised() -> None:

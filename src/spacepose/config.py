@@ -282,7 +282,11 @@ class EvalConfig:
     # with few points) or "iterative" (OpenCV's default: DLT/EPnP start + Levenberg-Marquardt).
     pnp_solver: Literal["sqpnp", "iterative"] = "sqpnp"
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
-    refine: bool = True  # cv2.solvePnPRefineLM on the inliers
+    refine: bool = True  # Levenberg-Marquardt on the RANSAC inliers (spacepose.pose, step 4)
+    # How the refinement counts each inlier: "uniform" (cv2.solvePnPRefineLM) or "confidence" (each
+    # residual scaled by the keypoint's heatmap peak): lower mean E_q on 25 of 25 evaluations and
+    # lower E_t on 23 (benchmarks/results/evaluation.md, "Confidence-weighted refinement").
+    refine_weights: Literal["uniform", "confidence"] = "confidence"
     # What is done around cv2.solvePnPRansac (spacepose.pose): "spacepose" drops keypoints under
     # min_confidence (4 kept at least), recounts the inliers under the final pose (>= 4) and rejects
     # a pose with t_z <= 0 or an inlier behind the camera; "opencv" hands every keypoint to OpenCV

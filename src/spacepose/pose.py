@@ -25,7 +25,10 @@ Steps, for one frame with N keypoints:
    from a generator it seeds itself on every call (so results are deterministic); the global OpenCV
    RNG is also re-seeded before every frame (``cv2.setRNGSeed``), so that a frame's result cannot
    depend on the frames solved before it whichever generator a given OpenCV build uses.
-4. ``cv2.solvePnPRefineLM`` on the RANSAC inliers when ``cfg.refine``.
+4. Levenberg-Marquardt on the RANSAC inliers when ``cfg.refine``: ``cv2.solvePnPRefineLM`` (every
+   inlier's reprojection error counts alike) under ``cfg.refine_weights: uniform``; under
+   ``confidence`` each inlier's residual is scaled by its heatmap peak before squaring
+   (``refine_weighted``), so a keypoint the network is unsure of pulls the pose less.
 5. The final inliers are the kept keypoints whose reprojection error under the final pose is below
    the threshold; fewer than 4 -> failure. A pose with t_z <= 0, or with an inlier keypoint behind
    the camera, or non-finite values is a failure too.
@@ -141,7 +144,10 @@ def solve_pose(
     rvec, tvec, ransac_inliers = answer
     if not opencv and len(ransac_inliers) < MIN_POINTS:
         return _failure(n, FEW_INLIERS)
-    if cfg.refine:
+    if cfg.refine and cfg.refine_weights == "confidence":
+        rvec, tvec = refine_weighted(object_points[ransac_inliers], image_points[ransac_inliers],
+                                     confidence[index][ransac_inliers], K, dist, rvec, tvec)
+    elif cfg.refine:
         rvec, tvec = _refine(object_points[ransac_inliers], image_points[ransac_inliers], K, dist, rvec, tvec)
     if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
         return _failure(n, NOT_FINITE)
@@ -217,6 +223,41 @@ def _refine(
     except cv2.error:
         pass  # keep the RANSAC pose; the checks after it still apply
     return np.asarray(rvec, dtype=np.float64).ravel(), np.asarray(tvec, dtype=np.float64).ravel()
+
+
+def refine_weighted(
+    object_points: np.ndarray, image_points: np.ndarray, weights: np.ndarray, K: np.ndarray,
+    dist: np.ndarray | None, rvec: np.ndarray, tvec: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt from (rvec, tvec) minimising sum_i (w_i ||project(X_i) - u_i||)^2 over
+    M points: object_points (M, 3) body metres, image_points (M, 2) image px, weights (M,) >= 0
+    (heatmap peaks). Equal weights give ``cv2.solvePnPRefineLM``'s answer (same cost up to scale).
+
+    Why: a keypoint's heatmap peak falls as its map spreads, and a spread map's argmax (DARK-refined)
+    is further from the truth, so the residuals are weighted by it (measured on 25 evaluations,
+    benchmarks/results/evaluation.md). Weights are floored at 1e-3 so that no inlier vanishes
+    from the cost. Returns the start pose unchanged when the solver fails or ends non-finite.
+    """
+    from scipy.optimize import least_squares
+
+    w = np.maximum(np.asarray(weights, dtype=np.float64), 1e-3)[:, None]
+    start = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(np.float64)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        projected, _ = cv2.projectPoints(object_points, x[:3], x[3:], K, dist)
+        return ((projected.reshape(-1, 2) - image_points) * w).ravel()
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        _, d = cv2.projectPoints(object_points, x[:3], x[3:], K, dist)  # d: (2M, 10 + distortion)
+        return d[:, :6] * np.repeat(w, 2, axis=0)  # rows alternate u, v; columns rvec then tvec
+
+    try:
+        found = least_squares(residuals, start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    except (cv2.error, ValueError, np.linalg.LinAlgError):
+        return np.ravel(rvec).astype(np.float64), np.ravel(tvec).astype(np.float64)
+    if not np.all(np.isfinite(found.x)):
+        return np.ravel(rvec).astype(np.float64), np.ravel(tvec).astype(np.float64)
+    return found.x[:3].copy(), found.x[3:].copy()
 
 
 def _spacepose_checks(q: np.ndarray, t: np.ndarray, object_points: np.ndarray, inlier_local: np.ndarray) -> str:

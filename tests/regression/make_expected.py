@@ -14,7 +14,10 @@ of frames nothing places is searched for once, not on every frame), the earlier 
 became ``tracked_search_every_frame`` (reproduced with ``track.search_every=1``, within the
 tolerances of another CPU) and ``tracked`` was recorded anew: this random-weight network is unsure
 on every frame, exactly the case the budget changes. ``python tests/regression/make_expected.py
---case NAME`` records one case and keeps the others.
+--case NAME`` records one case and keeps the others. Every case was recorded anew when the pose
+step's refinement came to weight each inlier by its heatmap peak (``eval.refine_weights``); the
+keypoints moved only within the tolerances of another CPU (they do not depend on the pose step
+in the annotated cases; the tracked crops follow the poses).
 """
 
 from __future__ import annotations

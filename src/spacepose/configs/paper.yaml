@@ -126,6 +126,7 @@ eval:
   pnp_solver: iterative  # OpenCV: solvePnPRansac flags SOLVEPNP_ITERATIVE
   min_confidence: 0.0  # OpenCV: every keypoint goes to solvePnPRansac
   refine: false  # OpenCV: solvePnPRansac's answer, nothing after it
+  refine_weights: confidence  # spacepose's choice: unused while refine is false (the presets agree, so older checkpoints load)
   pnp_checks: opencv  # OpenCV: its answer kept as it is (no recount, depth or confidence check)
   test_rotations: 1  # spacepose's choice: no test-time augmentation (the paper mentions none)
 infer:
