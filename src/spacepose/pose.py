@@ -51,6 +51,10 @@ MIN_POINTS = 4
 # data; a few more iterations cost microseconds and reach double precision.
 REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-15)
 
+# refine_weighted stops once a step lowers the cost by less than this share of it: a few iterations
+# from RANSAC's pose, and within 1e-7 rad and 1e-6 m of the optimum in the tests.
+WEIGHTED_REFINE_TOLERANCE = 1e-12
+
 # Failure reasons, counted by the evaluation.
 FEW_KEYPOINTS = "fewer than 4 usable keypoints"
 RANSAC_FAILED = "RANSAC found no pose"
@@ -234,30 +238,44 @@ def refine_weighted(
     (heatmap peaks). Equal weights give ``cv2.solvePnPRefineLM``'s answer (same cost up to scale).
 
     Why: a keypoint's heatmap peak falls as its map spreads, and a spread map's argmax (DARK-refined)
-    is further from the truth, so the residuals are weighted by it (measured on 25 evaluations,
-    benchmarks/results/evaluation.md). Weights are floored at 1e-3 so that no inlier vanishes
-    from the cost. Returns the start pose unchanged when the solver fails or ends non-finite.
+    is further from the truth, so the residuals are weighted by it (measured on 30 evaluations,
+    benchmarks/results/evaluation.md). Weights are floored at 1e-3 so that no inlier vanishes from
+    the cost. The steps are OpenCV's LM in numpy (its projection Jacobian, a damping that falls
+    tenfold on an accepted step and rises tenfold on a rejected one, at most ``REFINE_CRITERIA``'s
+    iterations, stopped when a step gains less than ``WEIGHTED_REFINE_TOLERANCE`` of the cost). Returns the start pose
+    when the start is not finite or OpenCV cannot project.
     """
-    from scipy.optimize import least_squares
+    w = np.repeat(np.maximum(np.asarray(weights, dtype=np.float64), 1e-3), 2)  # rows alternate u, v
+    target = np.asarray(image_points, dtype=np.float64).ravel()
+    x = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(np.float64)
+    if not np.all(np.isfinite(x)):
+        return x[:3].copy(), x[3:].copy()
 
-    w = np.maximum(np.asarray(weights, dtype=np.float64), 1e-3)[:, None]
-    start = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(np.float64)
-
-    def residuals(x: np.ndarray) -> np.ndarray:
-        projected, _ = cv2.projectPoints(object_points, x[:3], x[3:], K, dist)
-        return ((projected.reshape(-1, 2) - image_points) * w).ravel()
-
-    def jacobian(x: np.ndarray) -> np.ndarray:
-        _, d = cv2.projectPoints(object_points, x[:3], x[3:], K, dist)  # d: (2M, 10 + distortion)
-        return d[:, :6] * np.repeat(w, 2, axis=0)  # rows alternate u, v; columns rvec then tvec
+    def weighted(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        projected, d = cv2.projectPoints(object_points, x[:3], x[3:], K, dist)  # d: (2M, 10 + distortion)
+        return (projected.ravel() - target) * w, d[:, :6] * w[:, None]  # columns: rvec, then tvec
 
     try:
-        found = least_squares(residuals, start, jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    except (cv2.error, ValueError, np.linalg.LinAlgError):
-        return np.ravel(rvec).astype(np.float64), np.ravel(tvec).astype(np.float64)
-    if not np.all(np.isfinite(found.x)):
-        return np.ravel(rvec).astype(np.float64), np.ravel(tvec).astype(np.float64)
-    return found.x[:3].copy(), found.x[3:].copy()
+        residual, jacobian = weighted(x)
+        cost, damping = residual @ residual, 1e-3
+        for _ in range(REFINE_CRITERIA[1]):
+            normal, gradient = jacobian.T @ jacobian, jacobian.T @ residual
+            step = np.linalg.solve(normal + damping * np.diag(np.diag(normal) + 1e-12), -gradient)
+            trial = x + step
+            trial_residual, trial_jacobian = weighted(trial)
+            trial_cost = trial_residual @ trial_residual
+            if np.isfinite(trial_cost) and trial_cost <= cost:
+                converged = cost - trial_cost <= WEIGHTED_REFINE_TOLERANCE * cost
+                x, residual, jacobian, cost, damping = trial, trial_residual, trial_jacobian, trial_cost, damping / 10
+                if converged:
+                    break
+            else:
+                damping *= 10
+                if damping > 1e12:  # no step lowers the cost: at a minimum to double precision
+                    break
+    except (cv2.error, np.linalg.LinAlgError):
+        pass  # the last accepted pose; the checks after refinement still apply
+    return x[:3].copy(), x[3:].copy()
 
 
 def _spacepose_checks(q: np.ndarray, t: np.ndarray, object_points: np.ndarray, inlier_local: np.ndarray) -> str:
