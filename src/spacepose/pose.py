@@ -242,8 +242,10 @@ def refine_weighted(
     benchmarks/results/evaluation.md). Weights are floored at 1e-3 so that no inlier vanishes from
     the cost. The steps are OpenCV's LM in numpy (its projection Jacobian, a damping that falls
     tenfold on an accepted step and rises tenfold on a rejected one, at most ``REFINE_CRITERIA``'s
-    iterations, stopped when a step gains less than ``WEIGHTED_REFINE_TOLERANCE`` of the cost). Returns the start pose
-    when the start is not finite or OpenCV cannot project.
+    iterations, stopped when a step gains less than ``WEIGHTED_REFINE_TOLERANCE`` of the cost).
+    Only steps that lower the cost are taken, so the answer is never worse than the start under
+    this cost; a start that is not finite is returned as it is, and so is the last accepted pose
+    when OpenCV cannot project or the step's system is singular.
     """
     w = np.repeat(np.maximum(np.asarray(weights, dtype=np.float64), 1e-3), 2)  # rows alternate u, v
     target = np.asarray(image_points, dtype=np.float64).ravel()
