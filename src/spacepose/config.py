@@ -284,9 +284,9 @@ class EvalConfig:
     min_confidence: float = 0.1  # keypoints with a lower heatmap peak are dropped before PnP
     refine: bool = True  # Levenberg-Marquardt on the RANSAC inliers (spacepose.pose, step 4)
     # How the refinement counts each inlier: "uniform" (cv2.solvePnPRefineLM) or "confidence" (each
-    # residual scaled by the keypoint's heatmap peak): lower mean E_q than "uniform" on 30 of 30
-    # saved evaluations, E_t as low or lower on 26 (benchmarks/results/evaluation.md,
-    # "Confidence-weighted refinement").
+    # residual scaled by the keypoint's heatmap peak): lower mean E_q than "uniform" on 34 of 36
+    # evaluations (the other two 0.01 deg higher), E_t as low or lower on 26 of 30
+    # (benchmarks/results/evaluation.md, "Confidence-weighted refinement").
     refine_weights: Literal["uniform", "confidence"] = "confidence"
     # What is done around cv2.solvePnPRansac (spacepose.pose): "spacepose" drops keypoints under
     # min_confidence (4 kept at least), recounts the inliers under the final pose (>= 4) and rejects

@@ -238,7 +238,7 @@ def refine_weighted(
     (heatmap peaks). Equal weights give ``cv2.solvePnPRefineLM``'s answer (same cost up to scale).
 
     Why: a keypoint's heatmap peak falls as its map spreads, and a spread map's argmax (DARK-refined)
-    is further from the truth, so the residuals are weighted by it (measured on 30 evaluations,
+    is further from the truth, so the residuals are weighted by it (measured on 36 evaluations,
     benchmarks/results/evaluation.md). Weights are floored at 1e-3 so that no inlier vanishes from
     the cost. The steps are OpenCV's LM in numpy (its projection Jacobian, a damping that falls
     tenfold on an accepted step and rises tenfold on a rejected one, at most ``REFINE_CRITERIA``'s
