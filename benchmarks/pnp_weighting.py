@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from spacepose.config import EvalConfig
+from keypoint_errors import keypoint_array  # benchmarks/keypoint_errors.py: the keypoints.csv columns
+from spacepose.config import config_from_dict
 from spacepose.data import load_dataset
 from spacepose.inference import box_diagonals
 from spacepose.metrics import rotation_error
@@ -49,10 +50,8 @@ def evaluation_inputs(folder: Path) -> dict:
     if not rows:
         raise SystemExit(f"{folder / 'keypoints.csv'}: no row names a labelled frame of {dataset.root} / {split}")
     n = dataset.num_keypoints
-    fields = {f.name for f in dataclasses.fields(EvalConfig)}
-    settings = {k: v for k, v in info["config"]["eval"].items() if k in fields and k != "refine_weights"}
     return {
-        "keypoints": np.array([[[float(r[f"kp{k}_u"]), float(r[f"kp{k}_v"])] for k in range(n)] for r in rows]),
+        "keypoints": keypoint_array(rows, n),
         "confidence": np.array([[float(r[f"kp{k}_conf"]) for k in range(n)] for r in rows]),
         "diagonals": box_diagonals(np.array([[float(r[c]) for c in ("box_xmin", "box_ymin", "box_xmax", "box_ymax")]
                                              for r in rows])),
@@ -60,7 +59,8 @@ def evaluation_inputs(folder: Path) -> dict:
         "q": np.stack([labels[r["filename"]][0].q for r in rows]),
         "t": np.stack([labels[r["filename"]][0].t for r in rows]),
         "camera": dataset.camera,
-        "eval": EvalConfig(**settings),
+        # The saved config as a checkpoint's is read back (a key it predates takes its preset's value).
+        "eval": config_from_dict(info["config"], source=str(folder / "metrics.json")).eval,
     }
 
 
