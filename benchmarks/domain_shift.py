@@ -43,7 +43,14 @@ from spacepose.pipeline.demo import (
     generate_demo_data,
     train_stages,
 )
-from spacepose.weights.zoo import COLOUR_AUGMENTATION, CPU_SINGLE_FRAME_DR, STRONG_AUGMENTATION, ZooEntry
+from spacepose.weights.zoo import (
+    COLOUR_AUGMENTATION,
+    CPU_SINGLE_FRAME_DR,
+    CPU_SINGLE_FRAME_EXPOSURE,
+    EXPOSURE_AUGMENTATION,
+    STRONG_AUGMENTATION,
+    ZooEntry,
+)
 
 LOOKS = ("polygons", "polygons-hard", "camera")
 TEST_SETS = ("in-domain", "randomized") + LOOKS
@@ -93,6 +100,25 @@ DR_COLOUR_START = dataclasses.replace(
 )
 
 
+# A start no zoo entry ships: zoo:cpu-single-frame-exposure trained 6,000 more steps on its own
+# recipe's data, augmentation, colour ops and exposure errors at half its rate (2.5e-4), the end of
+# the schedule; the control of the random-convolution start (domain_shift.md, "Random convolutions").
+EXPOSURE_LONG_START = dataclasses.replace(
+    CPU_SINGLE_FRAME_EXPOSURE,
+    name="cpu-single-frame-exposure-long", filename="cpu-single-frame-exposure-long.safetensors", sha256="",
+    held_out={}, summary="cpu-single-frame-exposure trained 6,000 more steps at half its rate (built by "
+                         "benchmarks/domain_shift.py)",
+    recipe=dataclasses.replace(
+        CPU_SINGLE_FRAME_EXPOSURE.recipe,
+        overrides=("model.motion_aware=false", "train.init_from=zoo:cpu-single-frame-exposure", "train.steps=6000",
+                   "train.lr=2.5e-4", "train.warmup_steps=100", "train.warm_start=0", "train.seed=8000",
+                   "train.val_every=2", "train.threads=1")
+        + STRONG_AUGMENTATION + COLOUR_AUGMENTATION + EXPOSURE_AUGMENTATION,
+        steps=6000,  # ~4.1 epochs of 1,450 steps
+    ),
+)
+
+
 @dataclass(frozen=True)
 class Arm:
     """One training recipe: the training data's look, the augmentation, the encoder's start (a zoo
@@ -128,6 +154,9 @@ ARMS = {
     # ...from that start trained further with exposure errors (zoo:cpu-single-frame-exposure).
     "mix+aug+colour+zoo-exposure+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
                                               heatmap_sigma=1.0),
+    # ...from that start trained 6,000 more steps at half its rate (EXPOSURE_LONG_START).
+    "mix+aug+colour+zoo-exposure-long+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
+                                                   built_start=EXPOSURE_LONG_START),
     # ...and on 80 x 80 crops instead of 64 x 64 (the start's position embedding resampled).
     "mix+aug+colour+zoo-exposure+sigma1+crop80": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
                                                      heatmap_sigma=1.0, crop_size=80),
@@ -162,7 +191,8 @@ def arm_plan(seed: int, arm: Arm, start: str) -> DemoPlan:
 
 
 def arm_start(out: Path, arm: Arm, progress: bool) -> str:
-    """The arm's start: ``arm.start``, or its built start's best checkpoint (built when missing)."""
+    """The arm's start: ``arm.start``, or the checkpoint its built start's recipe ships (best.pt or
+    last.pt; built when missing)."""
     if arm.built_start is None:
         return arm.start
     from spacepose.pipeline.zoo import reproduce
@@ -170,7 +200,7 @@ def arm_start(out: Path, arm: Arm, progress: bool) -> str:
     folder = out / "starts" / arm.built_start.name
     if not (folder / Path(arm.built_start.filename).name).exists():
         reproduce(arm.built_start, folder, progress=progress)
-    return str(folder / "run" / "best.pt")
+    return str(folder / "run" / f"{arm.built_start.recipe.checkpoint}.pt")
 
 
 def test_sets(root: Path, seed: int, progress: bool) -> dict[str, Path]:

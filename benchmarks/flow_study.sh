@@ -18,7 +18,7 @@ seeds=("$@")
 [ ${#seeds[@]} -gt 0 ] || seeds=(0 1)
 
 [ -f "$DATA/dataset.json" ] || "$BIN/spacepose" generate --out "$DATA" --sequences 500 --frames 16 --size 256x192 \
-    --seed 3 --splits 84/8/8 --rotation-rate 6,20 --extras flow --no-progress
+    --seed 3 --shares 84/8/8 --rotation-rate 6,20 --extras flow --no-progress
 [ -f "$OUT/nma/best.pt" ] || "$BIN/spacepose" train --config cpu --data "$DATA" --out "$OUT/nma" \
     model.motion_aware=false train.warm_start=0 train.max_minutes=3 > "$OUT/nma.log" 2>&1
 

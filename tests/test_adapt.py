@@ -13,7 +13,6 @@ import torch
 from spacepose.cli import main
 from spacepose.config import ConfigError
 from spacepose.data import load_dataset
-from spacepose.data.records import DataError
 from spacepose.inference.track import track_split
 from spacepose.models.loading import load_model
 from spacepose.pipeline import adapt as adapt_module

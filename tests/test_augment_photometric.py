@@ -1,5 +1,5 @@
 """The window ops of data.augment (style, colour cast, flare, vignetting, frame jitter, erasing, the
-colour ops grayscale and chroma blur) and the compression step (JPEG): off by default without a draw, one draw per window, the same law on the
+colour ops grayscale and chroma blur, random convolution) and the compression step (JPEG): off by default without a draw, one draw per window, the same law on the
 per-sample and batch paths, and their config keys checked."""
 
 import re
@@ -32,9 +32,10 @@ OPS = {
     "exposure": dict(exposure_prob=1.0),
     "erase": dict(erase_prob=1.0),
     "grayscale": dict(grayscale_prob=1.0),
+    "randconv": dict(randconv_prob=1.0),
 }
 ALL_ON = dict(style_prob=0.5, color_cast=0.2, flare_prob=0.5, vignetting=0.5, frame_jitter=0.1, erase_prob=0.5,
-              grayscale_prob=0.3, chroma_blur_prob=0.5, jpeg_prob=0.5, exposure_prob=0.5)
+              grayscale_prob=0.3, chroma_blur_prob=0.5, jpeg_prob=0.5, exposure_prob=0.5, randconv_prob=0.5)
 
 
 def windows(batch: int = 8, frames: int = 3, size: int = 32, seed: int = 0, repeated: bool = True) -> torch.Tensor:
@@ -201,6 +202,33 @@ def test_the_colour_ops_draw_last():
     assert torch.equal(a, b)
 
 
+def test_the_random_convolution_draws_last_and_keeps_each_windows_statistics():
+    images = windows(repeated=False)
+    same = torch.zeros(8, 3, dtype=torch.bool)
+    before = AugmentConfig(style_prob=1.0, erase_prob=1.0, grayscale_prob=0.5)
+    never = AugmentConfig(style_prob=1.0, erase_prob=1.0, grayscale_prob=0.5, randconv_prob=1e-12)
+    a = apply_window_photometric(images, same, before, torch.Generator().manual_seed(8))
+    assert torch.equal(apply_window_photometric(images, same, never, torch.Generator().manual_seed(8)), a)
+    # Every window picked: its filtered part has the window's own mean and spread per channel, so
+    # the blend keeps the mean (up to the clamp, which a [0.1, 0.9] window rarely meets).
+    out = apply_window_photometric(images, same, AugmentConfig(randconv_prob=1.0), torch.Generator().manual_seed(9))
+    dims = (1, 3, 4)
+    assert torch.allclose(out.mean(dim=dims), images.mean(dim=dims), atol=0.03)
+    assert not torch.allclose(out, images, atol=1e-3)
+
+
+def test_the_random_convolution_moves_no_edge_of_a_flat_shape():
+    # A bright square on black: whatever filter is drawn, the outside far from the square stays one
+    # flat value and the inside far from its border another: texture changes, the outline does not move.
+    images = torch.zeros((6, 3, 3, 40, 40))
+    images[..., 10:30, 10:30] = torch.tensor([0.8, 0.5, 0.3]).view(3, 1, 1)
+    out = apply_window_photometric(images, torch.zeros(6, 3, dtype=torch.bool), AugmentConfig(randconv_prob=1.0),
+                                   torch.Generator().manual_seed(10))
+    inner, corner = out[..., 14:26, 14:26], out[..., :5, :5]
+    assert torch.allclose(inner, inner[..., :1, :1].expand_as(inner), atol=1e-5)
+    assert torch.allclose(corner, corner[..., :1, :1].expand_as(corner), atol=1e-5)
+
+
 def per_channel_gain(crops: np.ndarray, clean: np.ndarray) -> np.ndarray:
     """Mean per-channel gain of each crop over the bright pixels of ``clean``."""
     bright = clean.mean(axis=-3, keepdims=True) > 60
@@ -248,6 +276,7 @@ def test_per_sample_and_batch_paths_share_the_law(tmp_path):
     ("jpeg_quality_min", 4, "[5, 95]"), ("jpeg_quality_min", 96, "[5, 95]"),
     ("grayscale_prob", 1.5, "[0, 1]"), ("chroma_blur_prob", -0.1, "[0, 1]"), ("chroma_blur_sigma", 9, "[0, 8]"),
     ("exposure_prob", 1.1, "[0, 1]"), ("exposure_stops", 0, "(0, 4]"), ("exposure_stops", 4.5, "(0, 4]"),
+    ("randconv_prob", 1.5, "[0, 1]"),
 ])
 def test_config_refuses_values_out_of_range(key, value, interval):
     with pytest.raises(ConfigError, match=rf"data\.augment\.{key} = .*; expected .* in {re.escape(interval)}$"):

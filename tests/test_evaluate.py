@@ -30,7 +30,7 @@ from spacepose.data.records import Camera, DataError, Frame
 from spacepose.data.samples import TripletDataset
 from spacepose.geometry import bounding_box, project_points, quat_from_axis_angle
 from spacepose.models import build_model
-from spacepose.pipeline import evaluate, predict
+from spacepose.pipeline import evaluate
 from spacepose.reports import comparison as compare
 from spacepose.reports.files import PREDICTION_COLUMNS, read_predictions_csv
 from spacepose.weights.checkpoint import save_checkpoint

@@ -447,8 +447,8 @@ def test_generate_train_evaluate_track_export_on_the_mesh(dataset_root, tmp_path
                  "--out", str(tmp_path / "track"), "--device", "cpu"]) == 0
     assert (tmp_path / "track" / "poses.csv").is_file()
     try:
-        import onnx  # noqa: F401, E401  (the test and export extras)
-        import onnxruntime
+        import onnx  # noqa: F401  (the test and export extras)
+        import onnxruntime  # noqa: F401
     except ImportError:
         return
     assert main(["export", "--checkpoint", str(run / "best.pt"), "--out", str(tmp_path / "craft.onnx")]) == 0

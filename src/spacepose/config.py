@@ -66,6 +66,12 @@ class AugmentConfig:
     # [jpeg_quality_min, 95]. Off by default; footage is rarely stored uncompressed.
     jpeg_prob: float = 0.0
     jpeg_quality_min: int = 30
+    # Random convolution (Xu et al. 2021, RandConv), the last window op: with probability
+    # randconv_prob a window is filtered by one random k x k colour convolution (k in 1, 3, 5, 7),
+    # matched to its own mean and spread per channel and blended with it: local texture and colour
+    # response change, shapes stay where they are. Off: measured worse on a hard-lit look and
+    # in-domain (benchmarks/results/domain_shift.md, "Random convolutions").
+    randconv_prob: float = 0.0
     jitter_law: Literal["uniform", "mmpose"] = "uniform"  # uniform, or mmpose 0.x's clipped normals (data.jitter)
     rotation_prob: float = 1.0  # share of crops rotated (mmpose: 0.6); at 1 no extra number is drawn
 
@@ -764,6 +770,7 @@ _AUGMENT_RANGES = {
     "chroma_blur_sigma": (0.0, 8.0, True, True, "the largest chroma blur sigma in crop px"),
     "jpeg_prob": (0.0, 1.0, True, True, "a probability"),
     "jpeg_quality_min": (5, 95, True, True, "the lowest JPEG quality drawn (the highest is 95)"),
+    "randconv_prob": (0.0, 1.0, True, True, "a probability"),
 }
 
 

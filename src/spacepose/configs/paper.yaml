@@ -63,6 +63,7 @@ data:
     chroma_blur_sigma: 3.0  # spacepose's choice: unused while chroma_blur_prob is 0
     jpeg_prob: 0.0  # ViTPose: no photometric augmentation
     jpeg_quality_min: 30  # spacepose's choice: unused while jpeg_prob is 0
+    randconv_prob: 0.0  # ViTPose: no photometric augmentation
 model:
   motion_aware: true  # the paper: the motion-aware model (MA); N-MA is its single-frame ablation
   encoder:

@@ -42,6 +42,16 @@ read colour edges; on the demo's seed-0 test split JPEG's chroma alone (its luma
 ``zoo:cpu-single-frame`` 12.9 points of PCK@10 where its luma alone cost 0.2, and a grayscale camera
 75 (``benchmarks/colour_reliance.py``, benchmarks/results/domain_shift.md).
 
+Random convolution (``data.augment.randconv_prob``; Xu et al. 2021, "Robust and Generalizable
+Visual Representation Learning via Random Convolutions"), the last window op, after the colour
+ops: a picked window is filtered by one random 3 -> 3 channel convolution of size 1, 3, 5 or 7,
+brought back to the window's own mean and spread per channel and blended with it at a random
+weight. Surfaces change texture and colour response, the object's outline stays where it is: a
+network trained on one renderer's shading learns to read shape. Off in every preset: in a start
+trained 6,000 steps with half its windows filtered it cost 4-5 points of PCK@10 on a hard-lit look
+and 1.6-1.8 in-domain against the same steps without, and gained nothing on another renderer's
+soft light (benchmarks/results/domain_shift.md, "Random convolutions").
+
 Compression (``data.augment.jpeg_prob``), last, after the sensor noise, as a camera's encoder comes
 last: a window picked with that probability has each of its frames sent through OpenCV's JPEG
 encoder and decoder (its default 4:2:0 chroma subsampling) at one quality shared by the window, an
@@ -294,10 +304,10 @@ _TEXTURE_CELLS = 4  # the shading field's grid: a few smooth blobs across the cr
 
 def window_photometric_enabled(cfg: AugmentConfig) -> bool:
     """Whether any window op (style, colour cast, flare, vignetting, frame jitter, exposure,
-    erasing, the colour ops: grayscale and chroma blur) is on."""
+    erasing, the colour ops: grayscale and chroma blur, random convolution) is on."""
     return (cfg.style_prob > 0 or cfg.color_cast > 0 or cfg.flare_prob > 0 or cfg.vignetting > 0
             or cfg.frame_jitter > 0 or cfg.exposure_prob > 0 or cfg.erase_prob > 0 or cfg.grayscale_prob > 0
-            or cfg.chroma_blur_prob > 0)
+            or cfg.chroma_blur_prob > 0 or cfg.randconv_prob > 0)
 
 
 class _Draws:
@@ -324,11 +334,13 @@ def apply_window_photometric(
     F // 2); same_as_target: (B, F) bool, frames that are the target itself: they get the target's
     ``frame_jitter`` gain too (every other op is shared by the window). The result is
     clamp((mix(x) * shading * cast + flare) * vignetting * jitter * exposure), then erased, then
-    the colour ops: style and colour cast (scene), flare and vignetting (optics), frame jitter and
-    exposure (the shutter: the clamp is where a highlight saturates), erasing (an occluder in front
-    of it all), grayscale and chroma blur (the sensor and encoder, which see the occluder too).
-    Draws from ``generator`` (CPU) only for the ops that are on, the colour ops last, so turning
-    them on leaves every other op's draws as they were. Returns
+    the colour ops, then the random convolution: style and colour cast (scene), flare and
+    vignetting (optics), frame jitter and exposure (the shutter: the clamp is where a highlight
+    saturates), erasing (an occluder in front of it all), grayscale and chroma blur (the sensor and
+    encoder, which see the occluder too), and a random filter of the whole input (not a physical
+    stage: a change of texture and colour response that leaves shapes in place). Draws from
+    ``generator`` (CPU) only for the ops that are on, the colour ops and then the random
+    convolution last, so turning them on leaves every other op's draws as they were. Returns
     ``images`` itself when every op is off, else a new float (B, F, 3, H, W) in [0, 1].
     """
     if not window_photometric_enabled(cfg):
@@ -359,6 +371,8 @@ def apply_window_photometric(
         out = _erase(out, cfg.erase_prob, cfg.erase_max_area, draw)
     if cfg.grayscale_prob > 0 or cfg.chroma_blur_prob > 0:
         out = _colour_loss(out, cfg, draw)
+    if cfg.randconv_prob > 0:
+        out = _random_convolution(out, cfg.randconv_prob, draw)
     return out
 
 
@@ -387,6 +401,63 @@ def _colour_loss(images: torch.Tensor, cfg: AugmentConfig, draw: _Draws) -> torc
     recoloured = (luma + chroma * (~gray).to(images.dtype).view(batch, 1, 1, 1, 1)).clamp_(0.0, 1.0)
     # Windows neither op picked stay bit-exact (luma + chroma rounds in the last bit).
     return torch.where((gray | (sigma > 0)).view(batch, 1, 1, 1, 1), recoloured, images)
+
+
+RANDCONV_KERNEL_SIZES = (1, 3, 5, 7)  # RandConv's (Xu et al. 2021): from a colour remap to a 7 x 7 texture filter
+
+
+def _random_convolution(images: torch.Tensor, prob: float, draw: _Draws) -> torch.Tensor:
+    """RandConv's mixing variant on (B, F, 3, H, W) RGB in [0, 1], one draw per window.
+
+    With probability ``prob`` a window is filtered by one random convolution, 3 -> 3 channels, of
+    a size k drawn from ``RANDCONV_KERNEL_SIZES`` (weights normal with variance 1 / (3 k^2), He's
+    for 3 k^2 inputs; no bias; reflect padding), each output channel shifted and scaled to the mean
+    and standard deviation of the same input channel over the window (so the filtered image keeps
+    the window's brightness and contrast), then blended with the window, alpha x + (1 - alpha)
+    filtered, alpha uniform in [0, 1], and clamped to [0, 1]. The same filter and blend serve every
+    frame of the window: frames that are the same image stay identical and the motion between
+    frames is kept. Draws per window whether picked or not: three uniforms and 3 x 3 x 7 x 7
+    normals (a smaller kernel is the centre of the 7 x 7 one). Returns ``images`` itself when no
+    window is picked, else a new tensor (the windows not picked unchanged)."""
+    batch, frames, channels, height, width = images.shape
+    p = draw.cpu((batch, 3))  # picked, kernel size, blend
+    largest = max(RANDCONV_KERNEL_SIZES)
+    normals = torch.randn((batch, channels, channels, largest, largest), generator=draw.generator, dtype=torch.float64)
+    picked = torch.nonzero(p[:, 0] < prob).flatten()
+    if picked.numel() == 0:
+        return images
+    sizes = [RANDCONV_KERNEL_SIZES[min(int(u * len(RANDCONV_KERNEL_SIZES)), len(RANDCONV_KERNEL_SIZES) - 1)]
+             for u in p[picked, 1].tolist()]
+    out = images.clone()
+    # One window at a time, at its own kernel size: small tensors that stay in cache, and small
+    # convolutions, cost a quarter of one batched pass with 7 x 7 kernels on the CPU.
+    for index, k in zip(picked.tolist(), sizes):
+        window = images[index]  # (F, 3, H, W): the frames are the convolution's batch
+        lo, hi = largest // 2 - k // 2, largest // 2 + k // 2 + 1
+        kernel = (normals[index, :, :, lo:hi, lo:hi] / math.sqrt(3.0 * k * k)).to(images.device, images.dtype)
+        filtered = F.conv2d(F.pad(window, (k // 2,) * 4, mode="reflect") if k > 1 else window, kernel)
+        # (filtered - its mean) / its std * the window's std + the window's mean, per channel over
+        # the window's frames and pixels, blended: one affine map of each, folded into one pass.
+        window_std, window_mean = _channel_std_mean(window)
+        filtered_std, filtered_mean = _channel_std_mean(filtered)
+        alpha = float(p[index, 2])
+        scale = (1.0 - alpha) * window_std / filtered_std.clamp_min(1e-6)
+        shift = (1.0 - alpha) * window_mean - scale * filtered_mean
+        out[index] = torch.addcmul(alpha * window + shift, filtered, scale).clamp_(0.0, 1.0)
+    return out
+
+
+def _channel_std_mean(frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(standard deviation, mean), each (1, C, 1, 1) in ``frames``' dtype, of each channel of
+    (F, C, H, W) over its frames and pixels; from float64 sums of x and x^2 (one pass each, where
+    ``torch.std_mean`` over these dimensions is ~8x slower on the CPU), Bessel-corrected."""
+    count = frames.numel() // frames.shape[1]
+    total = frames.sum(dim=(0, 2, 3), dtype=torch.float64)
+    squares = (frames * frames).sum(dim=(0, 2, 3), dtype=torch.float64)
+    mean = total / count
+    variance = ((squares - total * mean) / max(count - 1, 1)).clamp_min(0.0)
+    shape = (1, frames.shape[1], 1, 1)
+    return variance.sqrt().to(frames.dtype).view(shape), mean.to(frames.dtype).view(shape)
 
 
 def _exposure(batch: int, probability: float, stops: float, draw: _Draws) -> torch.Tensor:

@@ -1,0 +1,75 @@
+"""Every ``spacepose COMMAND ... --flag`` written in the README, docs/ and the benchmark records names
+a flag that COMMAND has: a renamed option must not leave a command a user copies from them broken."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from spacepose.cli import build_parser
+
+ROOT = Path(__file__).parents[1]
+DOCUMENTS = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")),
+             *sorted((ROOT / "benchmarks" / "results").glob("*.md")))
+FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+# Where a command written in a code block ends: a pipe, a chained command, a shell comment.
+COMMAND_END = re.compile(r"\s(?:\||&&|;|#)\s")
+
+
+def command_flags() -> dict[tuple[str, ...], set[str]]:
+    """{("generate",): {"--out", ...}, ("zoo", "reproduce"): {...}, ...}: each (sub)command's options."""
+    flags: dict[tuple[str, ...], set[str]] = {}
+
+    def walk(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> None:
+        flags[path] = {option for action in parser._actions for option in action.option_strings}
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, child in action.choices.items():
+                    walk(child, path + (name,))
+
+    walk(build_parser(), ())
+    return flags
+
+
+def written_commands(text: str) -> list[str]:
+    """The ``spacepose ...`` commands of a markdown text: inline code spans that start with one, and
+    the lines of fenced code blocks (backslash continuations joined) from ``spacepose`` on."""
+    commands = re.findall(r"`(spacepose [^`]+)`", text)
+    for block in re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            start = line.find("spacepose ")
+            if start >= 0 and not line[:start].rstrip().endswith(("/", "-", ".")):
+                commands.append(COMMAND_END.split(line[start:])[0])
+    return commands
+
+
+def unknown_flags(command: str, flags: dict[tuple[str, ...], set[str]]) -> list[str]:
+    """The flags of ``command`` that its (sub)command does not have ([] for a command not known)."""
+    words = command.split()[1:]
+    path: tuple[str, ...] = ()
+    while words and path + (words[0],) in flags:
+        path, words = path + (words[0],), words[1:]
+    if not path:
+        return []
+    return [flag for flag in FLAG.findall(" ".join(words)) if flag not in flags[path]]
+
+
+def test_every_flag_written_in_the_documents_exists() -> None:
+    flags = command_flags()
+    problems = []
+    for document in DOCUMENTS:
+        for command in written_commands(document.read_text(encoding="utf-8")):
+            bad = unknown_flags(command, flags)
+            if bad:
+                problems.append(f"{document.relative_to(ROOT)}: {', '.join(bad)} in `{command.strip()[:120]}`")
+    assert not problems, "\n".join(problems)
+
+
+def test_the_checker_finds_a_renamed_flag() -> None:
+    flags = command_flags()
+    text = "Run `spacepose generate --out d --splits 1/1/1`, then\n```bash\nspacepose train --data d \\\n" \
+           "    --out r --epochz 3   # a comment --nothing\n```\n"
+    found = [unknown_flags(command, flags) for command in written_commands(text)]
+    assert found == [["--splits"], ["--epochz"]]
+    assert unknown_flags("spacepose zoo reproduce cpu-single-frame --out runs/zoo", flags) == []
