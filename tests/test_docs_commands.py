@@ -1,18 +1,22 @@
 """Every ``spacepose COMMAND ... --flag`` written in the README, docs/ and the benchmark records names
-a flag that COMMAND has: a renamed option must not leave a command a user copies from them broken."""
+a flag that COMMAND has, and every ``section.key=value`` override in them a key of the config: a
+renamed option or key must not leave a command a user copies from them broken."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import re
 from pathlib import Path
 
 from spacepose.cli import build_parser
+from spacepose.config import Config
 
 ROOT = Path(__file__).parents[1]
 DOCUMENTS = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")),
              *sorted((ROOT / "benchmarks" / "results").glob("*.md")))
 FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+OVERRIDE = re.compile(r"(?<![\w./$-])([a-z_]+(?:\.[a-z_0-9]+)+)=")
 # Where a command written in a code block ends: a pipe, a chained command, a shell comment.
 COMMAND_END = re.compile(r"\s(?:\||&&|;|#)\s")
 
@@ -55,12 +59,25 @@ def unknown_flags(command: str, flags: dict[tuple[str, ...], set[str]]) -> list[
     return [flag for flag in FLAG.findall(" ".join(words)) if flag not in flags[path]]
 
 
-def test_every_flag_written_in_the_documents_exists() -> None:
+def unknown_keys(command: str) -> list[str]:
+    """The dotted config overrides (``train.lr=...``) of ``command`` that name no key of ``Config``."""
+    unknown = []
+    for key in OVERRIDE.findall(command):
+        node: object = Config()
+        for part in key.split("."):
+            if not (dataclasses.is_dataclass(node) and part in {f.name for f in dataclasses.fields(node)}):
+                unknown.append(key)
+                break
+            node = getattr(node, part)
+    return unknown
+
+
+def test_every_flag_and_key_written_in_the_documents_exists() -> None:
     flags = command_flags()
     problems = []
     for document in DOCUMENTS:
         for command in written_commands(document.read_text(encoding="utf-8")):
-            bad = unknown_flags(command, flags)
+            bad = unknown_flags(command, flags) + unknown_keys(command)
             if bad:
                 problems.append(f"{document.relative_to(ROOT)}: {', '.join(bad)} in `{command.strip()[:120]}`")
     assert not problems, "\n".join(problems)
@@ -73,3 +90,6 @@ def test_the_checker_finds_a_renamed_flag() -> None:
     found = [unknown_flags(command, flags) for command in written_commands(text)]
     assert found == [["--splits"], ["--epochz"]]
     assert unknown_flags("spacepose zoo reproduce cpu-single-frame --out runs/zoo", flags) == []
+    assert unknown_keys("spacepose train --data d train.lr=1e-3 data.augment.randconv_prob=0.5") == []
+    assert unknown_keys("spacepose train --data d train.learning_rate=1e-3 data.augment.blurr=1") == [
+        "train.learning_rate", "data.augment.blurr"]
