@@ -1,6 +1,7 @@
 """Every ``spacepose COMMAND ... --flag`` written in the README, docs/ and the benchmark records names
-a flag that COMMAND has, and every ``section.key=value`` override in them a key of the config: a
-renamed option or key must not leave a command a user copies from them broken."""
+a flag that COMMAND has, every ``section.key=value`` override in them a key of the config, and every
+``python benchmarks/NAME.py --flag`` a script and an option it has: a renamed option or key must not
+leave a command a user copies from them broken."""
 
 from __future__ import annotations
 
@@ -36,13 +37,21 @@ def command_flags() -> dict[tuple[str, ...], set[str]]:
     return flags
 
 
-def written_commands(text: str) -> list[str]:
-    """The ``spacepose ...`` commands of a markdown text: inline code spans that start with one, and
-    the lines of fenced code blocks (backslash continuations joined) from ``spacepose`` on."""
-    commands = re.findall(r"`(spacepose [^`]+)`", text)
+def benchmark_flags(script: str) -> set[str]:
+    """The options a benchmark script can take: every ``"--flag"`` string literal in its source (its
+    argparse options among them), and --help."""
+    path = ROOT / "benchmarks" / script
+    return set(re.findall(r"[\"'](--[a-z][a-z0-9-]*)[\"']", path.read_text(encoding="utf-8"))) | {"--help"}
+
+
+def written_commands(text: str, program: str = "spacepose ") -> list[str]:
+    """The ``spacepose ...`` (or other ``program``) commands of a markdown text: inline code spans
+    that start with one, and the lines of fenced code blocks (backslash continuations joined) from
+    the program on."""
+    commands = re.findall(rf"`({re.escape(program)}[^`]+)`", text)
     for block in re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S):
         for line in block.replace("\\\n", " ").splitlines():
-            start = line.find("spacepose ")
+            start = line.find(program)
             if start >= 0 and not line[:start].rstrip().endswith(("/", "-", ".")):
                 commands.append(COMMAND_END.split(line[start:])[0])
     return commands
@@ -83,6 +92,20 @@ def test_every_flag_and_key_written_in_the_documents_exists() -> None:
     assert not problems, "\n".join(problems)
 
 
+def test_every_flag_of_a_documented_benchmark_command_exists() -> None:
+    problems = []
+    for document in DOCUMENTS:
+        for command in written_commands(document.read_text(encoding="utf-8"), program="python benchmarks/"):
+            script = command.split()[1].removeprefix("benchmarks/")
+            if not (ROOT / "benchmarks" / script).is_file():
+                problems.append(f"{document.relative_to(ROOT)}: no benchmarks/{script}")
+                continue
+            bad = [flag for flag in FLAG.findall(command) if flag not in benchmark_flags(script)]
+            if bad:
+                problems.append(f"{document.relative_to(ROOT)}: {', '.join(bad)} in `{command.strip()[:120]}`")
+    assert not problems, "\n".join(problems)
+
+
 def test_the_checker_finds_a_renamed_flag() -> None:
     flags = command_flags()
     text = "Run `spacepose generate --out d --splits 1/1/1`, then\n```bash\nspacepose train --data d \\\n" \
@@ -90,6 +113,9 @@ def test_the_checker_finds_a_renamed_flag() -> None:
     found = [unknown_flags(command, flags) for command in written_commands(text)]
     assert found == [["--splits"], ["--epochz"]]
     assert unknown_flags("spacepose zoo reproduce cpu-single-frame --out runs/zoo", flags) == []
+    assert "--seeds" in benchmark_flags("domain_shift.py") and "--seedz" not in benchmark_flags("domain_shift.py")
+    assert written_commands("`python benchmarks/adapt.py --shift s`", program="python benchmarks/") == [
+        "python benchmarks/adapt.py --shift s"]
     assert unknown_keys("spacepose train --data d train.lr=1e-3 data.augment.randconv_prob=0.5") == []
     assert unknown_keys("spacepose train --data d train.learning_rate=1e-3 data.augment.blurr=1") == [
         "train.learning_rate", "data.augment.blurr"]
