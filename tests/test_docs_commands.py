@@ -1,7 +1,7 @@
 """Every ``spacepose COMMAND ... --flag`` written in the README, docs/ and the benchmark records names
 a flag that COMMAND has, every ``section.key=value`` override in them a key of the config, and every
 ``python benchmarks/NAME.py --flag`` a script and an option it has: a renamed option or key must not
-leave a command a user copies from them broken."""
+leave a command a user copies from them broken; and every file they link or name exists."""
 
 from __future__ import annotations
 
@@ -104,6 +104,23 @@ def test_every_flag_of_a_documented_benchmark_command_exists() -> None:
             if bad:
                 problems.append(f"{document.relative_to(ROOT)}: {', '.join(bad)} in `{command.strip()[:120]}`")
     assert not problems, "\n".join(problems)
+
+
+# A repository path written in prose or code: a top folder, then a file with one of these suffixes.
+REPOSITORY_PATH = re.compile(
+    r"(?<![\w/.-])((?:benchmarks|docs|src|tests|configs)/[\w./-]+\.(?:py|md|yaml|sh|png|npz|jsonl|json))(?![\w-])")
+
+
+def test_every_linked_or_named_repository_file_exists() -> None:
+    problems = []
+    for document in DOCUMENTS:
+        text = document.read_text(encoding="utf-8")
+        links = [document.parent / target for target in re.findall(r"\]\(([^)#\s]+)", text)
+                 if not target.startswith(("http://", "https://", "mailto:"))]
+        named = [ROOT / path.rstrip(".") for path in REPOSITORY_PATH.findall(text)]
+        problems += [f"{document.relative_to(ROOT)}: {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
+                     for path in links + named if not path.exists()]
+    assert not problems, "no such file:\n" + "\n".join(problems)
 
 
 def test_the_checker_finds_a_renamed_flag() -> None:
