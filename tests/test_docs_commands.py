@@ -1,12 +1,14 @@
 """Every ``spacepose COMMAND ... --flag`` written in the README, docs/ and the benchmark records names
 a flag that COMMAND has, every ``section.key=value`` override in them a key of the config, and every
 ``python benchmarks/NAME.py --flag`` a script and an option it has: a renamed option or key must not
-leave a command a user copies from them broken; and every file they link or name exists."""
+leave a command a user copies from them broken; and every file they link or name, and every
+``spacepose.module.name`` they cite, exists."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import re
 from pathlib import Path
 
@@ -123,6 +125,29 @@ def test_every_linked_or_named_repository_file_exists() -> None:
     assert not problems, "no such file:\n" + "\n".join(problems)
 
 
+def resolves(name: str) -> bool:
+    """Whether a dotted ``spacepose.module.attribute`` name is a module or an attribute of one."""
+    parts = name.split(".")
+    for split in range(len(parts), 0, -1):
+        try:
+            target: object = importlib.import_module(".".join(parts[:split]))
+        except ImportError:
+            continue
+        for attribute in parts[split:]:
+            if not hasattr(target, attribute):
+                return False
+            target = getattr(target, attribute)
+        return True
+    return False
+
+
+def test_every_named_module_function_and_constant_exists() -> None:
+    names = {name for document in DOCUMENTS
+             for name in re.findall(r"`(spacepose(?:\.\w+)+)(?:\(\))?`", document.read_text(encoding="utf-8"))}
+    assert len(names) > 20
+    assert not sorted(name for name in names if not resolves(name))
+
+
 def test_the_checker_finds_a_renamed_flag() -> None:
     flags = command_flags()
     text = "Run `spacepose generate --out d --splits 1/1/1`, then\n```bash\nspacepose train --data d \\\n" \
@@ -130,6 +155,7 @@ def test_the_checker_finds_a_renamed_flag() -> None:
     found = [unknown_flags(command, flags) for command in written_commands(text)]
     assert found == [["--splits"], ["--epochz"]]
     assert unknown_flags("spacepose zoo reproduce cpu-single-frame --out runs/zoo", flags) == []
+    assert resolves("spacepose.data.augment.RANDCONV_KERNEL_SIZES") and not resolves("spacepose.data.augment.nothing")
     assert "--seeds" in benchmark_flags("domain_shift.py") and "--seedz" not in benchmark_flags("domain_shift.py")
     assert written_commands("`python benchmarks/adapt.py --shift s`", program="python benchmarks/") == [
         "python benchmarks/adapt.py --shift s"]
