@@ -429,9 +429,9 @@ def _random_convolution(images: torch.Tensor, prob: float, draw: _Draws) -> torc
     sizes = [RANDCONV_KERNEL_SIZES[min(int(u * len(RANDCONV_KERNEL_SIZES)), len(RANDCONV_KERNEL_SIZES) - 1)]
              for u in p[picked, 1].tolist()]
     out = images.clone()
-    # One window at a time, at its own kernel size: small tensors that stay in cache and small
-    # kernels took 24 ms for 32 windows at probability 0.5 on one core, where one grouped pass with
-    # every kernel padded to 7 x 7 and batched statistics took 65.
+    # One window at a time, at its own kernel size: small tensors that stay in cache and kernels no
+    # larger than drawn; one grouped pass with every kernel padded to 7 x 7 and batched statistics
+    # took 2.7x as long on one core, measured back to back.
     for index, k in zip(picked.tolist(), sizes):
         window = images[index]  # (F, 3, H, W): the frames are the convolution's batch
         lo, hi = largest // 2 - k // 2, largest // 2 + k // 2 + 1
