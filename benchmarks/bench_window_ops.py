@@ -21,11 +21,8 @@ import time
 import torch
 
 from spacepose.config import AugmentConfig, load_config
-from spacepose.data.augment import apply_window_photometric
+from spacepose.data.augment import WINDOW_OP_KEYS, apply_window_photometric
 from spacepose.weights.zoo import COLOUR_AUGMENTATION, EXPOSURE_AUGMENTATION, STRONG_AUGMENTATION
-
-WINDOW_KEYS = ("style_prob", "color_cast", "flare_prob", "vignetting", "frame_jitter", "exposure_prob", "erase_prob",
-               "grayscale_prob", "chroma_blur_prob", "randconv_prob")
 
 
 def recipe_augmentation() -> AugmentConfig:
@@ -35,9 +32,9 @@ def recipe_augmentation() -> AugmentConfig:
 
 def rows(recipe: AugmentConfig) -> list[tuple[str, AugmentConfig]]:
     """(label, augmentation) for each op alone, the recipe, and the recipe with random convolutions."""
-    off = dataclasses.replace(recipe, **{key: 0.0 for key in WINDOW_KEYS})
+    off = dataclasses.replace(recipe, **{key: 0.0 for key in WINDOW_OP_KEYS})
     alone = [(key, dataclasses.replace(off, **{key: getattr(recipe, key)}))
-             for key in WINDOW_KEYS if getattr(recipe, key) > 0]
+             for key in WINDOW_OP_KEYS if getattr(recipe, key) > 0]
     return alone + [("the recipe's ops together", recipe),
                     ("the recipe + randconv_prob 0.5", dataclasses.replace(recipe, randconv_prob=0.5)),
                     ("the recipe + randconv_prob 1", dataclasses.replace(recipe, randconv_prob=1.0))]

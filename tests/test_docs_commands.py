@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import importlib
 import re
 from pathlib import Path
@@ -39,6 +40,7 @@ def command_flags() -> dict[tuple[str, ...], set[str]]:
     return flags
 
 
+@functools.lru_cache(maxsize=None)  # read once per script, not once per flag written
 def benchmark_flags(script: str) -> set[str]:
     """The options a benchmark script can take: every ``"--flag"`` string literal in its source (its
     argparse options among them), and --help."""

@@ -302,12 +302,15 @@ def _blur_batch(images: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
 _TEXTURE_CELLS = 4  # the shading field's grid: a few smooth blobs across the crop, no new edges
 
 
+# The data.augment keys that switch a window op on (each op is off at 0), in the order they apply.
+WINDOW_OP_KEYS = ("style_prob", "color_cast", "flare_prob", "vignetting", "frame_jitter", "exposure_prob",
+                  "erase_prob", "grayscale_prob", "chroma_blur_prob", "randconv_prob")
+
+
 def window_photometric_enabled(cfg: AugmentConfig) -> bool:
     """Whether any window op (style, colour cast, flare, vignetting, frame jitter, exposure,
     erasing, the colour ops: grayscale and chroma blur, random convolution) is on."""
-    return (cfg.style_prob > 0 or cfg.color_cast > 0 or cfg.flare_prob > 0 or cfg.vignetting > 0
-            or cfg.frame_jitter > 0 or cfg.exposure_prob > 0 or cfg.erase_prob > 0 or cfg.grayscale_prob > 0
-            or cfg.chroma_blur_prob > 0 or cfg.randconv_prob > 0)
+    return any(getattr(cfg, key) > 0 for key in WINDOW_OP_KEYS)
 
 
 class _Draws:
