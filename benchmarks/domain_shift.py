@@ -43,6 +43,7 @@ from spacepose.pipeline.demo import (
     generate_demo_data,
     train_stages,
 )
+from spacepose.synthetic.appearance import AppearanceRanges
 from spacepose.weights.zoo import (
     COLOUR_AUGMENTATION,
     CPU_SINGLE_FRAME_DR,
@@ -119,6 +120,21 @@ EXPOSURE_LONG_START = dataclasses.replace(
 )
 
 
+# A start no zoo entry ships: EXPOSURE_LONG_START's recipe on its data drawn with the surfaces
+# randomised as well (synthetic.appearance.Surface: of the randomised sequences, half flat-shaded and
+# 70 % with a noise texture over the albedo; the same seed, so every other draw and label is the
+# same), the control's data but for the surfaces.
+SURFACE_RANGES = AppearanceRanges(flat_shading_probability=0.5, texture_probability=0.7)
+SURFACES_START = dataclasses.replace(
+    EXPOSURE_LONG_START,
+    name="cpu-single-frame-exposure-surfaces", filename="cpu-single-frame-exposure-surfaces.safetensors",
+    summary="EXPOSURE_LONG_START's recipe on data with flat shading and textures (built by "
+            "benchmarks/domain_shift.py)",
+    recipe=dataclasses.replace(EXPOSURE_LONG_START.recipe,
+                               generate={**EXPOSURE_LONG_START.recipe.generate, "appearance_ranges": SURFACE_RANGES}),
+)
+
+
 @dataclass(frozen=True)
 class Arm:
     """One training recipe: the training data's look, the augmentation, the encoder's start (a zoo
@@ -157,6 +173,9 @@ ARMS = {
     # ...from that start trained 6,000 more steps at half its rate (EXPOSURE_LONG_START).
     "mix+aug+colour+zoo-exposure-long+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
                                                    built_start=EXPOSURE_LONG_START),
+    # ...from the same recipe on data whose surfaces are randomised too (SURFACES_START).
+    "mix+aug+colour+zoo-exposure-surfaces+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
+                                                       built_start=SURFACES_START),
     # ...and on 80 x 80 crops instead of 64 x 64 (the start's position embedding resampled).
     "mix+aug+colour+zoo-exposure+sigma1+crop80": Arm("mixed", AUGMENT_STRONG_COLOUR, "zoo:cpu-single-frame-exposure",
                                                      heatmap_sigma=1.0, crop_size=80),

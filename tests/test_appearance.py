@@ -105,6 +105,10 @@ def test_ranges_refuse_values_out_of_bounds_naming_the_key():
         AppearanceRanges(gamma=(0.5, 2.0)).validate()
     with pytest.raises(ConfigError, match="lab_probability"):
         AppearanceRanges(lab_probability=1.5).validate()
+    with pytest.raises(ConfigError, match=r"texture_contrast.*\[0.0, 1.0\]"):
+        AppearanceRanges(texture_contrast=(0.5, 1.5)).validate()
+    with pytest.raises(ConfigError, match="flat_shading_probability"):
+        AppearanceRanges(flat_shading_probability=-0.1).validate()
     with pytest.raises(ConfigError, match="appearance.*default or randomized"):
         GeneratorOptions(appearance="cartoon").validate()
     with pytest.raises(ConfigError, match="jpeg_quality"):
@@ -169,20 +173,71 @@ def _plate_scene(**changes):
     return dataclasses.replace(base, **changes)
 
 
-def _render_plate(scene, materials=None):
+def _render_plate(scene, materials=None, surface=None, fanned_normals=False):
+    """A 1 m grey plate facing the camera at 3 m; ``fanned_normals``: its vertex normals tilted
+    more the larger their x (a smooth-shaded curve drawn on a flat plate)."""
     from spacepose.data.records import Camera
     from spacepose.synthetic.renderer import Renderer
     from spacepose.synthetic.scene import make_textures
     from spacepose.synthetic.spacecraft import Material, Part, SpacecraftModel, box
 
-    model = SpacecraftModel("plate", box((0.0, 0.0, 0.0), (1.0, 1.0, 0.05), 1),
-                            {1: Part(1, "plate", Material((0.6, 0.6, 0.6), (0.0, 0.0, 0.0), 10.0))},
+    mesh = box((0.0, 0.0, 0.0), (1.0, 1.0, 0.05), 1)
+    if fanned_normals:
+        zeros = np.zeros(len(mesh.normals))
+        tilted = mesh.normals + np.stack([1.5 * (mesh.positions[:, 0] + 0.5), zeros, zeros], axis=1)
+        mesh = dataclasses.replace(mesh, normals=(tilted / np.linalg.norm(tilted, axis=1, keepdims=True))
+                                   .astype(np.float32))
+    model = SpacecraftModel("plate", mesh, {1: Part(1, "plate", Material((0.6, 0.6, 0.6), (0.0, 0.0, 0.0), 10.0))},
                             np.zeros((4, 3)), list("abcd"))
     K = np.array([[60.0, 0.0, 31.5], [0.0, 60.0, 23.5], [0.0, 0.0, 1.0]])
     with Renderer(model, Camera(K, np.zeros(5), 64, 48), textures=make_textures(0, (64, 32), 16)) as renderer:
         renderer.set_scene(scene)
-        renderer.set_materials(materials)
+        renderer.set_materials(materials, surface=surface)
         return renderer.render(np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 0.0, 3.0])).rgb.astype(float)
+
+
+def test_flat_shading_lights_each_triangle_by_its_own_plane():
+    from spacepose.synthetic.appearance import Surface
+
+    inner = (slice(16, 31), slice(24, 40))  # inside the plate (20 px across)
+    true = _render_plate(_plate_scene())
+    smooth = _render_plate(_plate_scene(), fanned_normals=True)
+    flat = _render_plate(_plate_scene(), surface=Surface(flat=True), fanned_normals=True)
+    assert np.ptp(smooth[inner].mean(axis=(0, 2))) > 20  # the fanned normals shade a gradient across x
+    assert np.abs(flat[inner] - true[inner]).max() <= 1  # flat: the plate's own normal, as if it were true
+    assert np.array_equal(_render_plate(_plate_scene(), surface=Surface(flat=True)), true)  # a box is flat already
+
+
+def test_the_texture_mottles_the_albedo_with_the_body_and_leaves_the_silhouette():
+    from spacepose.synthetic.appearance import Surface
+
+    inner = (slice(16, 31), slice(24, 40))  # inside the plate (20 px across)
+    plain = _render_plate(_plate_scene())
+    assert np.array_equal(_render_plate(_plate_scene(), surface=Surface()), plain)
+    textured = _render_plate(_plate_scene(), surface=Surface(texture_contrast=0.9, texture_cell_m=0.15))
+    assert plain[inner].std() < 1 and textured[inner].std() > 8  # a pattern where the plate was uniform
+    assert abs(textured[inner].mean() - plain[inner].mean()) < 0.25 * plain[inner].mean()  # about the albedo
+    assert np.array_equal(textured.sum(axis=2) > 0, plain.sum(axis=2) > 0)
+    moved = _render_plate(_plate_scene(), surface=Surface(texture_contrast=0.9, texture_cell_m=0.15,
+                                                          texture_offset=(3.0, 0.0, 0.0)))
+    assert not np.array_equal(moved[inner], textured[inner])  # another place in the noise, another pattern
+
+
+def test_surfaces_move_no_other_draw_and_are_recorded(tmp_path, looks):
+    ranges = AppearanceRanges(flat_shading_probability=1.0, texture_probability=1.0)
+    root = generate_dataset(tmp_path / "surfaces", _tiny(appearance="randomized", appearance_ranges=ranges),
+                            progress=False)
+    before, after = _files(looks["randomized"]), _files(root)
+    for name in ("train.csv", "val.csv", "test.csv", "camera.json", "points.json"):
+        assert before[name] == after[name], name
+    assert any(before[k] != after[k] for k in before if k.startswith("images/"))
+    old, new = (json.loads((r / "dataset.json").read_text()) for r in (looks["randomized"], root))
+    for name, entry in new["sequences"].items():
+        surface = entry["appearance"].pop("surface")
+        assert surface["flat"] is True and 0.3 <= surface["texture_contrast"] <= 0.9, name
+        assert entry["appearance"] == old["sequences"][name]["appearance"], name  # every other draw as before
+    assert new["generator"]["options"]["appearance_ranges"]["texture_probability"] == 1.0
+    assert "texture_probability" not in old["generator"]["options"]["appearance_ranges"]  # off: as before
 
 
 def test_renderer_spot_light_colour_materials_and_background_image():

@@ -14,11 +14,16 @@
   cluttered dark room (walls, a floor, dim panels and rails);
 - camera (``CameraLook``, applied by ``camera_effects``): exposure, display gamma, shot and read
   noise, defocus, motion blur along the frame's motion (sub-frame renders over the exposure time),
-  bloom and glare streaks around highlights, vignetting, a colour cast and JPEG quality.
+  bloom and glare streaks around highlights, vignetting, a colour cast and JPEG quality;
+- surfaces (``Surface``, off unless its probabilities are set): flat shading (each triangle lit by
+  its own plane, as an STL export or a flat-shading renderer draws it) and a value-noise texture
+  over every part's albedo (Tobin et al. 2017's random textures, so that no one renderer's surface
+  detail becomes a cue).
 
 Every draw comes from ``SeedSequence([seed, sequence, APPEARANCE_SALT])``, a stream of its own: the
 default look draws nothing from it, so default datasets keep their bytes, and a randomised dataset
-is the same bytes for the same seed whatever the number of workers. ``Appearance.info()`` is what
+is the same bytes for the same seed whatever the number of workers. The surfaces draw from a stream
+of their own (``SURFACE_SALT``), so turning them on leaves every other draw of a sequence as it was. ``Appearance.info()`` is what
 ``dataset.json`` records per sequence.
 
 ``--appearance mixed`` draws the randomised look for the odd-numbered sequences and keeps the
@@ -41,6 +46,7 @@ from spacepose.synthetic.spacecraft import PATTERN_CELLS, Material, Part
 AppearanceName = Literal["default", "randomized", "mixed"]
 APPEARANCES: tuple[str, ...] = ("default", "randomized", "mixed")
 APPEARANCE_SALT = 0xA99E  # the appearance's own random stream (see the module docstring)
+SURFACE_SALT = 0x5F1A  # the surfaces' stream, apart so that their keys move no other draw
 BACKGROUND_KINDS = ("black", "stars", "earth", "lab")
 
 # Solar cell colours (linear RGB albedo): blue and deep-blue silicon, black PERC-like, violet
@@ -91,6 +97,11 @@ class AppearanceRanges:
     bloom_probability: float = 0.5
     glare_probability: float = 0.3
     jpeg_probability: float = 0.5
+    # Surfaces: off by default, so the randomised datasets made before them keep their bytes.
+    flat_shading_probability: float = 0.0
+    texture_probability: float = 0.0
+    texture_contrast: tuple[float, float] = (0.3, 0.9)  # 0: no texture, 1: albedo from 0 to 2x
+    texture_cell: tuple[float, float] = (0.02, 0.25)  # noise cell, fraction of the model's bounding radius
 
     def validate(self) -> None:
         """Raise ConfigError naming the first key out of its bounds."""
@@ -108,8 +119,20 @@ class AppearanceRanges:
         if self.background_earth + self.background_black > 1.0:
             raise ConfigError("appearance ranges background_earth + background_black exceed 1")
 
+    def surfaces_on(self) -> bool:
+        return self.flat_shading_probability > 0.0 or self.texture_probability > 0.0
+
     def to_json(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        """JSON-ready; the surface keys only when a surface probability is set, so the records of
+        randomised datasets made before surfaces existed keep their bytes."""
+        out = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        if not self.surfaces_on():
+            for key in SURFACE_KEYS:
+                out.pop(key)
+        return out
+
+
+SURFACE_KEYS = ("flat_shading_probability", "texture_probability", "texture_contrast", "texture_cell")
 
 
 # What each range may span: physical limits, or the span beyond which the image stops being a
@@ -122,9 +145,11 @@ RANGE_BOUNDS: dict[str, tuple[float, float]] = {
     "defocus_px": (0.0, 10.0), "blur_exposure_s": (0.0, 1.0), "bloom": (0.0, 3.0),
     "vignetting": (0.0, 0.95), "colour_cast": (0.5, 1.5), "jpeg_quality": (5.0, 100.0),
     "lab_distance": (0.5, 10.0), "lab_cone_deg": (2.0, 89.0),
+    "texture_contrast": (0.0, 1.0), "texture_cell": (0.005, 2.0),
     **{name: (0.0, 1.0) for name in ("lab_probability", "background_earth", "background_black",
                                       "defocus_probability", "motion_blur_probability", "bloom_probability",
-                                      "glare_probability", "jpeg_probability")},
+                                      "glare_probability", "jpeg_probability", "flat_shading_probability",
+                                      "texture_probability")},
 }
 
 
@@ -156,6 +181,26 @@ class CameraLook:
 
 
 @dataclass(frozen=True)
+class Surface:
+    """How one sequence's surfaces are shaded beyond their materials (the model pass's uniforms).
+
+    flat: shade every triangle with its own plane's normal instead of the mesh's interpolated
+    ones. texture_contrast in [0, 1]: a value-noise pattern n in [0, 1] per channel (mostly grey,
+    a little colour) multiplies each part's albedo by 1 + contrast * (2 n - 1) (0: no texture); texture_cell_m: the noise's cell in body
+    metres; texture_offset (3,): where in the noise the body sits (each part is offset further
+    by its id, so parts differ). The default is the renderer without either.
+    """
+
+    flat: bool = False
+    texture_contrast: float = 0.0
+    texture_cell_m: float = 0.1
+    texture_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def is_identity(self) -> bool:
+        return not self.flat and self.texture_contrast == 0.0
+
+
+@dataclass(frozen=True)
 class SpotLight:
     """A lab lamp fixed in the camera frame: position (3,) m, unit direction (3,) it points along,
     cone half angle (deg, soft edge over its outer 20 %), and the distance (m) at which its
@@ -182,6 +227,7 @@ class Appearance:
     spot: SpotLight | None
     blur_exposure_s: float  # 0: no motion blur
     camera: CameraLook = field(default_factory=CameraLook)
+    surface: Surface = field(default_factory=Surface)
 
     def info(self) -> dict:
         """JSON-ready record for dataset.json."""
@@ -191,6 +237,8 @@ class Appearance:
                 return [rounded(v) for v in value]
             return round(float(value), 5) if isinstance(value, float) else value
 
+        surface = {} if self.surface.is_identity() else {
+            "surface": {k: rounded(v) for k, v in dataclasses.asdict(self.surface).items()}}
         return {
             "background": self.background,
             "lighting": "lab" if self.spot is not None else "sun",
@@ -202,6 +250,7 @@ class Appearance:
             "exposure": rounded(self.exposure), "blur_exposure_s": rounded(self.blur_exposure_s),
             "spot": None if self.spot is None else {k: rounded(v) for k, v in dataclasses.asdict(self.spot).items()},
             "camera": {k: rounded(v) for k, v in dataclasses.asdict(self.camera).items()},
+            **surface,
         }
 
 
@@ -213,6 +262,23 @@ def randomizes_sequence(appearance: str, sequence_index: int) -> bool:
 def appearance_rng(seed: int, sequence_index: int) -> np.random.Generator:
     """The appearance's own random stream for one sequence (see the module docstring)."""
     return np.random.default_rng(np.random.SeedSequence([seed, sequence_index, APPEARANCE_SALT]))
+
+
+def surface_rng(seed: int, sequence_index: int) -> np.random.Generator:
+    """The surfaces' own random stream for one sequence (see the module docstring)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, sequence_index, APPEARANCE_SALT, SURFACE_SALT]))
+
+
+def sample_surface(rng: np.random.Generator, ranges: AppearanceRanges, bounding_radius_m: float) -> Surface:
+    """One sequence's surfaces: flat shading and the texture each on with its probability; every
+    value drawn either way (a fixed stream order). bounding_radius_m: the model's, which the
+    texture's cell is a fraction of."""
+    flat = rng.uniform() < ranges.flat_shading_probability
+    textured = rng.uniform() < ranges.texture_probability
+    contrast = _uniform(rng, ranges.texture_contrast)
+    cell = _uniform(rng, ranges.texture_cell) * bounding_radius_m
+    offset = tuple(float(x) for x in rng.uniform(0.0, 100.0, size=3))
+    return Surface(bool(flat), contrast if textured else 0.0, cell, offset)  # type: ignore[arg-type]
 
 
 def _uniform(rng: np.random.Generator, span: tuple[float, float]) -> float:

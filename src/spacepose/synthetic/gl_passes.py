@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spacepose.synthetic.appearance import SpotLight
+from spacepose.synthetic.appearance import SpotLight, Surface
 from spacepose.synthetic.gl_resources import GlResources, mat_bytes, set_uniform, write_uniform
 from spacepose.synthetic.scene import Scene
 from spacepose.synthetic.spacecraft import Material, SpacecraftModel
@@ -16,9 +16,10 @@ MAX_PARTS = 16
 
 
 def write_materials(gl: GlResources, model: SpacecraftModel, materials: dict[int, Material] | None,
-                    pattern_strength: float) -> None:
+                    pattern_strength: float, surface: Surface) -> None:
     """Materials by part id (None: the model's own; a part missing from ``materials`` keeps its
-    own); ``pattern_strength`` scales the MLI crinkles (1 = as made)."""
+    own); ``pattern_strength`` scales the MLI crinkles (1 = as made); ``surface``: flat shading
+    and the albedo texture (``Surface()``: neither)."""
     albedo = np.zeros((MAX_PARTS, 3), dtype=np.float32)
     specular = np.zeros((MAX_PARTS, 3), dtype=np.float32)
     shininess = np.ones(MAX_PARTS, dtype=np.float32)
@@ -34,6 +35,10 @@ def write_materials(gl: GlResources, model: SpacecraftModel, materials: dict[int
     write_uniform(gl.model_prog, "u_shininess", shininess.tobytes())
     write_uniform(gl.model_prog, "u_pattern", pattern.tobytes())
     set_uniform(gl.model_prog, "u_pattern_strength", float(pattern_strength))
+    set_uniform(gl.model_prog, "u_flat", int(surface.flat))
+    set_uniform(gl.model_prog, "u_texture_contrast", float(surface.texture_contrast))
+    set_uniform(gl.model_prog, "u_texture_cell", float(surface.texture_cell_m))
+    set_uniform(gl.model_prog, "u_texture_offset", tuple(float(x) for x in surface.texture_offset))
 
 
 def write_lighting(gl: GlResources, scene: Scene | None, sun_dir: np.ndarray, shadows: bool) -> None:

@@ -37,7 +37,7 @@ import numpy as np
 from spacepose import geometry
 from spacepose.data.records import Camera
 from spacepose.synthetic import gl_passes
-from spacepose.synthetic.appearance import SpotLight
+from spacepose.synthetic.appearance import SpotLight, Surface
 from spacepose.synthetic.gl_passes import MAX_PARTS
 from spacepose.synthetic.gl_resources import (
     FAR_M,
@@ -222,10 +222,12 @@ class Renderer:
         lo, hi = model.mesh.positions.min(axis=0), model.mesh.positions.max(axis=0)
         self._corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
-    def set_materials(self, materials: dict[int, Material] | None, pattern_strength: float = 1.0) -> None:
+    def set_materials(self, materials: dict[int, Material] | None, pattern_strength: float = 1.0,
+                      surface: Surface | None = None) -> None:
         """Materials by part id for the frames that follow (None: the model's own; a part missing
-        from ``materials`` keeps its own); ``pattern_strength`` scales the MLI crinkles (1 = as made)."""
-        gl_passes.write_materials(self.gl, self.model, materials, pattern_strength)
+        from ``materials`` keeps its own); ``pattern_strength`` scales the MLI crinkles (1 = as made);
+        ``surface``: flat shading and texture (None: neither)."""
+        gl_passes.write_materials(self.gl, self.model, materials, pattern_strength, surface or Surface())
 
     def set_scene(self, scene: Scene | None) -> None:
         """Lighting, background and stars for the frames that follow (None: a neutral test scene:

@@ -78,6 +78,10 @@ uniform float u_earthshine;
 uniform int u_shadows;
 uniform sampler2DShadow u_shadow_map;
 uniform sampler2D u_crinkle;
+uniform int u_flat;
+uniform float u_texture_contrast;
+uniform float u_texture_cell;
+uniform vec3 u_texture_offset;
 in vec3 v_cam;
 in vec3 v_normal;
 in vec3 v_body;
@@ -101,11 +105,51 @@ float cell_gaps(vec2 p) {
     return mix(0.06, max(line.x, line.y), coverage);
 }
 
+// A hash of a lattice point in [0, 1) (Dave Hoskins' hash without sine: the same on every GPU).
+float lattice_hash(vec3 p) {
+    p = fract(p * 0.1031);
+    p += dot(p, p.zyx + 31.32);
+    return fract((p.x + p.y) * p.z);
+}
+
+// Value noise in [0, 1]: the lattice's hashes blended trilinearly with a smooth step; two octaves.
+float value_noise(vec3 p) {
+    vec3 i = floor(p);
+    vec3 f = fract(p);
+    f = f * f * (3.0 - 2.0 * f);
+    float x00 = mix(lattice_hash(i), lattice_hash(i + vec3(1, 0, 0)), f.x);
+    float x10 = mix(lattice_hash(i + vec3(0, 1, 0)), lattice_hash(i + vec3(1, 1, 0)), f.x);
+    float x01 = mix(lattice_hash(i + vec3(0, 0, 1)), lattice_hash(i + vec3(1, 0, 1)), f.x);
+    float x11 = mix(lattice_hash(i + vec3(0, 1, 1)), lattice_hash(i + vec3(1, 1, 1)), f.x);
+    return mix(mix(x00, x10, f.y), mix(x01, x11, f.y), f.z);
+}
+
+// The albedo texture of Surface, per channel in [0, 1]: a grey pattern of two octaves and a
+// weaker one of its own per channel (a mottled colour), each part at its own place in the noise.
+vec3 albedo_texture(vec3 body, int part) {
+    vec3 p = body / u_texture_cell + u_texture_offset + float(part) * vec3(7.31, 3.17, 5.53);
+    float grey = 0.65 * value_noise(p) + 0.35 * value_noise(2.03 * p + 17.0);
+    vec3 colour = vec3(value_noise(p + 41.0), value_noise(p + 59.0), value_noise(p + 83.0));
+    return 0.7 * vec3(grey) + 0.3 * colour;
+}
+
 void main() {
     int part = v_part;
     vec3 geometric = normalize(v_normal);
+    if (u_flat == 1) {
+        // The triangle's own plane from the screen-space derivatives, turned to the side the
+        // mesh's normal is on (the derivatives' handedness follows the window, not the mesh).
+        vec3 face = cross(dFdx(v_cam), dFdy(v_cam));
+        if (dot(face, face) > 1e-20) {
+            face = normalize(face);
+            geometric = dot(face, geometric) < 0.0 ? -face : face;
+        }
+    }
     vec3 n = geometric;
     vec3 albedo = u_albedo[part];
+    if (u_texture_contrast > 0.0) {
+        albedo *= 1.0 + u_texture_contrast * (2.0 * albedo_texture(v_body, part) - 1.0);
+    }
     vec3 spec = u_specular[part];
     float shininess = u_shininess[part];
     int pattern = u_pattern[part];

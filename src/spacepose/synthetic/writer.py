@@ -65,6 +65,8 @@ from spacepose.synthetic.appearance import (
     appearance_rng,
     randomizes_sequence,
     sample_appearance,
+    sample_surface,
+    surface_rng,
 )
 from spacepose.synthetic.camera_effects import apply_camera
 from spacepose.synthetic.mesh_model import DEFAULT_KEYPOINTS, Units, UpAxis
@@ -77,7 +79,7 @@ from spacepose.synthetic.renderer import (
     configure_llvmpipe_threads,
 )
 from spacepose.synthetic.fleet import fleet_spacecraft
-from spacepose.synthetic.spacecraft import Part, SpacecraftModel, proba2_model
+from spacepose.synthetic.spacecraft import SpacecraftModel, proba2_model
 
 EXTRAS = ("depth", "mask", "flow")
 BACKGROUND_CHOICES = ("earth", "space", "mixed")
@@ -328,7 +330,7 @@ def sample_sequence_plan(
 
 def sample_sequence_appearance(
     index: int, options: GeneratorOptions, trajectory: trajectories.Trajectory, sequence_scene: scene.Scene,
-    parts: dict[int, Part],
+    model: SpacecraftModel,
 ) -> tuple[Appearance | None, scene.Scene]:
     """The randomised look of sequence ``index`` and its scene with that look's lighting and
     background, or (None, the scene unchanged) for the default look. Drawn from the appearance's
@@ -338,7 +340,10 @@ def sample_sequence_appearance(
     rng = appearance_rng(options.seed, index)
     times = np.arange(options.frames) / options.fps
     target = np.median(trajectory.pose_at(times)[1], axis=0)
-    look = sample_appearance(rng, parts, target, options.appearance_ranges)
+    look = sample_appearance(rng, model.parts, target, options.appearance_ranges)
+    if options.appearance_ranges.surfaces_on():
+        surface = sample_surface(surface_rng(options.seed, index), options.appearance_ranges, model.bounding_radius)
+        look = dataclasses.replace(look, surface=surface)
     camera = options.camera()
     half_fov = np.arctan(0.5 * min(camera.width, camera.height) / camera.K[0, 0])
     earth = scene.sample_earth(rng, half_fov) if look.background == "earth" else None
@@ -427,11 +432,14 @@ class SequenceWriter:
         rng, trajectory, sequence_scene, bin_name = sample_sequence_plan(job.index, opts)
         noise_base = int(rng.integers(0, 2**30))
         model = self._sequence_model(job)
-        look, sequence_scene = sample_sequence_appearance(job.index, opts, trajectory, sequence_scene, model.parts)
+        look, sequence_scene = sample_sequence_appearance(job.index, opts, trajectory, sequence_scene, model)
         times = np.arange(opts.frames) / opts.fps
         qs, ts = trajectory.pose_at(times)
         self.renderer.set_scene(sequence_scene)
-        self.renderer.set_materials(None if look is None else look.materials, 1.0 if look is None else look.pattern_strength)
+        if look is None:
+            self.renderer.set_materials(None)
+        else:
+            self.renderer.set_materials(look.materials, look.pattern_strength, look.surface)
         exposure_s = opts.exposure_s if opts.motion_blur else 0.0
         if look is not None:
             exposure_s = look.blur_exposure_s
