@@ -2,14 +2,17 @@
 self-training against test-time adaptation, MA against N-MA.
 
     python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera] \
-        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [KEY=VALUE ...]
+        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [--footage long:10x150] [KEY=VALUE ...]
 
 Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
 MA and N-MA models of ``--arm``, default the baseline; ``--synthetic``: the labelled set mixed in,
 default the default look's, ``randomized`` for an arm trained on randomised looks). For each shifted look, the look's test sequences are cut in
 two: the first half is the unlabelled footage (its labels never trained on; compared only, as
-``spacepose adapt`` reports them) and the second half the held-out test set. Each model is
-evaluated on the held-out half before, after self-training (``pipeline.adapt.adapt``: rounds of
+``spacepose adapt`` reports them) and the second half the held-out test set; with ``--footage
+long:NxF`` the footage is instead N long sequences of F frames of scenes no split holds (the demo's
+held-out long sequences, ``long_footage``) restyled in the look, the scale ``spacepose adapt`` is
+timed at, and the whole test split is held out. Each model is
+evaluated on the held-out sequences before, after self-training (``pipeline.adapt.adapt``: rounds of
 ``--steps`` steps mixing the pseudo-labels with the ``--synthetic`` set's training split, under
 both guards) and after test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
 turns and annotated boxes, the in-domain test split alongside (adaptation should never leave a
@@ -44,6 +47,22 @@ def halves(look: Dataset) -> tuple[Dataset, Dataset]:
     return footage, held_out
 
 
+def long_footage(root: Path, seed: int, look: str, sequences: int, frames: int) -> Dataset:
+    """Unlabelled footage at the demo's scale: ``sequences`` long sequences of ``frames`` frames
+    (the demo's held-out long sequences, ``pipeline.demo.generate_long_data``: seed + 500, scenes no
+    split holds) restyled in ``look`` (its own seed + 500 draws), made when missing."""
+    from spacepose.pipeline.demo import DemoPlan, generate_long_data
+    from spacepose.synthetic.restyle import restyle_dataset
+
+    folder = root / f"footage-long-{sequences}x{frames}"
+    plan = DemoPlan(seed=seed, long_sequences=sequences, long_frames=frames)
+    default = generate_long_data(folder, plan, progress=False)
+    out = folder / "looks" / look
+    if not (out / "dataset.json").exists():
+        restyle_dataset(default, out, look, seed=seed + 500, splits=["test"], progress=False)
+    return load_dataset(out)
+
+
 def evaluated(checkpoint: Path, dataset: Dataset, out: Path) -> dict:
     from spacepose.models.loading import load_model
 
@@ -70,17 +89,28 @@ def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, o
 
 def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm: str = "baseline",
              synthetic_set: str = "default", models: tuple[str, ...] = tuple(MODELS),
-             overrides: list[str] | None = None) -> list[dict]:
+             overrides: list[str] | None = None, footage_kind: str = "halves") -> list[dict]:
+    """Each of ``models`` before and after adapting to ``look``. footage_kind: "halves" (the look's
+    test split cut in two, ``halves``) or "long:NxF" (``long_footage``; the whole test split held out)."""
     root = shift / f"seed{seed}"
     default = load_dataset(root / "default" / "data")
     synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
     in_domain = dataclasses.replace(default, splits={"test": default.split("test")})
-    footage, held_out = halves(load_dataset(root / "looks" / look))
+    shifted = load_dataset(root / "looks" / look)
+    if footage_kind == "halves":
+        footage, held_out = halves(shifted)
+    else:
+        count, frames = parse_long(footage_kind)
+        footage, held_out = long_footage(root, seed, look, count, frames), shifted
     rows = []
     for label, folder in ((label, MODELS[label]) for label in models):
         start = root / "arms" / arm / folder / "best.pt"
         base = out / f"seed{seed}" / arm / look / folder if arm != "baseline" else out / f"seed{seed}" / look / folder
+        footage_name = footage_label(footage_kind, plan.footage_repeats)
+        if footage_name != "halves":
+            base = base.parent / f"{folder}-{footage_name.replace(':', '-').replace(' ', '-')}"
         row = {"seed": seed, "look": look, "model": label, "arm": arm, "synthetic": synthetic_set,
+               "footage": footage_name,
                "before": evaluated(start, held_out, base / "eval-before"),
                "before_in_domain": evaluated(start, in_domain, base / "eval-before-in-domain")}
         for mode in ("self-training", "tta"):
@@ -109,15 +139,33 @@ def table(rows: list[dict]) -> str:
         synthetic = " -> ".join(f"{e['synthetic_val']['pck10']:.2f}" for e in st["rounds"] if e.get("synthetic_val")) or "-"
         in_domain = " / ".join(f"{m['pck10_pred']:.2f}" for m in (
             r["before_in_domain"], r["self-training"]["after_in_domain"], r["tta"]["after_in_domain"]))
-        lines.append(f"| {r['seed']} | {r.get('arm', 'baseline')} | {r['look']} | {r['model']} | {_cell(r['before'])} | "
+        footage = "" if r.get("footage", "halves") == "halves" else f" ({r['footage']})"
+        lines.append(f"| {r['seed']} | {r.get('arm', 'baseline')} | {r['look']}{footage} | {r['model']} | {_cell(r['before'])} | "
                      f"{_cell(r['self-training']['after'])} | {_cell(r['tta']['after'])} | {in_domain} | "
                      f"{kept} of {len(st['rounds']) - 1} | {shown} | {synthetic} | "
                      f"{st.get('benchmark_minutes', float('nan')):.1f} |")
     return "\n".join(lines) + "\n"
 
 
+def parse_long(kind: str) -> tuple[int, int]:
+    """"long:NxF" -> (N sequences, F frames); ValueError naming what was expected otherwise."""
+    try:
+        prefix, size = kind.split(":")
+        count, frames = (int(x) for x in size.split("x"))
+    except ValueError:
+        prefix, count, frames = "", 0, 0
+    if prefix != "long" or count < 1 or frames < 16:
+        raise ValueError(f"--footage {kind!r}: expected halves or long:NxF (N >= 1 sequences of F >= 16 frames)")
+    return count, frames
+
+
+def footage_label(kind: str, repeats: int) -> str:
+    """A row's footage: its kind, and how often each pseudo-labelled sequence repeats when not once."""
+    return kind if repeats == 1 else f"{kind} x{repeats}"
+
+
 def _key(row: dict) -> tuple:
-    return row["seed"], row.get("arm", "baseline"), row["look"], row["model"]
+    return row["seed"], row.get("arm", "baseline"), row["look"], row["model"], row.get("footage", "halves")
 
 
 def merged(results: Path, new: list[dict]) -> list[dict]:
@@ -146,6 +194,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr-ratio", type=float, default=None,
                         help="the rounds' rate over the checkpoint's fine-tuning rate (spacepose adapt --lr-ratio; "
                              "default AdaptPlan's; the records before it ran at 1)")
+    parser.add_argument("--footage", default="halves",
+                        help="the unlabelled footage: halves (the first half of the look's test sequences, the "
+                             "second half held out) or long:NxF (N held-out long sequences of F frames restyled "
+                             "in the look, e.g. long:10x150, the whole test split held out)")
+    parser.add_argument("--footage-repeats", type=int, default=1,
+                        help="times each pseudo-labelled sequence enters a round's training split (AdaptPlan)")
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                         help="overrides of the self-training rounds (spacepose adapt's), e.g. track.sure_confidence=0.5")
@@ -154,13 +208,20 @@ def main(argv: list[str] | None = None) -> int:
     rows = json.loads(results.read_text()) if results.exists() else []
     if not args.table:
         lr_ratio = {} if args.lr_ratio is None else {"lr_ratio": args.lr_ratio}
-        plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed, **lr_ratio)
+        plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed, footage_repeats=args.footage_repeats,
+                         **lr_ratio)
+        if args.footage != "halves":
+            try:
+                parse_long(args.footage)
+            except ValueError as error:
+                parser.error(str(error))
         done = {_key(r) for r in rows}
         for look in args.looks:
-            missing = tuple(m for m in args.models if (args.seed, args.arm, look, m) not in done)
+            footage = footage_label(args.footage, args.footage_repeats)
+            missing = tuple(m for m in args.models if (args.seed, args.arm, look, m, footage) not in done)
             if missing:
                 rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,
-                                                missing, args.overrides))
+                                                missing, args.overrides, args.footage))
     print(table(rows), end="")
     return 0
 

@@ -104,12 +104,33 @@ def test_the_synthetic_guard_is_measured_against_the_model_before_adaptation() -
         adapt_module.AdaptPlan(synthetic_drop=-1.0)
 
 
+def test_the_footage_repeats_in_the_rounds_training_split(setting) -> None:
+    synthetic = load_dataset(setting[0])
+    pseudo = list(load_dataset(setting[1]).split("test"))
+    joined = adapt_module.training_set(synthetic, pseudo, repeats=3)
+    train = synthetic.split("train")
+    assert joined.split("train")[:len(train)] == train and joined.split("train")[len(train):] == pseudo * 3
+    assert joined.split("val") == synthetic.split("val")
+    for bad in (0, 101):
+        with pytest.raises(ConfigError, match="--footage-repeats"):
+            adapt_module.AdaptPlan(footage_repeats=bad)
+
+
+def test_a_round_trains_on_the_repeated_footage(setting, tmp_path) -> None:
+    synthetic, footage, checkpoint = setting
+    plan = adapt_module.AdaptPlan(rounds=1, steps=1, footage_repeats=2)
+    record = adapt_module.adapt(checkpoint, load_dataset(footage), "test", load_dataset(synthetic), tmp_path / "a",
+                                plan, overrides=QUICK, progress=False)
+    assert record["rounds"][1]["footage_repeats"] == 2 and record["rounds"][1]["trained_on_pseudo_labels"] > 0
+
+
 def test_the_help_states_the_plans_defaults(capsys) -> None:
     with pytest.raises(SystemExit):
         main(["adapt", "--help"])
     shown = " ".join(capsys.readouterr().out.split())
     assert f"(default {adapt_module.AdaptPlan.synthetic_drop})" in shown
     assert f"(default {adapt_module.AdaptPlan.lr_ratio})" in shown
+    assert f"(default {adapt_module.AdaptPlan.footage_repeats})" in shown
 
 
 def test_the_rounds_fine_tune_at_the_plans_share_of_the_checkpoints_rate() -> None:
@@ -183,6 +204,22 @@ def test_the_benchmark_keeps_rows_another_run_wrote_meanwhile(tmp_path) -> None:
     rows = benchmark.merged(results, [{**row, "value": 2}])  # the same row again replaces it
     assert sorted((r["seed"], r["value"]) for r in rows) == [(0, 2), (1, 1)]
     assert json.loads(results.read_text()) == rows
+
+
+def test_the_benchmark_reads_its_footage_kind_and_keeps_each_kinds_rows(tmp_path) -> None:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("adapt_benchmark", Path(__file__).parents[1] / "benchmarks" / "adapt.py")
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+    assert benchmark.parse_long("long:10x150") == (10, 150)
+    for bad in ("long:10", "short:10x150", "long:0x150", "long:10x8", "long:axb"):
+        with pytest.raises(ValueError, match="expected halves or long:NxF"):
+            benchmark.parse_long(bad)
+    row = {"seed": 0, "arm": "a", "look": "camera", "model": "MA", "value": 1}  # written before footage kinds
+    benchmark.merged(tmp_path / "results.json", [row])
+    rows = benchmark.merged(tmp_path / "results.json", [{**row, "footage": "long:10x150", "value": 2}])
+    assert sorted(r["value"] for r in rows) == [1, 2]  # a long-footage row beside the halves' row
 
 
 def test_a_footage_with_no_sure_frame_says_where_its_confidences_lie():

@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # The defaults live in AdaptPlan (this module must not import torch for --help).
     parser.add_argument("--lr-ratio", type=float, default=None,
                         help="the rounds' learning rate over the checkpoint's fine-tuning rate (default 0.25)")
+    parser.add_argument("--footage-repeats", type=int, default=None,
+                        help="times each pseudo-labelled sequence enters a round's training split beside the "
+                             "synthetic one, the footage's share of the batches (default 1)")
     parser.add_argument("--synthetic-drop", type=float, default=None,
                         help="points of PCK@10 on --synthetic's val split a round may lose against the model "
                              "before adaptation (default 0.5)")
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
     from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
 
-    given = {"synthetic_drop": args.synthetic_drop, "lr_ratio": args.lr_ratio}
+    given = {"synthetic_drop": args.synthetic_drop, "lr_ratio": args.lr_ratio, "footage_repeats": args.footage_repeats}
     plan = AdaptPlan(rounds=args.rounds, steps=args.steps,  # checks the values before any loading
                      **{key: value for key, value in given.items() if value is not None})
     footage, split = common.load_footage(args)

@@ -61,7 +61,9 @@ class AdaptPlan:
     ``disagreement_growth`` (a ratio), its supported share falls by more than ``supported_drop``
     (shares in [0, 1]) without that angle falling by the same ratio or by more than
     ``supported_drop_max`` at all (``round_is_better``), or its PCK@10 on the synthetic set's val
-    split falls more than ``synthetic_drop`` points below the starting model's."""
+    split falls more than ``synthetic_drop`` points below the starting model's. Each pseudo-labelled
+    sequence enters a round's training split ``footage_repeats`` times (the footage's share of the
+    batches: 1 gives it its frames' share of the joined set)."""
 
     rounds: int = 2
     steps: int = 400
@@ -74,11 +76,14 @@ class AdaptPlan:
     supported_drop_max: float = 0.05
     disagreement_growth: float = 1.1
     synthetic_drop: float = 0.5
+    footage_repeats: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or self.steps < 1:
             raise ConfigError(f"--rounds {self.rounds} and --steps {self.steps} must be >= 1")
+        if not 1 <= self.footage_repeats <= 100:
+            raise ConfigError(f"--footage-repeats {self.footage_repeats}: expected a whole number of times in [1, 100]")
         if not 0.0 < self.lr_ratio <= 10.0:
             raise ConfigError(f"--lr-ratio {self.lr_ratio}: expected the rounds' rate over the checkpoint's fine-tuning "
                               "rate in (0, 10]")
@@ -292,10 +297,10 @@ def refusal(what: str, consistent: bool, after: dict[str, float] | None, start: 
 # One round
 
 
-def training_set(synthetic: Dataset, pseudo: list[Sequence]) -> Dataset:
+def training_set(synthetic: Dataset, pseudo: list[Sequence], repeats: int = 1) -> Dataset:
     """The synthetic set's train split joined by the pseudo-labelled sequences (which keep their
-    own camera); its val split, if any, for validation."""
-    splits = {"train": list(synthetic.split("train")) + pseudo}
+    own camera), each ``repeats`` times; its val split, if any, for validation."""
+    splits = {"train": list(synthetic.split("train")) + pseudo * repeats}
     if "val" in synthetic.splits:
         splits["val"] = list(synthetic.split("val"))
     return dataclasses.replace(synthetic, splits=splits)
@@ -313,11 +318,11 @@ def round_config(cfg: Config, start: Path, plan: AdaptPlan, round_index: int, ov
 
 
 def run_round(cfg: Config, synthetic: Dataset, pseudo: list[Sequence], run_dir: Path, device: torch.device,
-              progress: bool) -> Path:
+              progress: bool, footage_repeats: int = 1) -> Path:
     """Fine-tune into ``run_dir`` (resumed when a previous attempt left a last.pt); its best.pt."""
     from spacepose.train import train
 
-    dataset = training_set(synthetic, pseudo)
+    dataset = training_set(synthetic, pseudo, footage_repeats)
     resume = (run_dir / "last.pt").exists() and not (run_dir / "best.pt").exists()
     if not (run_dir / "best.pt").exists():
         train(cfg, dataset, run_dir, resume=resume, device=str(device), progress=progress, train_split="train",
@@ -394,10 +399,10 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
             break
         t0 = time.monotonic()
         candidate = run_round(round_config(cfg, kept, plan, k, overrides), synthetic, pseudo, out / f"round-{k}",
-                              device, progress)
+                              device, progress, plan.footage_repeats)
         after = _track(candidate, footage, split, device, tracking)
         entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,
-                 "trained_on_pseudo_labels": sum(len(s) for s in pseudo), **consistency(after),
+                 "trained_on_pseudo_labels": sum(len(s) for s in pseudo), "footage_repeats": plan.footage_repeats, **consistency(after),
                  **compare_rounds(after, current),
                  "agreement_with_previous_deg": agreement_deg(after, current),
                  "pseudo_label_error": pseudo_label_error(after),
