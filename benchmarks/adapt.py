@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 
+from spacepose.config import ConfigError
 from spacepose.data import load_dataset
 from spacepose.data.records import Dataset
 from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
@@ -208,16 +209,16 @@ def main(argv: list[str] | None = None) -> int:
     rows = json.loads(results.read_text()) if results.exists() else []
     if not args.table:
         lr_ratio = {} if args.lr_ratio is None else {"lr_ratio": args.lr_ratio}
-        plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed, footage_repeats=args.footage_repeats,
-                         **lr_ratio)
-        if args.footage != "halves":
-            try:
+        try:
+            plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed,
+                             footage_repeats=args.footage_repeats, **lr_ratio)
+            if args.footage != "halves":
                 parse_long(args.footage)
-            except ValueError as error:
-                parser.error(str(error))
+        except (ConfigError, ValueError) as error:
+            parser.error(str(error))
         done = {_key(r) for r in rows}
+        footage = footage_label(args.footage, args.footage_repeats)
         for look in args.looks:
-            footage = footage_label(args.footage, args.footage_repeats)
             missing = tuple(m for m in args.models if (args.seed, args.arm, look, m, footage) not in done)
             if missing:
                 rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,

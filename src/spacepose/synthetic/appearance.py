@@ -23,8 +23,8 @@
 Every draw comes from ``SeedSequence([seed, sequence, APPEARANCE_SALT])``, a stream of its own: the
 default look draws nothing from it, so default datasets keep their bytes, and a randomised dataset
 is the same bytes for the same seed whatever the number of workers. The surfaces draw from a stream
-of their own (``SURFACE_SALT``), so turning them on leaves every other draw of a sequence as it was. ``Appearance.info()`` is what
-``dataset.json`` records per sequence.
+of their own (``SURFACE_SALT``), so turning them on leaves every other draw of a sequence as it
+was. ``Appearance.info()`` is what ``dataset.json`` records per sequence.
 
 ``--appearance mixed`` draws the randomised look for the odd-numbered sequences and keeps the
 default look for the even ones: each sequence is byte for byte the one of the same seed's default
@@ -186,9 +186,10 @@ class Surface:
 
     flat: shade every triangle with its own plane's normal instead of the mesh's interpolated
     ones. texture_contrast in [0, 1]: a value-noise pattern n in [0, 1] per channel (mostly grey,
-    a little colour) multiplies each part's albedo by 1 + contrast * (2 n - 1) (0: no texture); texture_cell_m: the noise's cell in body
-    metres; texture_offset (3,): where in the noise the body sits (each part is offset further
-    by its id, so parts differ). The default is the renderer without either.
+    a little colour) multiplies each part's albedo by 1 + contrast * (2 n - 1) (0: no texture);
+    texture_cell_m: the noise's cell in body metres; texture_offset (3,): where in the noise the
+    body sits (each part is offset further by its id, so parts differ). The default is the
+    renderer without either.
     """
 
     flat: bool = False

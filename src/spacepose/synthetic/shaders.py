@@ -112,7 +112,7 @@ float lattice_hash(vec3 p) {
     return fract((p.x + p.y) * p.z);
 }
 
-// Value noise in [0, 1]: the lattice's hashes blended trilinearly with a smooth step; two octaves.
+// Value noise in [0, 1], one octave: the lattice's hashes blended trilinearly with a smooth step.
 float value_noise(vec3 p) {
     vec3 i = floor(p);
     vec3 f = fract(p);
