@@ -402,8 +402,7 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
                               device, progress, plan.footage_repeats)
         after = _track(candidate, footage, split, device, tracking)
         entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,
-                 "trained_on_pseudo_labels": sum(len(s) for s in pseudo), "footage_repeats": plan.footage_repeats,
-                 **consistency(after),
+                 "trained_on_pseudo_labels": sum(len(s) for s in pseudo), "footage_repeats": plan.footage_repeats, **consistency(after),
                  **compare_rounds(after, current),
                  "agreement_with_previous_deg": agreement_deg(after, current),
                  "pseudo_label_error": pseudo_label_error(after),
