@@ -173,6 +173,21 @@ ARMS = {
     # ...from that start trained 6,000 more steps at half its rate (EXPOSURE_LONG_START).
     "mix+aug+colour+zoo-exposure-long+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
                                                    built_start=EXPOSURE_LONG_START),
+    # ...with the flow entering the motion tokens at 4x and 10x the preset's scale (model.flow.scale).
+    "mix+aug+colour+zoo-exposure-long+sigma1+flow0.2": Arm("mixed", AUGMENT_STRONG_COLOUR + ("model.flow.scale=0.2",),
+                                                           heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
+    "mix+aug+colour+zoo-exposure-long+sigma1+flow0.5": Arm("mixed", AUGMENT_STRONG_COLOUR + ("model.flow.scale=0.5",),
+                                                           heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
+    # ...with motion-aware targets that encode the motion at this crop size: on 64 x 64 crops a
+    # keypoint moves about a heatmap px in g frames, below the preset's threshold (1 heatmap px), so
+    # its neighbour maps are drawn circular; here elliptical from a quarter px, twice as long at 1 px.
+    "mix+aug+colour+zoo-exposure-long+sigma1+motion-law": Arm(
+        "mixed", AUGMENT_STRONG_COLOUR + ("data.heatmap.motion_threshold=0.25", "data.heatmap.elongation=1.0"),
+        heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
+    # ...and with no flow at all (scale 0: the motion tokens are the position embedding alone), the
+    # motion-aware architecture without motion.
+    "mix+aug+colour+zoo-exposure-long+sigma1+flow0": Arm("mixed", AUGMENT_STRONG_COLOUR + ("model.flow.scale=0",),
+                                                         heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
     # ...from the same recipe on data whose surfaces are randomised too (SURFACES_START).
     "mix+aug+colour+zoo-exposure-surfaces+sigma1": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
                                                        built_start=SURFACES_START),

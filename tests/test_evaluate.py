@@ -455,3 +455,66 @@ def test_evaluation_reads_points_json_as_the_checkpoint_was_trained(tmp_path: Pa
         assert dataset.mockup_scale == "divide"
         np.testing.assert_allclose(dataset.keypoints_3d, truth.keypoints_3d * 4.0)  # metres / r^2 at r = 0.5
     assert len(seen) == 2
+
+
+def test_a_handed_flow_replaces_the_models_own_estimate(labelled_data: Path) -> None:
+    """``predict_annotated(flow_of=...)``: every view of every batch runs on the flow handed over."""
+    cfg = inference.inference_config(tiny_config())
+    dataset = load_dataset(labelled_data)
+    model = build_model(cfg, load_weights=False).eval()
+    seen: list[torch.Tensor | None] = []
+    own_forward = model.forward
+
+    def recording_forward(images: torch.Tensor, flow: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        seen.append(flow)
+        return own_forward(images, flow)
+
+    model.forward = recording_forward
+    loader = inference.annotated_loader(cfg, dataset, "test", torch.device("cpu"), with_flow=False, workers=0)
+
+    def handed(batch: dict) -> torch.Tensor:
+        return torch.full((len(batch["images"]), 2, 2, 64, 64), 3.0)
+
+    predictions = inference.predict_annotated(model, loader, cfg, dataset, "test", "cpu", solve_poses=False,
+                                              progress=False, flow_of=handed)
+    assert len(predictions.keypoints) == 12 and len(seen) == -(-12 // cfg.eval.batch_size)
+    assert all(flow is not None and torch.all(flow == 3.0) for flow in seen)
+
+
+def test_the_flow_reliance_benchmark_changes_the_flow_and_weighs_the_map_errors() -> None:
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "benchmarks" / "flow_reliance.py"
+    spec = importlib.util.spec_from_file_location("flow_reliance", path)
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+
+    class KnownFlow:
+        def compute_flow(self, images: torch.Tensor) -> torch.Tensor:  # neighbour k's flow is k + the pixel value
+            return images[:, :1, :2].float() + torch.arange(2.0).view(1, 2, 1, 1, 1)
+
+    images = torch.randint(0, 255, (2, 3, 3, 4, 4), dtype=torch.uint8)
+    batch = {"images": images, "affine": torch.eye(3).expand(2, 3, 3)}
+    own = benchmark.changed_flow(KnownFlow(), batch, "own", None)
+    assert torch.equal(own[:, 1] - own[:, 0], torch.ones_like(own[:, 0]))
+    assert torch.count_nonzero(benchmark.changed_flow(KnownFlow(), batch, "zero", None)) == 0
+    swapped = benchmark.changed_flow(KnownFlow(), batch, "swapped", None)
+    assert torch.equal(swapped[:, 0], own[:, 1]) and torch.equal(swapped[:, 1], own[:, 0])
+    other = {"images": images.flip(0), "affine": batch["affine"]}
+    assert torch.equal(benchmark.changed_flow(KnownFlow(), batch, "clean", other), own.flip(0))
+    with pytest.raises(ValueError, match="do not match"):
+        benchmark.changed_flow(KnownFlow(), batch, "clean", {"images": images, "affine": 2 * batch["affine"]})
+
+    class EchoMaps(torch.nn.Module):  # the final map is the target's, the motion-aware maps are zero
+        target_slot, neighbour_slots = 1, (0, 2)
+
+        def forward(self, images: torch.Tensor, flow: torch.Tensor) -> dict[str, torch.Tensor]:
+            return {"final": targets[:, 1], "motion": torch.zeros_like(targets[:, [0, 2]])}
+
+    targets = torch.rand(2, 3, 4, 5, 5)
+    weights = torch.ones(2, 3, 4)
+    weights[0, 2] = 0.0  # a neighbour map without weight counts nothing
+    errors = benchmark.map_errors(EchoMaps(), [{"images": images, "heatmaps": targets, "weights": weights}],
+                                  lambda batch: None)
+    expected_motion = (targets[:, [0, 2]] ** 2 * weights[:, [0, 2], :, None, None]).mean().item()
+    assert errors["final_mse"] == 0.0 and errors["motion_mse"] == pytest.approx(expected_motion)

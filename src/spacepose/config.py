@@ -359,7 +359,7 @@ class TrackConfig:
     sure_confidence: float = 0.8
     # A heatmap's peak, and so the confidence, depends on how the model was trained: the keypoints'
     # mean confidence of a model's typical frame is 0.96 for the cpu preset's sigma-2 heatmaps and
-    # 0.64 (single-frame) or 0.81 (motion-aware, whose targets stretch along the motion) for sigma-1
+    # 0.64 (single-frame) or 0.81 (motion-aware) for sigma-1
     # ones, which never reach 0.8. confidence_scale "validation" reads sure_confidence as stated for
     # a model of the cpu preset's scale (CPU_CONFIDENCE_MEDIAN): when a checkpoint is loaded it
     # becomes sure_confidence x its validation's median frame confidence (the checkpoint's

@@ -3,6 +3,7 @@ keypoints), as the paper assumes: a DataLoader of ``TripletDataset`` samples, in
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -88,11 +89,15 @@ def predict_annotated(
     device: torch.device | str,
     solve_poses: bool = True,
     progress: bool = True,
+    flow_of: Callable[[dict[str, Any]], torch.Tensor] | None = None,
 ) -> Predictions:
     """Run the model over a DataLoader of ``TripletDataset`` samples and solve PnP per frame.
 
     The loader may cover any subset of the split (``sequence_index`` / ``frame_index`` identify the
     frames). PnP uses ``dataset.camera`` and each sequence's 3D keypoints with ``cfg.eval``.
+    ``flow_of``: the flow a motion-aware model is handed for a batch, float (B, K, 2, H, W) crop px
+    (e.g. another estimate, to measure what the model reads from it); None: the batch's
+    ground-truth flow for an oracle model, else the model's own estimator.
     """
     device = torch.device(device)
     codec, _ = build_codecs(cfg)
@@ -103,6 +108,8 @@ def predict_annotated(
         flow = batch["flow"] if oracle else None
         if oracle and flow is None:
             raise ValueError("model.flow.model = oracle needs a loader with with_flow=True")
+        if flow_of is not None:
+            flow = flow_of(batch)
         keypoints, confidence = infer_keypoints(model, batch["images"], cfg, codec, device, flow)
         _collect_batch(parts, batch, keypoints, confidence, cfg)
     n = dataset.num_keypoints
