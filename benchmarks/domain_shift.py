@@ -147,6 +147,7 @@ class Arm:
     crop_size: int | None = None  # the arms' crop side in px (DemoPlan.crop_size; None: the cpu preset's 64)
     built_start: ZooEntry | None = None
     encoder_only: bool = True  # False: the whole start, its decoder too (DemoPlan.encoder_only)
+    steps: int | None = None  # each model's optimiser steps (None: ARM_STEPS)
 
 
 ARMS = {
@@ -184,6 +185,12 @@ ARMS = {
     "mix+aug+colour+zoo-exposure-long+sigma1+motion-law": Arm(
         "mixed", AUGMENT_STRONG_COLOUR + ("data.heatmap.motion_threshold=0.25", "data.heatmap.elongation=1.0"),
         heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
+    # ...both laws at 2.5 times the steps: whether the motion pays with longer training.
+    "mix+aug+colour+zoo-exposure-long+sigma1+steps2000": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
+                                                             built_start=EXPOSURE_LONG_START, steps=2000),
+    "mix+aug+colour+zoo-exposure-long+sigma1+motion-law+steps2000": Arm(
+        "mixed", AUGMENT_STRONG_COLOUR + ("data.heatmap.motion_threshold=0.25", "data.heatmap.elongation=1.0"),
+        heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START, steps=2000),
     # ...and with no flow at all (scale 0: the motion tokens are the position embedding alone), the
     # motion-aware architecture without motion.
     "mix+aug+colour+zoo-exposure-long+sigma1+flow0": Arm("mixed", AUGMENT_STRONG_COLOUR + ("model.flow.scale=0",),
@@ -220,7 +227,7 @@ ARM_TEST_ROTATIONS = 4
 def arm_plan(seed: int, arm: Arm, start: str) -> DemoPlan:
     """The demo plan an arm trains with from ``start`` (its data come from ``arm_data``)."""
     return DemoPlan(seed=seed, overrides=arm.augment, start=start, long_sequences=0, heatmap_sigma=arm.heatmap_sigma,
-                    crop_size=arm.crop_size, encoder_only=arm.encoder_only, steps=ARM_STEPS,
+                    crop_size=arm.crop_size, encoder_only=arm.encoder_only, steps=arm.steps or ARM_STEPS,
                     test_rotations=ARM_TEST_ROTATIONS)
 
 

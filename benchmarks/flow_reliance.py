@@ -91,7 +91,8 @@ class Variant:
         model, cfg, self.device = model_for_inference(checkpoint, "cpu")
         if not getattr(model, "uses_flow", False):
             raise SystemExit(f"{checkpoint}: a single-frame model has no flow to change")
-        self.model, self.cfg, self.checkpoint, self.variant, self.split = model, inference_config(cfg), checkpoint, variant, split
+        self.model, self.cfg = model, inference_config(cfg)
+        self.checkpoint, self.variant, self.split = checkpoint, variant, split
         self.dataset = load_dataset(data, mockup_scale=cfg.data.mockup_scale)
         self.loader = annotated_loader(self.cfg, self.dataset, split, self.device, with_flow=False, workers=0)
         self.flow_set = load_dataset(flow_data, mockup_scale=cfg.data.mockup_scale) if variant == "clean" else None

@@ -105,11 +105,9 @@ def predict_annotated(
     oracle = needs_oracle_flow(model, cfg)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in _PARTS}
     for batch in progress_bar(loader, desc=f"evaluate {split}", unit="batch", enabled=progress):
-        flow = batch["flow"] if oracle else None
+        flow = flow_of(batch) if flow_of is not None else batch["flow"] if oracle else None
         if oracle and flow is None:
             raise ValueError("model.flow.model = oracle needs a loader with with_flow=True")
-        if flow_of is not None:
-            flow = flow_of(batch)
         keypoints, confidence = infer_keypoints(model, batch["images"], cfg, codec, device, flow)
         _collect_batch(parts, batch, keypoints, confidence, cfg)
     n = dataset.num_keypoints
