@@ -135,6 +135,12 @@ SURFACES_START = dataclasses.replace(
 )
 
 
+# Motion-aware targets that encode the motion on 64 x 64 crops, where a keypoint moves about a
+# heatmap px in g frames, below the preset's threshold (1 heatmap px) that draws its neighbour maps
+# circular: here elliptical from a quarter px, twice as long at 1 px.
+MOTION_LAW = ("data.heatmap.motion_threshold=0.25", "data.heatmap.elongation=1.0")
+
+
 @dataclass(frozen=True)
 class Arm:
     """One training recipe: the training data's look, the augmentation, the encoder's start (a zoo
@@ -179,17 +185,15 @@ ARMS = {
                                                            heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
     "mix+aug+colour+zoo-exposure-long+sigma1+flow0.5": Arm("mixed", AUGMENT_STRONG_COLOUR + ("model.flow.scale=0.5",),
                                                            heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
-    # ...with motion-aware targets that encode the motion at this crop size: on 64 x 64 crops a
-    # keypoint moves about a heatmap px in g frames, below the preset's threshold (1 heatmap px), so
-    # its neighbour maps are drawn circular; here elliptical from a quarter px, twice as long at 1 px.
+    # ...with motion-aware targets that encode the motion at this crop size (MOTION_LAW).
     "mix+aug+colour+zoo-exposure-long+sigma1+motion-law": Arm(
-        "mixed", AUGMENT_STRONG_COLOUR + ("data.heatmap.motion_threshold=0.25", "data.heatmap.elongation=1.0"),
+        "mixed", AUGMENT_STRONG_COLOUR + MOTION_LAW,
         heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START),
     # ...both laws at 2.5 times the steps: whether the motion pays with longer training.
     "mix+aug+colour+zoo-exposure-long+sigma1+steps2000": Arm("mixed", AUGMENT_STRONG_COLOUR, heatmap_sigma=1.0,
                                                              built_start=EXPOSURE_LONG_START, steps=2000),
     "mix+aug+colour+zoo-exposure-long+sigma1+motion-law+steps2000": Arm(
-        "mixed", AUGMENT_STRONG_COLOUR + ("data.heatmap.motion_threshold=0.25", "data.heatmap.elongation=1.0"),
+        "mixed", AUGMENT_STRONG_COLOUR + MOTION_LAW,
         heatmap_sigma=1.0, built_start=EXPOSURE_LONG_START, steps=2000),
     # ...and with no flow at all (scale 0: the motion tokens are the position embedding alone), the
     # motion-aware architecture without motion.
