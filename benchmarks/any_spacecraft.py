@@ -1,11 +1,11 @@
 """Any spacecraft: the demo's plan on targets no zoo entry has seen, from each zoo start.
 
     python benchmarks/any_spacecraft.py --out runs/any [--starts zoo:cpu-single-frame ...] \
-        [--targets rocket-body cubesat servicer] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R] \
+        [--targets rocket-body cubesat servicer relay] [--steps 800] [--meshes DIR] [--whole-start] [--lr-ratio R] \
         [--heatmap-sigma S] [--crop-size PX]
     python benchmarks/any_spacecraft.py --table runs/any [OUT ...]
 
-Three targets are built here from primitives with trimesh and saved as mesh files, as a user would
+Four targets are built here from primitives with trimesh and saved as mesh files, as a user would
 bring them (none is Proba-2, none is drawn by the fleet generator behind ``zoo:cpu-generic``):
 
 - ``rocket-body``: a spent upper stage (glTF binary, metres, +Y up as glTF fixes it): a 3.2 m
@@ -15,7 +15,11 @@ bring them (none is Proba-2, none is drawn by the fleet generator behind ``zoo:c
   body, two deployed wings of two panels each, unequal in length, a whip antenna and a camera lens;
 - ``servicer``: a box satellite (PLY with face colours and no materials, centimetres, +Z up): an
   80 x 56 x 32 cm gold bus, a solar panel of its footprint above it, three whips of unequal length
-  and a camera box (``servicer_mesh``).
+  and a camera box (``servicer_mesh``);
+- ``relay``: a communications relay (STL, metres, +Z up: one geometry, no colours or materials,
+  so one neutral part, the barest file a user brings): a hexagonal bus, a parabolic dish on a
+  strut off one side face, a solar wing on a yoke off the opposite face and a magnetometer boom
+  (``relay_mesh``); curved where the others are boxes and cylinders.
 
 For each target and start it runs ``spacepose demo --model FILE --start START`` (generation shared
 between the starts: same plan, same bytes), which trains MA and N-MA for ``--steps`` optimiser
@@ -37,7 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-TARGETS = ("rocket-body", "cubesat", "servicer")
+TARGETS = ("rocket-body", "cubesat", "servicer", "relay")
+# The record's crop side, as its steps and turns below: the cpu preset's 64 px, which the demo's
+# mesh plan ran before it moved to 80 (``pipeline.demo.MESH_CROP_SIZE``).
+RECORD_CROP_SIZE = 64
 
 
 def _coloured(mesh, rgba: tuple[float, float, float, float], metallic: float, roughness: float, name: str):
@@ -117,6 +124,49 @@ def servicer_mesh():
     return trimesh.util.concatenate(pieces)
 
 
+def spherical_cap(radius: float, depth: float, rings: int = 6, sectors: int = 32):
+    """An open spherical cap about +z (its pole at z = radius), ``depth`` deep, as a trimesh:
+    ``rings`` bands of ``sectors`` quads from the pole to the rim, the pole a fan."""
+    import trimesh
+
+    polar = np.arccos((radius - depth) / radius) * np.arange(1, rings + 1) / rings
+    azimuth = 2 * np.pi * np.arange(sectors) / sectors
+    ring_points = radius * np.stack([np.sin(polar)[:, None] * np.cos(azimuth), np.sin(polar)[:, None] * np.sin(azimuth),
+                                     np.cos(polar)[:, None] * np.ones(sectors)], axis=-1).reshape(-1, 3)
+    vertices = np.vstack([[0.0, 0.0, radius], ring_points])
+    nxt = (np.arange(sectors) + 1) % sectors
+    faces = [np.stack([np.zeros(sectors, int), 1 + np.arange(sectors), 1 + nxt], axis=1)]
+    for ring in range(rings - 1):
+        a, b = 1 + ring * sectors, 1 + (ring + 1) * sectors
+        faces += [np.stack([a + np.arange(sectors), b + np.arange(sectors), b + nxt], axis=1),
+                  np.stack([a + np.arange(sectors), b + nxt, a + nxt], axis=1)]
+    return trimesh.Trimesh(vertices, np.vstack(faces), process=False)
+
+
+def relay_mesh():
+    """The relay in metres, +Z up, one triangle soup: a hexagonal bus 1.2 m across and 1.6 m tall,
+    a 1.8 m dish (a spherical cap, open) facing +x on a strut from the +x face and tilted 20 deg
+    up, two solar wings 1.0 m wide on 0.4 m yokes, 2.0 m long off the -y face and 1.4 m off the +y
+    face, and a 2.0 m magnetometer boom from the top face leaning towards +y."""
+    import trimesh
+
+    move, turn = trimesh.transformations.translation_matrix, trimesh.transformations.rotation_matrix
+    bus = trimesh.creation.cylinder(0.6, 1.6, sections=6)
+    cap_radius, depth = 1.6, 0.27  # a cap 1.8 m across (chord of a 1.6 m sphere at 0.27 m depth)
+    dish = spherical_cap(cap_radius, depth)
+    # The cap's rim towards +x: turn its +z pole to -x (the concave side faces +x), tilt, place.
+    dish.apply_transform(move([1.55 + cap_radius, 0.0, 0.45]) @ turn(np.radians(-20.0), [0, 1, 0])
+                         @ turn(-np.pi / 2, [0, 1, 0]))
+    strut = trimesh.creation.box((0.9, 0.08, 0.08), move([0.95, 0.0, 0.2]))
+    wings = []
+    for side, length in ((-1.0, 2.0), (1.0, 1.4)):  # unequal: no mirror symmetry across the bus
+        wings.append(trimesh.creation.box((0.06, 0.4, 0.06), move([0.0, side * 0.72, 0.0])))
+        wings.append(trimesh.creation.box((1.0, length, 0.03), move([0.0, side * (0.92 + length / 2), 0.0])))
+    boom = trimesh.creation.cylinder(0.02, 2.0, sections=8)
+    boom.apply_transform(move([0.0, 0.34, 0.8 + 0.94]) @ turn(np.radians(-20.0), [1, 0, 0]))
+    return trimesh.util.concatenate([bus, dish, strut, *wings, boom])
+
+
 def _scene(parts: dict):
     import trimesh
 
@@ -145,6 +195,11 @@ def write_target(name: str, folder: Path) -> tuple[Path, list[str]]:
         if not path.exists():
             servicer_mesh().export(path)
         return path, ["--units", "cm"]
+    if name == "relay":
+        path = folder / "relay.stl"
+        if not path.exists():
+            relay_mesh().export(path)
+        return path, []  # STL: no units in the format; these are metres
     raise SystemExit(f"unknown target {name!r}; expected one of {', '.join(TARGETS)}")
 
 
@@ -153,7 +208,7 @@ def start_label(start: str, whole: bool) -> str:
 
 
 def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path, whole: bool,
-               lr_ratio: float | None, heatmap_sigma: float | None = None, crop_size: int | None = None,
+               lr_ratio: float | None, heatmap_sigma: float | None = None, crop_size: int = RECORD_CROP_SIZE,
                test_rotations: int = 4) -> None:
     folder = out / name
     mesh, flags = write_target(name, meshes / name / "mesh")
@@ -163,10 +218,9 @@ def run_target(name: str, starts: list[str], out: Path, steps: int, meshes: Path
         flags = [*flags, "--lr-ratio", str(lr_ratio)]
     if heatmap_sigma is not None:
         flags = [*flags, "--heatmap-sigma", str(heatmap_sigma)]
-    if crop_size is not None:
-        flags = [*flags, "--crop-size", str(crop_size)]
+    flags = [*flags, "--crop-size", str(crop_size)]  # always: the demo's default for a mesh has changed
     for start in starts:
-        label = start_label(start, whole) + (f"-crop{crop_size}" if crop_size is not None else "")
+        label = start_label(start, whole) + (f"-crop{crop_size}" if crop_size != RECORD_CROP_SIZE else "")
         if (folder / f"{label}-summary.json").exists():
             print(f"{name} / {label}: done before, kept")
             continue
@@ -195,7 +249,7 @@ def _row(target: str, summary: dict) -> str:
     whole = "" if summary["plan"].get("encoder_only", True) else " (whole model)"
     rate = f", lr x{summary['plan'].get('lr_ratio', 0.5)}"  # runs before the option fine-tuned at x0.5
     sigma = f", sigma {summary['plan'].get('heatmap_sigma') or 2.0:g}"  # runs before it: the preset's 2
-    crop = summary["plan"].get("crop_size") or _input_size_override(summary["plan"]) or 64
+    crop = summary["plan"].get("crop_size") or _input_size_override(summary["plan"]) or RECORD_CROP_SIZE
     cells = [target, f"`{summary['plan']['start']}`{whole}{rate}{sigma}, crop {crop}"]
     for label in ("MA", "N-MA"):
         m = res[label]
@@ -236,8 +290,9 @@ def main() -> None:
                         help="the arms' rate over the cpu preset's train.lr (spacepose demo --lr-ratio; default the demo's)")
     parser.add_argument("--heatmap-sigma", type=float, default=None,
                         help="the arms' heatmap sigma (spacepose demo --heatmap-sigma; default the demo's)")
-    parser.add_argument("--crop-size", type=int, default=None,
-                        help="the arms' crop side in px (spacepose demo --crop-size; default the cpu preset's 64)")
+    parser.add_argument("--crop-size", type=int, default=RECORD_CROP_SIZE,
+                        help="the arms' crop side in px (spacepose demo --crop-size; default the cpu preset's "
+                             f"{RECORD_CROP_SIZE}, the record's; the demo's mesh plan now runs 80)")
     parser.add_argument("--meshes", type=Path, default=None,
                         help="where the target files are (default OUT); another run's OUT shares its meshes, and "
                              "so its generated data once copied into OUT/<target>/demo")

@@ -490,10 +490,12 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     demo_cli.add_arguments(parser)
     demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--units", "cm", "--keypoints", "auto:7"]))
     assert (plans[0].model, plans[0].units, plans[0].keypoints, plans[0].shifted_looks, plans[0].start) == (
-        str(meshes["glb"]), "cm", "auto:7", ("camera",), demo.MESH_START)
+        str(meshes["glb"]), "cm", "auto:7", ("camera",), demo.CROP_80_START)
     demo_cli.run(parser.parse_args([]))
     demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--start", "zoo:cpu-single-frame"]))
     assert [p.start for p in plans[1:]] == [demo.ZOO_START, "zoo:cpu-single-frame"]  # Proba-2 keeps its start
+    # A mesh's arms read 80-px crops from the start trained on them; the built-in model keeps the preset's.
+    assert [p.crop_size for p in plans] == [demo.MESH_CROP_SIZE, None, demo.MESH_CROP_SIZE]
     # A mesh's plan draws more scenes; the built-in model's keeps its 600 (and its record).
     assert [p.sequences for p in plans] == [demo.MESH_SEQUENCES, 600, demo.MESH_SEQUENCES]
     # A mesh's arms fine-tune at the preset's whole rate, the built-in model's at half (unchanged).
@@ -506,8 +508,11 @@ def test_the_demo_plan_carries_the_mesh(meshes, tmp_path, monkeypatch):
     assert [c.data.heatmap.sigma for c in configs] == [demo.MESH_HEATMAP_SIGMA, 2.0]
     # other heatmaps, another confidence scale: the tracker reads its thresholds on the model's own
     assert [c.track.confidence_scale for c in configs] == ["validation", "absolute"]
+    assert [tuple(c.data.input_size) for c in configs] == [(demo.MESH_CROP_SIZE,) * 2, (64, 64)]
     demo_cli.run(parser.parse_args(["--heatmap-sigma", "1.5"]))
     assert plans[-1].heatmap_sigma == 1.5
+    demo_cli.run(parser.parse_args(["--model", str(meshes["glb"]), "--crop-size", "64"]))  # the plan before
+    assert (plans[-1].crop_size, plans[-1].start) == (64, demo.MESH_START)
     with pytest.raises(ConfigError, match="--heatmap-sigma"):
         demo.DemoPlan(heatmap_sigma=0.1)
     with pytest.raises(ConfigError, match="--model"):

@@ -10,6 +10,7 @@ from spacepose.config import ConfigError
 from spacepose.pipeline.demo import (
     CROP_80_START,
     LR_RATIO,
+    MESH_CROP_SIZE,
     MESH_HEATMAP_SIGMA,
     MESH_LR_RATIO,
     MESH_SEQUENCES,
@@ -30,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
     parser.add_argument("--size", default=f"{d.width}x{d.height}", help="image size WxH")
     parser.add_argument("--start", default=None,
-                        help=f"the arms' initialisation (default {d.start}; with --model, {MESH_START}; "
-                             f"with --crop-size 80, {CROP_80_START}, trained on 80-px crops)")
+                        help=f"the arms' initialisation (default {d.start}; at 80-px crops, as with --model, "
+                             f"{CROP_80_START}, trained on them; with --model at another size, {MESH_START})")
     parser.add_argument("--lr-ratio", type=float, default=None,
                         help=f"the arms' learning rate over the cpu preset's train.lr (default {LR_RATIO}; "
                              f"with --model, {MESH_LR_RATIO})")
@@ -39,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the arms' heatmap Gaussian sigma in heatmap px (default: the cpu preset's; "
                              f"with --model, {MESH_HEATMAP_SIGMA})")
     parser.add_argument("--crop-size", type=int, default=None, metavar="PX",
-                        help="the arms' square crop side in px, a multiple of 8 (default: the cpu preset's 64)")
+                        help="the arms' square crop side in px, a multiple of 8 (default: the cpu preset's 64; "
+                             f"with --model, {MESH_CROP_SIZE})")
     parser.add_argument("--test-rotations", type=int, choices=(1, 2, 4), default=d.test_rotations,
                         help=f"quarter turns every evaluation of the arms averages (default {d.test_rotations}; "
                              "the cpu preset's 4 costs more minutes for a little more precision)")
@@ -74,13 +76,14 @@ def run(args: argparse.Namespace) -> int:
     elif (args.units, args.up, args.keypoints) != ("m", None, DemoPlan().keypoints):
         raise ConfigError("--units, --up and --keypoints describe a mesh file: give --model FILE")
     sequences = args.sequences if args.sequences is not None else (MESH_SEQUENCES if args.model else DemoPlan().sequences)
+    crop_size = args.crop_size if args.crop_size is not None else (MESH_CROP_SIZE if args.model else None)
     plan = DemoPlan(sequences=sequences,
                     frames=args.frames, width=width, height=height, seed=args.seed,
-                    steps=args.steps, start=args.start or default_start(args.model is not None, args.crop_size),
+                    steps=args.steps, start=args.start or default_start(args.model is not None, crop_size),
                     lr_ratio=args.lr_ratio if args.lr_ratio is not None else (MESH_LR_RATIO if args.model else LR_RATIO),
                     heatmap_sigma=args.heatmap_sigma if args.heatmap_sigma is not None else (
                         MESH_HEATMAP_SIGMA if args.model else None),
-                    crop_size=args.crop_size, test_rotations=args.test_rotations, scratch_steps=args.from_scratch,
+                    crop_size=crop_size, test_rotations=args.test_rotations, scratch_steps=args.from_scratch,
                     threads=args.threads,
                     encoder_only=args.encoder_only, **target)
     from spacepose.pipeline.demo import run_demo

@@ -53,11 +53,11 @@ REPRODUCIBILITY_TOLERANCE = {"pck10_pred": 1.0, "pck5_pred": 1.0, "e_q_deg": 1.0
 # the polygons +2.6 and -1.1, the camera +0.2 and +0.3, and seed 1's flipped long track gone
 # (benchmarks/results/demo.md, "The demo's start" and "Exposure errors").
 ZOO_START = "zoo:cpu-single-frame-exposure"
-# The start for a user's mesh (``--model``): on two targets no entry has seen, 800 steps from the
-# mixed-look encoder gave in-domain PCK@10 +1.0 and +1.5 points over zoo:cpu-single-frame-dr's
-# and the camera look +7.8 and +3.2; the exposure errors' encoder then MA's mean E_q -0.2, -0.6 and
-# -0.9 deg on three targets, within 0.3 point of PCK@10 (benchmarks/results/any_spacecraft.md,
-# "The mixed-look start" and "The exposure errors' start").
+# The start for a user's mesh (``--model``) at the cpu preset's 64-px crops: on two targets no
+# entry has seen, 800 steps from the mixed-look encoder gave in-domain PCK@10 +1.0 and +1.5 points
+# over zoo:cpu-single-frame-dr's and the camera look +7.8 and +3.2; the exposure errors' encoder
+# then MA's mean E_q -0.2, -0.6 and -0.9 deg on three targets, within 0.3 point of PCK@10
+# (benchmarks/results/any_spacecraft.md, "The mixed-look start" and "The exposure errors' start").
 MESH_START = "zoo:cpu-single-frame-exposure"
 # The start of plans on 80 x 80 crops (``crop_size=80``), built-in model or mesh: the exposure start
 # trained 8,000 more steps at that size. Against the 64-px start resampled, on three mesh targets
@@ -65,6 +65,13 @@ MESH_START = "zoo:cpu-single-frame-exposure"
 # and 1 in-domain PCK@10 -0.05 and +0.2 points, PCK@1 +2.0 and +1.6 (benchmarks/results/
 # any_spacecraft.md and demo.md, "A start trained on 80 x 80 crops").
 CROP_80_START = "zoo:cpu-single-frame-exposure-80"
+# The arms' crop side for a mesh (the built-in model's demo keeps the cpu preset's 64, its record),
+# from CROP_80_START. The plan (600 steps, 2 turns) on one core of an AVX512 VM, the other core
+# busy, 64 -> 80 px: MA's mean E_q 6.34 -> 4.76 deg on a CubeSat, 7.50 -> 4.50 on a box satellite,
+# 12.73 -> 11.55 on a relay satellite (medians 0.3-1.2 deg lower), PCK@10 +0.1 to +1.3 points, for
+# 10.8-12.2 -> 13.6-14.7 min, generation included (benchmarks/results/any_spacecraft.md,
+# "80 x 80 crops: the mesh plan's now").
+MESH_CROP_SIZE = 80
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
 # new object to learn in the same 800 steps: of 0.5, 1, 2 and 4, 2 gave the best N-MA on both
@@ -109,8 +116,9 @@ class DemoPlan:
     start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
     lr_ratio: float = LR_RATIO  # the arms' rate over the preset's train.lr (MESH_LR_RATIO for a mesh)
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the preset's; MESH_HEATMAP_SIGMA for a mesh)
-    # The arms' square crop side in px (data.input_size; None: the preset's 64). The start's position
-    # embedding is resampled to the new grid (spacepose.models.encoder), its weights are kept.
+    # The arms' square crop side in px (data.input_size; None: the preset's 64; MESH_CROP_SIZE for a
+    # mesh). A start of another size has its position embedding resampled to the new grid
+    # (spacepose.models.encoder), its weights kept.
     crop_size: int | None = None
     # Quarter turns averaged by every evaluation of the arms (1, 2 or 4; saved in their checkpoints).
     test_rotations: int = TEST_ROTATIONS

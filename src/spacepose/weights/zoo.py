@@ -193,8 +193,9 @@ CPU_SINGLE_FRAME_EXPOSURE = ZooEntry(
 )
 
 # cpu-single-frame-exposure trained further on 80 x 80 crops (train.init_from resamples its 8 x 8
-# position embedding to 10 x 10): the start of `--crop-size 80` plans, which the 64-px entries serve
-# only through that resampling. Its data, augmentation and rate are its parent's; one torch thread.
+# position embedding to 10 x 10): the start of 80-px plans (a mesh's demo, `--crop-size 80`), which
+# the 64-px entries serve only through that resampling. Its data, augmentation and rate are its
+# parent's; one torch thread.
 CPU_SINGLE_FRAME_EXPOSURE_80 = ZooEntry(
     name="cpu-single-frame-exposure-80",
     filename="cpu-single-frame-exposure-80.safetensors",
