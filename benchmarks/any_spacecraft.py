@@ -17,9 +17,9 @@ bring them (none is Proba-2, none is drawn by the fleet generator behind ``zoo:c
   80 x 56 x 32 cm gold bus, a solar panel of its footprint above it, three whips of unequal length
   and a camera box (``servicer_mesh``);
 - ``relay``: a communications relay (STL, metres, +Z up: one geometry, no colours or materials,
-  so one neutral part, the barest file a user brings): a hexagonal bus, a parabolic dish on a
-  strut off one side face, a solar wing on a yoke off the opposite face and a magnetometer boom
-  (``relay_mesh``); curved where the others are boxes and cylinders.
+  so one neutral part, the barest file a user brings): a hexagonal bus, a dish (a spherical cap)
+  off one side face, two solar wings of unequal length on yokes off the faces beside it and a
+  magnetometer boom (``relay_mesh``); curved where the others are boxes and cylinders.
 
 For each target and start it runs ``spacepose demo --model FILE --start START`` (generation shared
 between the starts: same plan, same bytes), which trains MA and N-MA for ``--steps`` optimiser
@@ -145,8 +145,8 @@ def spherical_cap(radius: float, depth: float, rings: int = 6, sectors: int = 32
 
 def relay_mesh():
     """The relay in metres, +Z up, one triangle soup: a hexagonal bus 1.2 m across and 1.6 m tall,
-    a 1.8 m dish (a spherical cap, open) facing +x on a strut from the +x face and tilted 20 deg
-    up, two solar wings 1.0 m wide on 0.4 m yokes, 2.0 m long off the -y face and 1.4 m off the +y
+    a 1.8 m dish (a spherical cap, open) facing +x and tilted 20 deg up, off the +x face beyond a
+    strut that stops 0.25 m short of it (as first built and measured), two solar wings 1.0 m wide on 0.4 m yokes, 2.0 m long off the -y face and 1.4 m off the +y
     face, and a 2.0 m magnetometer boom from the top face leaning towards +y."""
     import trimesh
 
