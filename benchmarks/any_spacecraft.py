@@ -19,7 +19,7 @@ bring them (none is Proba-2, none is drawn by the fleet generator behind ``zoo:c
 - ``relay``: a communications relay (STL, metres, +Z up: one geometry, no colours or materials,
   so one neutral part, the barest file a user brings): a hexagonal bus, a dish (a spherical cap)
   off one side face, two solar wings of unequal length on yokes off the faces beside it and a
-  magnetometer boom (``relay_mesh``); curved where the others are boxes and cylinders.
+  magnetometer boom (``relay_mesh``): a dish where the others have boxes, panels and cylinders.
 
 For each target and start it runs ``spacepose demo --model FILE --start START`` (generation shared
 between the starts: same plan, same bytes), which trains MA and N-MA for ``--steps`` optimiser
@@ -146,8 +146,9 @@ def spherical_cap(radius: float, depth: float, rings: int = 6, sectors: int = 32
 def relay_mesh():
     """The relay in metres, +Z up, one triangle soup: a hexagonal bus 1.2 m across and 1.6 m tall,
     a 1.8 m dish (a spherical cap, open) facing +x and tilted 20 deg up, off the +x face beyond a
-    strut that stops 0.25 m short of it (as first built and measured), two solar wings 1.0 m wide on 0.4 m yokes, 2.0 m long off the -y face and 1.4 m off the +y
-    face, and a 2.0 m magnetometer boom from the top face leaning towards +y."""
+    strut that stops 0.25 m short of it (as first built and measured), two solar wings 1.0 m wide
+    on 0.4 m yokes, 2.0 m long off the -y face and 1.4 m off the +y face, and a 2.0 m
+    magnetometer boom from the top face leaning towards +y."""
     import trimesh
 
     move, turn = trimesh.transformations.translation_matrix, trimesh.transformations.rotation_matrix

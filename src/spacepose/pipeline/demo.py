@@ -67,10 +67,11 @@ MESH_START = "zoo:cpu-single-frame-exposure"
 CROP_80_START = "zoo:cpu-single-frame-exposure-80"
 # The arms' crop side for a mesh (the built-in model's demo keeps the cpu preset's 64, its record),
 # from CROP_80_START. The plan (600 steps, 2 turns) on one core of an AVX512 VM, the other core
-# busy, 64 -> 80 px: MA's mean E_q 6.34 -> 4.76 deg on a CubeSat, 7.50 -> 4.50 on a box satellite,
-# 12.73 -> 11.55 on a relay satellite (medians 0.3-1.2 deg lower), PCK@10 +0.1 to +1.3 points, for
-# 10.8-12.2 -> 13.6-14.7 min, generation included (benchmarks/results/any_spacecraft.md,
-# "80 x 80 crops: the mesh plan's now").
+# busy, 64 -> 80 px: MA's mean E_q 6.34 -> 4.76 deg on a CubeSat (8.08 -> 6.41 on another seed),
+# 7.50 -> 4.50 on a box satellite, 9.63 -> 6.90 on a rocket body, 12.73 -> 11.55 on a relay
+# satellite (medians 0.6-1.2 deg lower), PCK@10 +0.1 to +2.7 points, for 9.6-10.9 -> 13.6-14.7
+# min, generation included (benchmarks/results/any_spacecraft.md, "80 x 80 crops: the mesh plan's
+# now").
 MESH_CROP_SIZE = 80
 # The arms' learning rate over the cpu preset's train.lr (2e-3): half for the built-in model (its
 # start knows it already; the demo's record), twice for a mesh, whose decoders and fusions have a
@@ -113,7 +114,7 @@ class DemoPlan:
     rotation_rate_deg_s: tuple[float, float] = (6.0, 20.0)
     seed: int = 0  # data and training draws
     steps: int = STEPS  # optimiser steps of each arm (MA and N-MA), batch 32
-    start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (MESH_START for a mesh)
+    start: str = ZOO_START  # the arms' initialisation: a zoo entry or a checkpoint path (a mesh's: default_start)
     lr_ratio: float = LR_RATIO  # the arms' rate over the preset's train.lr (MESH_LR_RATIO for a mesh)
     heatmap_sigma: float | None = None  # the arms' data.heatmap.sigma (None: the preset's; MESH_HEATMAP_SIGMA for a mesh)
     # The arms' square crop side in px (data.input_size; None: the preset's 64; MESH_CROP_SIZE for a
