@@ -154,7 +154,7 @@ def print_displacements(data: Path, preset: str, split: str) -> None:
     print(f"{data} ({split}, {cfg.data.input_size[0]} x {cfg.data.input_size[1]} crops, {len(m)} keypoint "
           f"displacements t -> neighbour): p10 {p10:.2f} / p50 {p50:.2f} / p90 {p90:.2f} heatmap px; "
           f"{100 * np.mean(m >= law.motion_threshold):.0f} % at or above the law's threshold ({law.motion_threshold} px),"
-          f" {100 * np.mean(m >= 0.25):.0f} % above 0.25 px")
+          f" {100 * np.mean(m >= 0.25):.0f} % at or above 0.25 px")
 
 
 def named(pairs: list[str], what: str) -> dict[str, str]:
@@ -225,7 +225,8 @@ def main(argv: list[str] | None = None) -> None:
                     run = Variant(checkpoint, Path(folders[0]), flow_data, variant, args.split)
                     if "metrics.json" in missing:
                         run.write_metrics(out)
-                    run.write_map_errors(out)
+                    if "maps.json" in missing:
+                        run.write_map_errors(out)
                     print(f"{model_name} {set_name} {variant}: done", file=sys.stderr)
     print_table(args.out)
 
