@@ -11,7 +11,10 @@ two: the first half is the unlabelled footage (its labels never trained on; comp
 ``spacepose adapt`` reports them) and the second half the held-out test set; with ``--footage
 long:NxF`` the footage is instead N long sequences of F frames of scenes no split holds (the demo's
 held-out long sequences, ``long_footage``) restyled in the look, the scale ``spacepose adapt`` is
-timed at, and the whole test split is held out. Each model is
+timed at, and the whole test split is held out; with ``--footage train:N`` it is the first N
+sequences of the seed's training scenes restyled in the look (``train_footage``: the protocol of a
+look whose training sequences are unlabelled and whose test sequences are held out), and the whole
+test split is held out. Each model is
 evaluated on the held-out sequences before, after self-training (``pipeline.adapt.adapt``: rounds of
 ``--steps`` steps mixing the pseudo-labels with the ``--synthetic`` set's training split, under
 both guards) and after test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
@@ -64,6 +67,22 @@ def long_footage(root: Path, seed: int, look: str, sequences: int, frames: int) 
     return load_dataset(out)
 
 
+def train_footage(root: Path, seed: int, look: str, sequences: int) -> Dataset:
+    """Unlabelled footage of the look's training scenes: the default data's train split restyled in
+    ``look`` (its own seed + 1000 draws, so not the test split's), its first ``sequences``
+    sequences as the footage's test split; made when missing."""
+    from spacepose.synthetic.restyle import restyle_dataset
+
+    out = root / "footage-train" / "looks" / look
+    if not (out / "dataset.json").exists():
+        restyle_dataset(root / "default" / "data", out, look, seed=seed + 1000, splits=["train"], progress=False)
+    restyled = load_dataset(out)
+    train = restyled.split("train")
+    if sequences > len(train):
+        raise ValueError(f"--footage train:{sequences}: the train split of {out} has {len(train)} sequences")
+    return dataclasses.replace(restyled, splits={"test": train[:sequences]})
+
+
 def evaluated(checkpoint: Path, dataset: Dataset, out: Path) -> dict:
     from spacepose.models.loading import load_model
 
@@ -92,7 +111,8 @@ def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm:
              synthetic_set: str = "default", models: tuple[str, ...] = tuple(MODELS),
              overrides: list[str] | None = None, footage_kind: str = "halves") -> list[dict]:
     """Each of ``models`` before and after adapting to ``look``. footage_kind: "halves" (the look's
-    test split cut in two, ``halves``) or "long:NxF" (``long_footage``; the whole test split held out)."""
+    test split cut in two, ``halves``), "long:NxF" (``long_footage``) or "train:N" (``train_footage``);
+    with either of the last two the whole test split is held out."""
     root = shift / f"seed{seed}"
     default = load_dataset(root / "default" / "data")
     synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
@@ -100,6 +120,8 @@ def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm:
     shifted = load_dataset(root / "looks" / look)
     if footage_kind == "halves":
         footage, held_out = halves(shifted)
+    elif footage_kind.startswith("train:"):
+        footage, held_out = train_footage(root, seed, look, parse_train(footage_kind)), shifted
     else:
         count, frames = parse_long(footage_kind)
         footage, held_out = long_footage(root, seed, look, count, frames), shifted
@@ -107,9 +129,9 @@ def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm:
     for label, folder in ((label, MODELS[label]) for label in models):
         start = root / "arms" / arm / folder / "best.pt"
         base = out / f"seed{seed}" / arm / look / folder if arm != "baseline" else out / f"seed{seed}" / look / folder
-        footage_name = footage_label(footage_kind, plan.footage_repeats)
+        footage_name = footage_label(footage_kind, plan.footage_repeats, plan.max_view_spread_deg)
         if footage_name != "halves":
-            base = base.parent / f"{folder}-{footage_name.replace(':', '-').replace(' ', '-')}"
+            base = base.parent / f"{folder}-{footage_name.replace(':', '-').replace(' ', '-').replace('<=', '-le')}"
         row = {"seed": seed, "look": look, "model": label, "arm": arm, "synthetic": synthetic_set,
                "footage": footage_name,
                "before": evaluated(start, held_out, base / "eval-before"),
@@ -156,13 +178,32 @@ def parse_long(kind: str) -> tuple[int, int]:
     except ValueError:
         prefix, count, frames = "", 0, 0
     if prefix != "long" or count < 1 or frames < 16:
-        raise ValueError(f"--footage {kind!r}: expected halves or long:NxF (N >= 1 sequences of F >= 16 frames)")
+        raise ValueError(f"--footage {kind!r}: expected halves, long:NxF (N >= 1 sequences of F >= 16 frames) or "
+                         "train:N")
     return count, frames
 
 
-def footage_label(kind: str, repeats: int) -> str:
-    """A row's footage: its kind, and how often each pseudo-labelled sequence repeats when not once."""
-    return kind if repeats == 1 else f"{kind} x{repeats}"
+def parse_train(kind: str) -> int:
+    """"train:N" -> N sequences; ValueError naming what was expected otherwise."""
+    prefix, _, count = kind.partition(":")
+    if prefix != "train" or not count.isdigit() or int(count) < 1:
+        raise ValueError(f"--footage {kind!r}: expected halves, long:NxF or train:N (N >= 1 training sequences)")
+    return int(count)
+
+
+def check_footage(kind: str) -> None:
+    """ValueError unless ``kind`` is halves, long:NxF or train:N."""
+    if kind.startswith("train:"):
+        parse_train(kind)
+    elif kind != "halves":
+        parse_long(kind)
+
+
+def footage_label(kind: str, repeats: int, max_view_spread_deg: float | None = None) -> str:
+    """A row's footage: its kind, how often each pseudo-labelled sequence repeats when not once, and
+    the views' agreement its pseudo-labels need when one is set."""
+    label = kind if repeats == 1 else f"{kind} x{repeats}"
+    return label if max_view_spread_deg is None else f"{label} views<={max_view_spread_deg:g}"
 
 
 def _key(row: dict) -> tuple:
@@ -198,9 +239,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--footage", default="halves",
                         help="the unlabelled footage: halves (the first half of the look's test sequences, the "
                              "second half held out) or long:NxF (N held-out long sequences of F frames restyled "
-                             "in the look, e.g. long:10x150, the whole test split held out)")
+                             "in the look, e.g. long:10x150, the whole test split held out) or train:N (the first N "
+                             "training scenes restyled in the look, the whole test split held out)")
     parser.add_argument("--footage-repeats", type=int, default=1,
                         help="times each pseudo-labelled sequence enters a round's training split (AdaptPlan)")
+    parser.add_argument("--max-view-spread", type=float, default=None,
+                        help="pseudo-labels only where the test-time views agree within this angle (deg; AdaptPlan)")
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                         help="overrides of the self-training rounds (spacepose adapt's), e.g. track.sure_confidence=0.5")
@@ -211,13 +255,13 @@ def main(argv: list[str] | None = None) -> int:
         lr_ratio = {} if args.lr_ratio is None else {"lr_ratio": args.lr_ratio}
         try:
             plan = AdaptPlan(rounds=args.rounds, steps=args.steps, seed=args.seed,
-                             footage_repeats=args.footage_repeats, **lr_ratio)
-            if args.footage != "halves":
-                parse_long(args.footage)
+                             footage_repeats=args.footage_repeats, max_view_spread_deg=args.max_view_spread,
+                             **lr_ratio)
+            check_footage(args.footage)
         except (ConfigError, ValueError) as error:
             parser.error(str(error))
         done = {_key(r) for r in rows}
-        footage = footage_label(args.footage, args.footage_repeats)
+        footage = footage_label(args.footage, args.footage_repeats, args.max_view_spread)
         for look in args.looks:
             missing = tuple(m for m in args.models if (args.seed, args.arm, look, m, footage) not in done)
             if missing:

@@ -214,8 +214,13 @@ def test_the_benchmark_reads_its_footage_kind_and_keeps_each_kinds_rows(tmp_path
     spec.loader.exec_module(benchmark)
     assert benchmark.parse_long("long:10x150") == (10, 150)
     for bad in ("long:10", "short:10x150", "long:0x150", "long:10x8", "long:axb"):
-        with pytest.raises(ValueError, match="expected halves or long:NxF"):
+        with pytest.raises(ValueError, match="expected halves, long:NxF"):
             benchmark.parse_long(bad)
+    assert benchmark.parse_train("train:160") == 160
+    for bad in ("train:0", "train:", "train:x", "tra:160"):
+        with pytest.raises(ValueError, match="or train:N"):
+            benchmark.check_footage(bad)
+    assert benchmark.footage_label("train:160", 1, 10.0) == "train:160 views<=10"
     row = {"seed": 0, "arm": "a", "look": "camera", "model": "MA", "value": 1}  # written before footage kinds
     benchmark.merged(tmp_path / "results.json", [row])
     rows = benchmark.merged(tmp_path / "results.json", [{**row, "footage": "long:10x150", "value": 2}])
@@ -264,3 +269,27 @@ def test_every_round_is_tracked_at_the_starting_models_resolved_sure_threshold(s
     # the round's own validation scale is another; its track uses the start's threshold, stated absolutely
     _, round_cfg = load_model(tmp_path / "a" / "round-1" / "best.pt")
     assert (round_cfg.track.confidence_scale, round_cfg.track.sure_confidence) == ("absolute", 0.0)
+
+
+def test_pseudo_labels_need_the_views_to_agree_when_asked(setting) -> None:
+    from spacepose.config import with_overrides
+
+    _, footage, checkpoint = setting
+    model, cfg = load_model(checkpoint)
+    cfg = with_overrides(cfg, ["eval.test_rotations=4", "data.augment.rotation_deg=180", "eval.view_spread=true"])
+    run = track_split(model, cfg, load_dataset(footage), "test", torch.device("cpu"), smooth=True, progress=False)
+    spread = run.predictions.view_spread_deg
+    assert spread.min() < spread.max()  # a random network's views: some agree better than others
+    threshold = float(spread.min() + spread.max()) / 2
+    assert adapt_module.trusted_views(run, None) is run
+    narrowed = adapt_module.trusted_views(run, threshold)
+    for before, after in ((run.online, narrowed.online), (run.smoothed, narrowed.smoothed)):
+        np.testing.assert_array_equal(after.supported, before.supported & (spread <= threshold))
+        np.testing.assert_array_equal(after.q, before.q)  # the poses stay; only what is trusted narrows
+    assert 0 < adapt_module.tracked_poses(narrowed)[2].sum() < adapt_module.tracked_poses(run)[2].sum()
+    plain = track_split(model, with_overrides(cfg, ["eval.view_spread=false"]), load_dataset(footage), "test",
+                        torch.device("cpu"), smooth=True, progress=False)
+    with pytest.raises(ValueError, match="eval.view_spread=true"):
+        adapt_module.trusted_views(plain, threshold)
+    with pytest.raises(ConfigError, match="--max-view-spread 0.0: expected an angle in"):
+        adapt_module.AdaptPlan(max_view_spread_deg=0.0)

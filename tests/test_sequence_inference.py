@@ -11,7 +11,14 @@ import pytest
 import torch
 
 from spacepose.cli import main
-from spacepose.config import ConfigError, config_from_dict, config_to_dict, load_config, with_inference_overrides
+from spacepose.config import (
+    ConfigError,
+    config_from_dict,
+    config_to_dict,
+    load_config,
+    with_inference_overrides,
+    with_overrides,
+)
 from spacepose.data import load_dataset
 from spacepose.inference import pose_sequences
 from spacepose.models.loading import load_model
@@ -41,6 +48,44 @@ def test_predict_and_track_give_the_same_per_frame_poses(sequences, tmp_path) ->
     assert main(["track", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "t")] + footage) == 0
     predicted, tracked = _rows(tmp_path / "p" / "predictions.csv"), _rows(tmp_path / "t" / "frame_poses.csv")
     assert len(predicted) == 3 * 6 and predicted == tracked
+
+
+def test_the_views_spread_is_recorded_on_request_and_changes_no_pose(sequences) -> None:
+    data, checkpoint = sequences
+    model, cfg = load_model(checkpoint)
+    dataset = load_dataset(data)
+
+    def posed(overrides: list[str]):
+        return pose_sequences(model, with_overrides(cfg, overrides), dataset, "test", "cpu", progress=False).predictions
+
+    plain, single = posed([]), posed(["eval.view_spread=true"])
+    assert plain.view_spread_deg is None
+    np.testing.assert_array_equal(single.poses.q, plain.poses.q)  # the spread is a measurement, not a change
+    success = single.poses.success
+    assert success.any() and single.view_spread_deg.shape == (len(single),)
+    np.testing.assert_allclose(single.view_spread_deg[success], 0.0, atol=1e-3)  # one view is the average
+    np.testing.assert_array_equal(single.view_spread_deg[~success], 180.0)
+
+    turns = ["eval.test_rotations=4", "data.augment.rotation_deg=180"]
+    four, spread = posed(turns), posed(turns + ["eval.view_spread=true"])
+    np.testing.assert_array_equal(spread.poses.q, four.poses.q)
+    assert np.all((spread.view_spread_deg >= 0.0) & (spread.view_spread_deg <= 180.0))
+    assert spread.view_spread_deg[spread.poses.success].max() > 1e-3  # four views of a random network differ
+
+
+def test_predict_writes_the_views_spread_when_asked(sequences, tmp_path) -> None:
+    data, checkpoint = sequences
+    argv = ["predict", "--checkpoint", str(checkpoint), "--images", str(data / "images"), "--camera",
+            str(data / "camera.json"), "--points", str(data / "points.json"), "--no-progress"]
+    assert main(argv + ["--out", str(tmp_path / "plain")]) == 0
+    assert main(argv + ["--out", str(tmp_path / "spread"), "eval.view_spread=true"]) == 0
+    with open(tmp_path / "plain" / "keypoints.csv", newline="") as handle:
+        assert "view_spread_deg" not in next(csv.reader(handle))
+    with open(tmp_path / "spread" / "keypoints.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 3 * 6  # one view (the model's test_rotations): its pose is the average's, or none
+    assert all(float(r["view_spread_deg"]) < 1e-3 if r["pose_success"] == "1" else float(r["view_spread_deg"]) == 180.0
+               for r in rows)
 
 
 @pytest.mark.slow

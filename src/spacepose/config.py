@@ -306,6 +306,12 @@ class EvalConfig:
     # data.augment.rotation_deg >= 180. Training validation always runs one view (it only ranks
     # checkpoints); evaluate and predict use this.
     test_rotations: int = 1
+    # Also solve each test-time view's own pose on the sequence road (predict, track, adapt; not
+    # evaluate's annotated crops) and record its largest angle to the averaged maps' pose
+    # (Predictions.view_spread_deg, keypoints.csv's last column; 180 where a PnP fails):
+    # a look-alike half-turn is rarely read by every view, so a large spread flags it without labels
+    # (benchmarks/results/adapt.md, "The views' agreement"). Costs test_rotations more PnP solves a frame.
+    view_spread: bool = False
 
 
 @dataclass

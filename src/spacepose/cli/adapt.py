@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--synthetic-drop", type=float, default=None,
                         help="points of PCK@10 on --synthetic's val split a round may lose against the model "
                              "before adaptation (default 0.5)")
+    parser.add_argument("--max-view-spread", type=float, default=None, metavar="DEG",
+                        help="keep a frame's pseudo-label only where each test-time view's own pose lies within "
+                             "DEG of the averaged one (eval.view_spread; default: every supported frame)")
     parser.add_argument("--test-split", default=None,
                         help="a labelled split of --data to evaluate before and after (never trained on)")
     common.add_device(parser)
@@ -49,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from spacepose.data import load_dataset
     from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
 
-    given = {"synthetic_drop": args.synthetic_drop, "lr_ratio": args.lr_ratio, "footage_repeats": args.footage_repeats}
+    given = {"synthetic_drop": args.synthetic_drop, "lr_ratio": args.lr_ratio, "footage_repeats": args.footage_repeats,
+             "max_view_spread_deg": args.max_view_spread}
     plan = AdaptPlan(rounds=args.rounds, steps=args.steps,  # checks the values before any loading
                      **{key: value for key, value in given.items() if value is not None})
     footage, split = common.load_footage(args)

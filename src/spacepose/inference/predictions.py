@@ -23,7 +23,8 @@ class Predictions:
     image px; confidence: (F, N) heatmap peaks; gt_keypoints: (F, N, 2) image px (NaN where
     unlabelled); visibility: (F, N) labelled keypoints; q_gt (F, 4), t_gt (F, 3): ground truth
     (NaN where unlabelled); poses: PnP results (None when poses were not solved); boxes: (F, 4)
-    crop boxes used, image px.
+    crop boxes used, image px; view_spread_deg: (F,) the largest angle between a test-time view's
+    own pose and the pose of the averaged maps (180 where a PnP fails; ``eval.view_spread``, else None).
     """
 
     sequence: np.ndarray
@@ -40,6 +41,7 @@ class Predictions:
     poses: PoseBatch | None = None
     boxes: np.ndarray | None = None
     image_paths: list[Path] = field(default_factory=list)
+    view_spread_deg: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.keypoints.shape[0])
@@ -63,17 +65,20 @@ class Predictions:
         )
 
 
+OPTIONAL_FIELDS = ("poses", "boxes", "image_paths", "view_spread_deg")  # None, or not an array, in some Predictions
+
+
 def concatenate_predictions(parts: list[Predictions]) -> Predictions:
     """One ``Predictions`` from shards of a split (e.g. one per distributed rank), in sequence then
     frame order whatever order the shards came in: the frames a single process would have listed."""
     parts = [p for p in parts if len(p)] or parts[:1]
     arrays = {f.name: np.concatenate([getattr(p, f.name) for p in parts])
-              for f in dataclasses.fields(Predictions) if f.name not in ("poses", "boxes", "image_paths")}
+              for f in dataclasses.fields(Predictions) if f.name not in OPTIONAL_FIELDS}
     order = np.lexsort((arrays["frame_index"], arrays["sequence_index"]))
     arrays = {k: v[order] for k, v in arrays.items()}
-    boxes = None
-    if all(p.boxes is not None for p in parts):
-        boxes = np.concatenate([p.boxes for p in parts])[order]
+    boxes, spread = (np.concatenate([getattr(p, name) for p in parts])[order]
+                     if all(getattr(p, name) is not None for p in parts) else None
+                     for name in ("boxes", "view_spread_deg"))
     poses = None
     if all(p.poses is not None for p in parts):
         reasons = [r for p in parts for r in p.poses.reasons]
@@ -84,7 +89,7 @@ def concatenate_predictions(parts: list[Predictions]) -> Predictions:
         )
     paths = [path for p in parts for path in p.image_paths]
     image_paths = [paths[i] for i in order] if len(paths) == len(order) else paths
-    return Predictions(**arrays, poses=poses, boxes=boxes, image_paths=image_paths)
+    return Predictions(**arrays, poses=poses, boxes=boxes, image_paths=image_paths, view_spread_deg=spread)
 
 
 def box_diagonals(boxes: np.ndarray) -> np.ndarray:

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from spacepose.config import Config
+from spacepose.config import Config, EvalConfig
 from spacepose.data.crop import crop_to_image
-from spacepose.data.records import Dataset
+from spacepose.data.records import Camera, Dataset
 from spacepose.data.samples import TripletDataset
 from spacepose.heatmaps import HeatmapCodec, build_codecs
 from spacepose.inference import search
@@ -43,7 +43,8 @@ from spacepose.inference.crops import (
 )
 from spacepose.inference.options import inference_config, needs_oracle_flow
 from spacepose.inference.predictions import Predictions, box_diagonals, frame_fields
-from spacepose.inference.views import infer_keypoints
+from spacepose.inference.views import infer_keypoints, infer_view_keypoints
+from spacepose.metrics import rotation_error
 from spacepose.pose import PoseEstimate, solve_pose, stack_estimates
 from spacepose.progress import progress_bar
 
@@ -70,6 +71,8 @@ class _FrameResult:
     pose: PoseEstimate | None = None
     annotation: Any = None
     searched: bool = False
+    views: tuple[np.ndarray, np.ndarray] | None = None  # each view's keypoints (V, N, 2) image px, confidence (V, N)
+    view_spread_deg: float = float("nan")
 
 
 @dataclass
@@ -93,9 +96,10 @@ class _Runner:
     def smallest(self) -> float:
         return min_box_side(self.cfg.data.input_size)
 
-    def infer(self, indices: list[int], boxes: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, dict]]:
+    def infer(self, indices: list[int], boxes: list[np.ndarray], views: bool = False) -> list[tuple]:
         """Samples ``indices`` cropped at ``boxes`` -> per sample (keypoints (N, 2) image px,
-        confidence (N,), the sample)."""
+        confidence (N,), the sample, and with ``views`` each view's (keypoints (V, N, 2) image px,
+        confidence (V, N)), else None)."""
         if not indices:
             return []
         with ThreadPoolExecutor(max(1, self.cfg.data.workers)) as pool:  # OpenCV decodes and warps without the GIL
@@ -103,13 +107,19 @@ class _Runner:
         images = torch.stack([item["images"] for item in items])
         if self.device.type == "cuda":
             images = images.pin_memory()
-        keypoints, confidence = infer_keypoints(self.model, images, self.cfg, self.codec, self.device)
-        self.passes += len(indices)
         affines = np.stack([item["affine"].numpy() for item in items])
-        return list(zip(batch_to_image(keypoints, affines), confidence, items))
+        self.passes += len(indices)
+        if not views:
+            keypoints, confidence = infer_keypoints(self.model, images, self.cfg, self.codec, self.device)
+            return list(zip(batch_to_image(keypoints, affines), confidence, items, [None] * len(items)))
+        keypoints, confidence, view_keypoints, view_confidence = infer_view_keypoints(
+            self.model, images, self.cfg, self.codec, self.device)
+        per_view = np.stack([batch_to_image(k, affines) for k in view_keypoints], axis=1)  # (B, V, N, 2)
+        return list(zip(batch_to_image(keypoints, affines), confidence, items,
+                        zip(per_view, view_confidence.transpose(1, 0, 2))))
 
     def keypoints_only(self, indices: list[int], boxes: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [(k, c) for k, c, _ in self.infer(indices, boxes)]
+        return [(k, c) for k, c, _, _ in self.infer(indices, boxes)]
 
     def frame(self, index: int):
         triplet = self.samples.triplets[index]
@@ -146,16 +156,17 @@ class _Runner:
     def real_pass(self, indices: list[int], boxes: dict[int, np.ndarray], rescalable: set[int]) -> dict[int, _FrameResult]:
         """The frames' pass on their crops; an unsure crop from the earlier frames is redone at the
         more confident of ``track.rescales`` when that beats it."""
-        results = {i: _FrameResult(k, c, item, boxes[i]) for i, (k, c, item)
-                   in zip(indices, self.infer(indices, [boxes[i] for i in indices]))}
+        views = self.cfg.eval.view_spread
+        results = {i: _FrameResult(k, c, item, boxes[i], views=v) for i, (k, c, item, v)
+                   in zip(indices, self.infer(indices, [boxes[i] for i in indices], views))}
         candidates = [i for i in indices if i in rescalable]
         scores = {i: search.mean_confidence(results[i].confidence) for i in candidates}
         rescaled = search.rescale_unsure(self.keypoints_only, {i: boxes[i] for i in candidates}, scores,
                                          self.smallest, self.cfg.track)
         redo = list(rescaled)
-        for i, (k, c, item) in zip(redo, self.infer(redo, [rescaled[i] for i in redo])):
+        for i, (k, c, item, v) in zip(redo, self.infer(redo, [rescaled[i] for i in redo], views)):
             if search.mean_confidence(c) > scores[i]:
-                results[i] = _FrameResult(k, c, item, rescaled[i])
+                results[i] = _FrameResult(k, c, item, rescaled[i], views=v)
         return results
 
     def pose(self, indices: list[int], results: dict[int, _FrameResult]) -> None:
@@ -168,6 +179,9 @@ class _Runner:
             points = self.dataset.points_of(self.samples.sequences[sequence_index])
             r.pose = solve_pose(r.keypoints, r.confidence, points, self.dataset.camera, self.cfg.eval,
                                 crop_diagonal=crop_diagonal)
+            if r.views is not None:
+                r.view_spread_deg = view_spread_deg(r.pose, r.views, points, self.dataset.camera, self.cfg.eval,
+                                                    crop_diagonal)
             r.annotation = self.crops.update(sequence_index, frame, r.pose, r.keypoints, r.confidence)
             box = keypoint_box(r.keypoints, r.confidence, 0.0, self.cfg.track.track_box_enlarge)
             box = at_least(box if box is not None else r.box, self.smallest)
@@ -176,6 +190,21 @@ class _Runner:
             camera = self.dataset.camera
             self.last_box[sequence_index] = box if plausible_box(box, camera) else detection_box(
                 camera, self.cfg.data.crop_margin)
+
+
+def view_spread_deg(pose: PoseEstimate, views: tuple[np.ndarray, np.ndarray], points: np.ndarray, camera: Camera,
+                    cfg: EvalConfig, crop_diagonal: float) -> float:
+    """The largest angle (deg) between ``pose`` (the averaged maps') and a view's own PnP pose of
+    its keypoints ``views`` ((V, N, 2) image px, (V, N) confidence); 180 where any PnP fails."""
+    if not pose.success:
+        return 180.0
+    spread = 0.0
+    for keypoints, confidence in zip(*views):
+        own = solve_pose(keypoints, confidence, points, camera, cfg, crop_diagonal=crop_diagonal)
+        if not own.success:
+            return 180.0
+        spread = max(spread, float(np.degrees(rotation_error(own.q[None], pose.q[None])[0])))
+    return spread
 
 
 def _frames_in_lockstep(samples: TripletDataset, num_sequences: int) -> list[list[int]]:
@@ -243,6 +272,8 @@ def _stack(results: list[_FrameResult], triplets: list[Any], dataset: Dataset, s
         t_gt=np.array([s["t"].numpy() for s in samples]).reshape(-1, 3),
         poses=stack_estimates([r.pose for r in results], n),
         boxes=np.array([r.box for r in results]).reshape(-1, 4),
+        view_spread_deg=(np.array([r.view_spread_deg for r in results], dtype=np.float64)
+                         if results and results[0].views is not None else None),
     )
 
 

@@ -29,24 +29,36 @@ def quarter_turns(rotations: int) -> range:
     return range(0, 4, 4 // rotations)
 
 
+def turned_heatmaps(
+    model: torch.nn.Module, images: torch.Tensor, flow: torch.Tensor | None, rotations: int
+) -> list[torch.Tensor]:
+    """The model's final heatmaps (B, N, h, w), float32, of each of ``rotations`` (1, 2 or 4)
+    evenly spaced quarter turns of the crops about their centre, each turned back onto the crop's grid.
+
+    Heatmap pixel centres sit at (i + 0.5) x stride - 0.5 crop px, so a turn of the crop is exactly
+    a turn of its heatmap grid. Given flow is turned with the crops (``rotate_flow``).
+    """
+    views = []
+    for k in quarter_turns(rotations):
+        turned_flow = None if flow is None else rotate_flow(flow, k)
+        maps = model(torch.rot90(images, k, dims=(-2, -1)), flow=turned_flow)["final"].float()
+        views.append(torch.rot90(maps, -k, dims=(-2, -1)))
+    return views
+
+
 def turn_averaged_heatmaps(
     model: torch.nn.Module, images: torch.Tensor, flow: torch.Tensor | None, rotations: int
 ) -> torch.Tensor:
-    """The model's final heatmaps (B, N, h, w), float32, averaged over ``rotations`` (1, 2 or 4)
-    evenly spaced quarter turns of the crops about their centre (``eval.test_rotations``).
+    """The mean of ``turned_heatmaps`` (B, N, h, w): the maps ``eval.test_rotations`` decodes."""
+    return view_mean(turned_heatmaps(model, images, flow, rotations))
 
-    Each turned view's maps are turned back before averaging. Heatmap pixel centres sit at
-    (i + 0.5) x stride - 0.5 crop px, so a turn of the crop is exactly a turn of its heatmap grid.
-    Given flow is turned with the crops (``rotate_flow``).
-    """
-    turns = quarter_turns(rotations)
-    total = None
-    for k in turns:
-        turned_flow = None if flow is None else rotate_flow(flow, k)
-        maps = model(torch.rot90(images, k, dims=(-2, -1)), flow=turned_flow)["final"].float()
-        maps = torch.rot90(maps, -k, dims=(-2, -1))
-        total = maps if total is None else total + maps
-    return total / len(turns)
+
+def view_mean(views: list[torch.Tensor]) -> torch.Tensor:
+    """The views' maps summed in view order, then divided by their count (the order fixes the bits)."""
+    total = views[0]
+    for maps in views[1:]:
+        total = total + maps
+    return total / len(views)
 
 
 def infer_keypoints(
@@ -65,3 +77,20 @@ def infer_keypoints(
         heatmaps = turn_averaged_heatmaps(model, images, flow, cfg.eval.test_rotations)
     # The codec decodes on the maps' device, in float32.
     return codec.decode(heatmaps)
+
+
+def infer_view_keypoints(
+    model: torch.nn.Module, images: torch.Tensor, cfg: Config, codec: HeatmapCodec, device: torch.device,
+    flow: torch.Tensor | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """As ``infer_keypoints``, with each view's own decoded keypoints beside the averaged maps':
+    (keypoints (B, N, 2), confidence (B, N), view keypoints (V, B, N, 2), view confidence (V, B, N)),
+    crop px, V = ``cfg.eval.test_rotations``."""
+    images = images.to(device, non_blocking=True)
+    if flow is not None:
+        flow = flow.to(device, non_blocking=True)
+    with torch.inference_mode(), autocast(device, cfg):
+        views = turned_heatmaps(model, images, flow, cfg.eval.test_rotations)
+    keypoints, confidence = codec.decode(view_mean(views))
+    view_keypoints, view_confidence = codec.decode(torch.stack(views))
+    return keypoints, confidence, view_keypoints, view_confidence

@@ -1,7 +1,8 @@
 """Label-free adaptation to a user's own footage: self-training through the tracker.
 
 Each round: track the unlabelled sequences with the current model (``inference.track_split``,
-online and smoothed), keep the frames of the smoothed track that a sure frame supports, turn each
+online and smoothed), keep the frames of the smoothed track that a sure frame supports (and, with
+``AdaptPlan.max_view_spread_deg``, whose test-time views agree: ``trusted_views``), turn each
 kept pose into keypoint pseudo-labels (the 3D keypoints projected with it; a keypoint counts as
 visible where it projects into the image and the network's confidence there reaches
 ``AdaptPlan.visible_confidence``), and fine-tune on them mixed with the labelled synthetic set's
@@ -63,7 +64,9 @@ class AdaptPlan:
     ``supported_drop_max`` at all (``round_is_better``), or its PCK@10 on the synthetic set's val
     split falls more than ``synthetic_drop`` points below the starting model's. Each pseudo-labelled
     sequence enters a round's training split ``footage_repeats`` times (the footage's share of the
-    batches: 1 gives it its frames' share of the joined set)."""
+    batches: 1 gives it its frames' share of the joined set). ``max_view_spread_deg``: a frame is kept
+    only where its test-time views' own poses lie within this angle of the averaged maps' pose
+    (``eval.view_spread``; None: every supported frame)."""
 
     rounds: int = 2
     steps: int = 400
@@ -77,6 +80,7 @@ class AdaptPlan:
     disagreement_growth: float = 1.1
     synthetic_drop: float = 0.5
     footage_repeats: int = 1
+    max_view_spread_deg: float | None = None
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -92,6 +96,8 @@ class AdaptPlan:
         if not 0.0 <= self.supported_drop <= self.supported_drop_max <= 1.0:
             raise ConfigError(f"supported_drop {self.supported_drop} and supported_drop_max {self.supported_drop_max}: "
                               "expected shares with 0 <= supported_drop <= supported_drop_max <= 1")
+        if self.max_view_spread_deg is not None and not 0.0 < self.max_view_spread_deg <= 180.0:
+            raise ConfigError(f"--max-view-spread {self.max_view_spread_deg}: expected an angle in (0, 180] deg")
         if not 0.0 <= self.synthetic_drop <= 100.0:
             raise ConfigError(f"--synthetic-drop {self.synthetic_drop}: expected points of PCK@10 in [0, 100]")
 
@@ -355,11 +361,30 @@ def _load_record(out: Path) -> dict[str, Any]:
 
 
 def _track(checkpoint: Path | str, footage: Dataset, split: str, device: torch.device,
-           overrides: list[str]) -> TrackRun:
+           overrides: list[str], max_view_spread_deg: float | None = None) -> TrackRun:
     from spacepose.inference.options import model_for_inference
 
+    if max_view_spread_deg is not None:
+        overrides = [*overrides, "eval.view_spread=true"]
     model, cfg, _ = model_for_inference(checkpoint, str(device), overrides)
-    return track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    run = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    return trusted_views(run, max_view_spread_deg)
+
+
+def trusted_views(run: TrackRun, max_view_spread_deg: float | None) -> TrackRun:
+    """``run`` with its track's ``supported`` frames narrowed to those whose test-time views agree
+    within ``max_view_spread_deg`` (``Predictions.view_spread_deg``); as it is for None. A look-alike
+    half-turn is rarely read by every view, and a wrong pseudo-label is what self-training must not
+    learn (benchmarks/results/adapt.md, "The views' agreement")."""
+    spread = run.predictions.view_spread_deg
+    if max_view_spread_deg is None:
+        return run
+    if spread is None:
+        raise ValueError("trusted_views needs the views' spread: track with eval.view_spread=true")
+    agree = spread <= max_view_spread_deg
+    narrowed = {name: dataclasses.replace(track, supported=track.supported & agree)
+                for name, track in (("online", run.online), ("smoothed", run.smoothed)) if track is not None}
+    return dataclasses.replace(run, **narrowed)
 
 
 def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Dataset, out: Path,
@@ -383,7 +408,7 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
     record = _load_record(out)
     kept = Path(record.get("kept", str(checkpoint)))
     start = time.monotonic()
-    current = _track(kept, footage, split, device, tracking)
+    current = _track(kept, footage, split, device, tracking, plan.max_view_spread_deg)
     if not record["rounds"]:
         record["rounds"].append({"round": 0, "checkpoint": str(checkpoint), **consistency(current),
                                  "pseudo_label_error": pseudo_label_error(current)})
@@ -400,7 +425,7 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
         t0 = time.monotonic()
         candidate = run_round(round_config(cfg, kept, plan, k, overrides), synthetic, pseudo, out / f"round-{k}",
                               device, progress, plan.footage_repeats)
-        after = _track(candidate, footage, split, device, tracking)
+        after = _track(candidate, footage, split, device, tracking, plan.max_view_spread_deg)
         entry = {"round": k, "checkpoint": str(candidate), "steps": plan.steps,
                  "trained_on_pseudo_labels": sum(len(s) for s in pseudo), "footage_repeats": plan.footage_repeats, **consistency(after),
                  **compare_rounds(after, current),
@@ -481,11 +506,17 @@ def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: 
     def validated() -> dict[str, float] | None:
         return synthetic_validation(model, cfg, synthetic, device) if synthetic is not None else None
 
-    before = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    tracking = cfg if plan.max_view_spread_deg is None else with_overrides(cfg, ["eval.view_spread=true"])
+
+    def tracked() -> TrackRun:
+        run = track_split(model, tracking, footage, split, device, smooth=True, progress=False)
+        return trusted_views(run, plan.max_view_spread_deg)
+
+    before = tracked()
     start_val = validated()
     t0 = time.monotonic()
     frames = reestimate_statistics(model, cfg, footage, split, before.predictions.boxes)
-    after = track_split(model, cfg, footage, split, device, smooth=True, progress=False)
+    after = tracked()
     record = {"mode": "tta", "rounds": [
         {"round": 0, "checkpoint": str(checkpoint), **consistency(before), "pseudo_label_error": pseudo_label_error(before),
          "synthetic_val": start_val},

@@ -105,12 +105,16 @@ def write_predictions(path: Path, predictions: Predictions) -> None:
 
 def write_keypoints_csv(path: Path, predictions: Predictions) -> None:
     """Per frame: filename, sequence, frame, pose_success, reason, reprojection_px, crop box, then
-    kp{i}_u, kp{i}_v (image px), kp{i}_conf, kp{i}_inlier for each keypoint."""
+    kp{i}_u, kp{i}_v (image px), kp{i}_conf, kp{i}_inlier for each keypoint, and last
+    view_spread_deg where the predictions have it (``eval.view_spread``)."""
     n = predictions.keypoints.shape[1]
     header = ["filename", "sequence", "frame", "pose_success", "reason", "reprojection_px",
               "box_xmin", "box_ymin", "box_xmax", "box_ymax"]
     for i in range(n):
         header += [f"kp{i}_u", f"kp{i}_v", f"kp{i}_conf", f"kp{i}_inlier"]
+    spread = predictions.view_spread_deg
+    if spread is not None:
+        header.append("view_spread_deg")
     poses = predictions.poses
     boxes = predictions.boxes if predictions.boxes is not None else np.full((len(predictions), 4), np.nan)
     rows = []
@@ -125,6 +129,8 @@ def write_keypoints_csv(path: Path, predictions: Predictions) -> None:
             inlier = int(poses.inliers[f, i]) if poses is not None else ""
             row += [float(predictions.keypoints[f, i, 0]), float(predictions.keypoints[f, i, 1]),
                     float(predictions.confidence[f, i]), inlier]
+        if spread is not None:
+            row.append(float(spread[f]))
         rows.append(row)
     write_csv(path, header, rows, digits=9)
 
