@@ -86,6 +86,18 @@ def errors_deg(q_pred: np.ndarray, q_true: np.ndarray) -> np.ndarray:
     return out
 
 
+def split_loader(checkpoint: Path, data: Path, split: str, sequences: int | None):
+    """(model, its inference config, the dataset, a loader of the split's first ``sequences``
+    sequences' samples (all for None), cropped from the labelled boxes as ``spacepose evaluate`` crops)."""
+    model, cfg = load_model(checkpoint)
+    cfg = inference_config(cfg)
+    dataset = load_dataset(data)
+    samples = TripletDataset(dataset, split, cfg, train=False)
+    kept = [i for i, triplet in enumerate(samples.triplets) if sequences is None or triplet.sequence_index < sequences]
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(samples, kept), batch_size=cfg.eval.batch_size, num_workers=0)
+    return model, cfg, dataset, loader
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -96,13 +108,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    model, cfg = load_model(args.checkpoint)
-    cfg = inference_config(cfg)
-    dataset = load_dataset(args.data)
+    model, cfg, dataset, loader = split_loader(args.checkpoint, args.data, args.split, args.sequences)
     codec, _ = build_codecs(cfg)
-    samples = TripletDataset(dataset, args.split, cfg, train=False)
-    kept = [i for i, triplet in enumerate(samples.triplets) if args.sequences is None or triplet.sequence_index < args.sequences]
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(samples, kept), batch_size=cfg.eval.batch_size, num_workers=0)
     height, width = cfg.data.input_size
     stride = cfg.data.heatmap.stride
     points_3d = dataset.keypoints_3d

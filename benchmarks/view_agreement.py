@@ -21,14 +21,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from half_turns import errors_deg  # benchmarks/half_turns.py: E_q in degrees, a failure counted 180
-from spacepose.data import load_dataset
+from half_turns import errors_deg, split_loader  # benchmarks/half_turns.py: E_q (a failure 180 deg), the split's samples
 from spacepose.data.crop import crop_to_image
-from spacepose.data.samples import TripletDataset
 from spacepose.heatmaps import build_codecs
-from spacepose.inference import box_diagonals, inference_config
+from spacepose.inference import box_diagonals
 from spacepose.inference.views import quarter_turns
-from spacepose.models.loading import load_model
 from spacepose.pose import solve_pose
 
 THRESHOLDS_DEG = (5.0, 10.0, 20.0, 45.0)
@@ -79,6 +76,11 @@ def view_spread(averaged: np.ndarray, views: np.ndarray) -> np.ndarray:
     return spread
 
 
+def share(flags: np.ndarray) -> str:
+    """The share of True in ``flags`` as a percentage, "-" for none at all."""
+    return f"{flags.mean():.1%}" if flags.size else "-"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -89,12 +91,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    model, cfg = load_model(args.checkpoint)
-    cfg = inference_config(cfg)
-    dataset = load_dataset(args.data)
-    samples = TripletDataset(dataset, args.split, cfg, train=False)
-    kept = [i for i, t in enumerate(samples.triplets) if args.sequences is None or t.sequence_index < args.sequences]
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(samples, kept), batch_size=cfg.eval.batch_size)
+    model, cfg, dataset, loader = split_loader(args.checkpoint, args.data, args.split, args.sequences)
     averaged, views, truth = frame_rotations(model, cfg, dataset, loader)
     error, spread = errors_deg(averaged, truth), view_spread(averaged, views)
     wrong, good = error > WRONG_DEG, error < GOOD_DEG
@@ -104,8 +101,8 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for threshold in THRESHOLDS_DEG:
         flag = spread > threshold
-        print(f"| {threshold:g} | {flag.mean():.1%} | {flag[wrong].mean():.1%} | {flag[good].mean():.1%} | "
-              f"{error[~flag].mean():.2f} |")
+        print(f"| {threshold:g} | {share(flag)} | {share(flag[wrong])} | {share(flag[good])} | "
+              f"{error[~flag].mean() if (~flag).any() else float('nan'):.2f} |")
 
 
 if __name__ == "__main__":
