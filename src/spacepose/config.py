@@ -310,7 +310,7 @@ class EvalConfig:
     # evaluate's annotated crops) and record its largest angle to the averaged maps' pose
     # (Predictions.view_spread_deg, keypoints.csv's last column; 180 where a PnP fails):
     # a look-alike half-turn is rarely read by every view, so a large spread flags it without labels
-    # (benchmarks/results/adapt.md, "The views' agreement"). Costs test_rotations more PnP solves a frame.
+    # (benchmarks/results/adapt.md, "... the views' agreement"). Costs test_rotations more PnP solves a frame.
     view_spread: bool = False
 
 

@@ -375,10 +375,10 @@ def trusted_views(run: TrackRun, max_view_spread_deg: float | None) -> TrackRun:
     """``run`` with its track's ``supported`` frames narrowed to those whose test-time views agree
     within ``max_view_spread_deg`` (``Predictions.view_spread_deg``); as it is for None. A look-alike
     half-turn is rarely read by every view, and a wrong pseudo-label is what self-training must not
-    learn (benchmarks/results/adapt.md, "The views' agreement")."""
-    spread = run.predictions.view_spread_deg
+    learn (benchmarks/results/adapt.md, "... the views' agreement")."""
     if max_view_spread_deg is None:
         return run
+    spread = run.predictions.view_spread_deg
     if spread is None:
         raise ValueError("trusted_views needs the views' spread: track with eval.view_spread=true")
     agree = spread <= max_view_spread_deg
