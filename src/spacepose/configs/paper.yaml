@@ -130,6 +130,7 @@ eval:
   refine_weights: confidence  # spacepose's choice: unused while refine is false (the presets agree, so older checkpoints load)
   pnp_checks: opencv  # OpenCV: its answer kept as it is (no recount, depth or confidence check)
   test_rotations: 1  # spacepose's choice: no test-time augmentation (the paper mentions none)
+  view_spread: false  # spacepose's choice: no per-view poses (a diagnostic the paper does not have)
 infer:
   device: auto  # spacepose's choice: a GPU when there is one
   autocast: none  # spacepose's choice: fp32 inference, whatever train.amp trained in
