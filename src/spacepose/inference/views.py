@@ -70,13 +70,18 @@ def infer_keypoints(
     Runs under ``torch.inference_mode`` and, on CUDA, autocast per ``infer.autocast``;
     heatmaps are averaged over ``cfg.eval.test_rotations`` quarter turns of the crops.
     """
+    # The codec decodes on the maps' device, in float32.
+    return codec.decode(view_mean(_views_on(model, images, cfg, device, flow)))
+
+
+def _views_on(model: torch.nn.Module, images: torch.Tensor, cfg: Config, device: torch.device,
+              flow: torch.Tensor | None) -> list[torch.Tensor]:
+    """``turned_heatmaps`` of the crops moved to ``device``, under inference mode and autocast."""
     images = images.to(device, non_blocking=True)
     if flow is not None:
         flow = flow.to(device, non_blocking=True)
     with torch.inference_mode(), autocast(device, cfg):
-        heatmaps = turn_averaged_heatmaps(model, images, flow, cfg.eval.test_rotations)
-    # The codec decodes on the maps' device, in float32.
-    return codec.decode(heatmaps)
+        return turned_heatmaps(model, images, flow, cfg.eval.test_rotations)
 
 
 def infer_view_keypoints(
@@ -86,11 +91,7 @@ def infer_view_keypoints(
     """As ``infer_keypoints``, with each view's own decoded keypoints beside the averaged maps':
     (keypoints (B, N, 2), confidence (B, N), view keypoints (V, B, N, 2), view confidence (V, B, N)),
     crop px, V = ``cfg.eval.test_rotations``."""
-    images = images.to(device, non_blocking=True)
-    if flow is not None:
-        flow = flow.to(device, non_blocking=True)
-    with torch.inference_mode(), autocast(device, cfg):
-        views = turned_heatmaps(model, images, flow, cfg.eval.test_rotations)
+    views = _views_on(model, images, cfg, device, flow)
     keypoints, confidence = codec.decode(view_mean(views))
     view_keypoints, view_confidence = codec.decode(torch.stack(views))
     return keypoints, confidence, view_keypoints, view_confidence
