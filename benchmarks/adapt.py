@@ -2,7 +2,7 @@
 self-training against test-time adaptation, MA against N-MA.
 
     python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera] \
-        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [--footage long:10x150] [KEY=VALUE ...]
+        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [--footage long:10x150|train:160 [--rest-held-out]] [KEY=VALUE ...]
 
 Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
 MA and N-MA models of ``--arm``, default the baseline; ``--synthetic``: the labelled set mixed in,
@@ -14,12 +14,15 @@ held-out long sequences, ``long_footage``) restyled in the look, the scale ``spa
 timed at, and the whole test split is held out; with ``--footage train:N`` it is the first N
 sequences of the seed's training scenes restyled in the look (``train_footage``: the protocol of a
 look whose training sequences are unlabelled and whose test sequences are held out), and the whole
-test split is held out. Each model is
+test split is held out (``--rest-held-out``: the training scenes after the first N, never footage, a
+second held-out set). Each model is
 evaluated on the held-out sequences before, after self-training (``pipeline.adapt.adapt``: rounds of
 ``--steps`` steps mixing the pseudo-labels with the ``--synthetic`` set's training split, under
 both guards) and after test-time adaptation (``pipeline.adapt.adapt_statistics``), with the cpu preset's four test-time
 turns and annotated boxes, the in-domain test split alongside (adaptation should never leave a
-look worse than before). Resumable: a finished adaptation (``adapt.json`` with
+look worse than before). Each change of PCK@10 comes with its 95 % interval over the held-out
+sequences (``paired_change``: a sequence bootstrap, before and after paired), to tell a change from
+the noise of which sequences were drawn. Resumable: a finished adaptation (``adapt.json`` with
 ``kept``) or evaluation (``metrics.json``) is kept. ``--table`` prints the record's table.
 """
 
@@ -31,6 +34,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from spacepose.config import ConfigError
@@ -67,10 +71,11 @@ def long_footage(root: Path, seed: int, look: str, sequences: int, frames: int) 
     return load_dataset(out)
 
 
-def train_footage(root: Path, seed: int, look: str, sequences: int) -> Dataset:
-    """Unlabelled footage of the look's training scenes: the default data's train split restyled in
-    ``look`` (its own seed + 1000 draws, so not the test split's), its first ``sequences``
-    sequences as the footage's test split; made when missing."""
+def train_footage(root: Path, seed: int, look: str, sequences: int) -> tuple[Dataset, Dataset | None]:
+    """(footage, rest): unlabelled footage of the look's training scenes: the default data's train
+    split restyled in ``look`` (its own seed + 1000 draws, so not the test split's), its first
+    ``sequences`` sequences as the footage's test split; the sequences after them (never footage)
+    as ``rest``'s test split, None when there are none. Made when missing."""
     from spacepose.synthetic.restyle import restyle_dataset
 
     out = root / "footage-train" / "looks" / look
@@ -80,7 +85,34 @@ def train_footage(root: Path, seed: int, look: str, sequences: int) -> Dataset:
     train = restyled.split("train")
     if sequences > len(train):
         raise ValueError(f"--footage train:{sequences}: the train split of {out} has {len(train)} sequences")
-    return dataclasses.replace(restyled, splits={"test": train[:sequences]})
+    rest = dataclasses.replace(restyled, splits={"test": train[sequences:]}) if sequences < len(train) else None
+    return dataclasses.replace(restyled, splits={"test": train[:sequences]}), rest
+
+
+def paired_change(before: Path, after: Path, draws: int = 4000, seed: int = 0) -> dict[str, list[float]]:
+    """The change of PCK@10 (points) and mean E_q (deg) from the evaluation folder ``before`` to
+    ``after`` (their per_sequence.csv, the same sequences), each as [change, 2.5 %, 97.5 %]: the
+    sequences resampled with replacement ``draws`` times, both evaluations together (paired), each
+    sequence weighted by its labelled frames. Frames of one sequence are not independent, so the
+    sequence is what is resampled."""
+    import csv
+
+    def read(folder: Path) -> dict[str, dict[str, str]]:
+        with open(folder / "per_sequence.csv", newline="") as handle:
+            return {row["sequence"]: row for row in csv.DictReader(handle)}
+
+    first, second = read(before), read(after)
+    if set(first) != set(second):
+        raise ValueError(f"{before} and {after}: not the same sequences")
+    names = sorted(first)
+    weights = np.array([float(first[n]["labelled_frames"]) for n in names])
+    picks = np.random.default_rng(seed).integers(0, len(names), size=(draws, len(names)))
+    changes = {}
+    for key, column in (("pck10", "pck10_pred"), ("e_q_deg", "e_q_deg")):
+        change = np.array([float(second[n][column]) - float(first[n][column]) for n in names])
+        resampled = (change[picks] * weights[picks]).sum(axis=1) / weights[picks].sum(axis=1)
+        changes[key] = [float((change * weights).sum() / weights.sum()), *np.percentile(resampled, [2.5, 97.5]).tolist()]
+    return changes
 
 
 def evaluated(checkpoint: Path, dataset: Dataset, out: Path) -> dict:
@@ -107,24 +139,48 @@ def adapted(mode: str, checkpoint: Path, footage: Dataset, synthetic: Dataset, o
     return record
 
 
+def footage_sets(root: Path, seed: int, look: str, footage_kind: str) -> tuple[Dataset, Dataset, Dataset | None]:
+    """(footage, held-out, rest) of the look for ``footage_kind`` (``run_look``); rest: the look's
+    training scenes after the footage's (train:N only), else None."""
+    shifted = load_dataset(root / "looks" / look)
+    if footage_kind == "halves":
+        return (*halves(shifted), None)
+    if footage_kind.startswith("train:"):
+        footage, rest = train_footage(root, seed, look, parse_train(footage_kind))
+        return footage, shifted, rest
+    count, frames = parse_long(footage_kind)
+    return long_footage(root, seed, look, count, frames), shifted, None
+
+
+def changed_model(record: dict) -> bool:
+    """Whether an adaptation kept a model other than its start (a round or the statistics kept)."""
+    return any(entry.get("kept") for entry in record["rounds"][1:])
+
+
+def after_rest(row: dict, mode: str, rest: Dataset, base: Path) -> None:
+    """``row[mode]``'s metrics on the rest (``footage_sets``) and their change from before (the
+    before metrics themselves, a change of 0, when the adaptation kept its start)."""
+    entry = row[mode]
+    if not changed_model(entry["record"]):
+        entry["after_rest"], entry["change_rest"] = row["before_rest"], {"pck10": [0.0] * 3, "e_q_deg": [0.0] * 3}
+        return
+    entry["after_rest"] = evaluated(base / mode / "adapted.pt", rest, base / f"eval-{mode}-rest")
+    entry["change_rest"] = paired_change(base / "eval-before-rest", base / f"eval-{mode}-rest")
+
+
 def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm: str = "baseline",
              synthetic_set: str = "default", models: tuple[str, ...] = tuple(MODELS),
-             overrides: list[str] | None = None, footage_kind: str = "halves") -> list[dict]:
+             overrides: list[str] | None = None, footage_kind: str = "halves", rest_held_out: bool = False) -> list[dict]:
     """Each of ``models`` before and after adapting to ``look``. footage_kind: "halves" (the look's
     test split cut in two, ``halves``), "long:NxF" (``long_footage``) or "train:N" (``train_footage``);
-    with either of the last two the whole test split is held out."""
+    with either of the last two the whole test split is held out. ``rest_held_out`` (train:N): the
+    look's training scenes after the footage's evaluated too, a second held-out set."""
     root = shift / f"seed{seed}"
     default = load_dataset(root / "default" / "data")
     synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
     in_domain = dataclasses.replace(default, splits={"test": default.split("test")})
-    shifted = load_dataset(root / "looks" / look)
-    if footage_kind == "halves":
-        footage, held_out = halves(shifted)
-    elif footage_kind.startswith("train:"):
-        footage, held_out = train_footage(root, seed, look, parse_train(footage_kind)), shifted
-    else:
-        count, frames = parse_long(footage_kind)
-        footage, held_out = long_footage(root, seed, look, count, frames), shifted
+    footage, held_out, rest = footage_sets(root, seed, look, footage_kind)
+    rest = rest if rest_held_out else None
     rows = []
     for label, folder in ((label, MODELS[label]) for label in models):
         start = root / "arms" / arm / folder / "best.pt"
@@ -136,11 +192,16 @@ def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm:
                "footage": footage_name,
                "before": evaluated(start, held_out, base / "eval-before"),
                "before_in_domain": evaluated(start, in_domain, base / "eval-before-in-domain")}
+        if rest is not None:
+            row["before_rest"] = evaluated(start, rest, base / "eval-before-rest")
         for mode in ("self-training", "tta"):
             record = adapted(mode, start, footage, synthetic, base / mode, plan, overrides or [])
             row[mode] = {"record": record, "after": evaluated(base / mode / "adapted.pt", held_out, base / f"eval-{mode}"),
                          "after_in_domain": evaluated(base / mode / "adapted.pt", in_domain,
-                                                      base / f"eval-{mode}-in-domain")}
+                                                      base / f"eval-{mode}-in-domain"),
+                         "change": paired_change(base / "eval-before", base / f"eval-{mode}")}
+            if rest is not None:
+                after_rest(row, mode, rest, base)
         rows.append(row)
         print(f"[adapt] seed {seed} {look} {label} done", flush=True)
     return rows
@@ -150,10 +211,26 @@ def _cell(m: dict) -> str:
     return f"{m['pck10_pred']:.2f} / {m['e_q_deg']:.2f}"
 
 
+def _interval(change: dict | None) -> str:
+    """A paired change of PCK@10 with its 95 % interval (``paired_change``), "-" without one."""
+    if not change:
+        return "-"
+    mean, low, high = change["pck10"]
+    return f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]"
+
+
+def _rest(row: dict) -> str:
+    if "before_rest" not in row:
+        return "-"
+    after = row["self-training"]["after_rest"]
+    return f"{_cell(row['before_rest'])} -> {_cell(after)}, {_interval(row['self-training']['change_rest'])}"
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| seed | arm | look | model | before | self-training | tta | in-domain before / ST / tta | rounds kept (ST) | "
-             "pseudo-label E_q before -> after (deg) | synthetic val PCK@10 per round (ST) | ST minutes |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "pseudo-label E_q before -> after (deg) | synthetic val PCK@10 per round (ST) | ST minutes | "
+             "ST change of PCK@10 [95 %] | the rest of the training scenes: before -> ST, change [95 %] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         st = r["self-training"]["record"]
         kept = sum(1 for e in st["rounds"][1:] if e.get("kept"))
@@ -166,7 +243,8 @@ def table(rows: list[dict]) -> str:
         lines.append(f"| {r['seed']} | {r.get('arm', 'baseline')} | {r['look']}{footage} | {r['model']} | {_cell(r['before'])} | "
                      f"{_cell(r['self-training']['after'])} | {_cell(r['tta']['after'])} | {in_domain} | "
                      f"{kept} of {len(st['rounds']) - 1} | {shown} | {synthetic} | "
-                     f"{st.get('benchmark_minutes', float('nan')):.1f} |")
+                     f"{st.get('benchmark_minutes', float('nan')):.1f} | {_interval(r['self-training'].get('change'))} | "
+                     f"{_rest(r)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -210,6 +288,12 @@ def _key(row: dict) -> tuple:
     return row["seed"], row.get("arm", "baseline"), row["look"], row["model"], row.get("footage", "halves")
 
 
+def complete(row: dict, rest: bool) -> bool:
+    """Whether ``row`` has what this run records: the paired change (a row written before it is
+    completed from its kept evaluations) and, with ``rest``, the rest of the training scenes."""
+    return "change" in row["self-training"] and (not rest or "before_rest" in row)
+
+
 def merged(results: Path, new: list[dict]) -> list[dict]:
     """``results`` re-read and joined by ``new`` (replacing rows of the same seed, arm, look and
     model), written back: another seed's run into the same folder keeps its rows."""
@@ -245,6 +329,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="times each pseudo-labelled sequence enters a round's training split (AdaptPlan)")
     parser.add_argument("--max-view-spread", type=float, default=None,
                         help="pseudo-labels only where the test-time views agree within this angle (deg; AdaptPlan)")
+    parser.add_argument("--rest-held-out", action="store_true",
+                        help="with --footage train:N, also evaluate on the look's training scenes after the first N "
+                             "(never footage): a second held-out set")
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                         help="overrides of the self-training rounds (spacepose adapt's), e.g. track.sure_confidence=0.5")
@@ -260,13 +347,14 @@ def main(argv: list[str] | None = None) -> int:
             check_footage(args.footage)
         except (ConfigError, ValueError) as error:
             parser.error(str(error))
-        done = {_key(r) for r in rows}
+        rest = args.rest_held_out and args.footage.startswith("train:")
+        done = {_key(r) for r in rows if complete(r, rest)}
         footage = footage_label(args.footage, args.footage_repeats, args.max_view_spread)
         for look in args.looks:
             missing = tuple(m for m in args.models if (args.seed, args.arm, look, m, footage) not in done)
             if missing:
                 rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,
-                                                missing, args.overrides, args.footage))
+                                                missing, args.overrides, args.footage, rest))
     print(table(rows), end="")
     return 0
 

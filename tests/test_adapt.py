@@ -64,6 +64,7 @@ def test_rounds_are_recorded_resume_and_keep_a_loadable_model(setting, tmp_path,
     assert record["rounds"][0]["pseudo_label_error"]["frames"] > 0  # the labels, compared, never trained on
     assert record["rounds"][0]["synthetic_val"]["frames"] == 5  # the synthetic val split, the second guard
     assert 0.0 <= first["synthetic_val"]["pck10"] <= 100.0
+    assert record["visibility"].startswith("network confidence (")  # the fixture's synthetic set names no mesh
     best = out / "round-1" / "best.pt"
     stamp = best.stat().st_mtime_ns
     assert main(argv + ["--rounds", "2"]) == 0  # resumes: round 1 is not trained again
@@ -191,12 +192,18 @@ def test_bad_input_is_refused_before_any_training(setting, tmp_path, capsys) -> 
     assert not (tmp_path / "x" / "round-1").exists()
 
 
-def test_the_benchmark_keeps_rows_another_run_wrote_meanwhile(tmp_path) -> None:
+def _benchmark():
+    """benchmarks/adapt.py as a module (it is a script, not part of the package)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("adapt_benchmark", Path(__file__).parents[1] / "benchmarks" / "adapt.py")
     benchmark = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(benchmark)
+    return benchmark
+
+
+def test_the_benchmark_keeps_rows_another_run_wrote_meanwhile(tmp_path) -> None:
+    benchmark = _benchmark()
     results = tmp_path / "results.json"
     row = {"seed": 0, "arm": "a", "look": "polygons", "model": "MA", "value": 1}
     benchmark.merged(results, [row])
@@ -207,11 +214,7 @@ def test_the_benchmark_keeps_rows_another_run_wrote_meanwhile(tmp_path) -> None:
 
 
 def test_the_benchmark_reads_its_footage_kind_and_keeps_each_kinds_rows(tmp_path) -> None:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("adapt_benchmark", Path(__file__).parents[1] / "benchmarks" / "adapt.py")
-    benchmark = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(benchmark)
+    benchmark = _benchmark()
     assert benchmark.parse_long("long:10x150") == (10, 150)
     for bad in ("long:10", "short:10x150", "long:0x150", "long:10x8", "long:axb"):
         with pytest.raises(ValueError, match="expected halves, long:NxF"):
@@ -225,6 +228,36 @@ def test_the_benchmark_reads_its_footage_kind_and_keeps_each_kinds_rows(tmp_path
     benchmark.merged(tmp_path / "results.json", [row])
     rows = benchmark.merged(tmp_path / "results.json", [{**row, "footage": "long:10x150", "value": 2}])
     assert sorted(r["value"] for r in rows) == [1, 2]  # a long-footage row beside the halves' row
+
+
+def _per_sequence(folder: Path, rows: list[tuple[str, int, float, float]]) -> Path:
+    folder.mkdir(parents=True)
+    lines = ["sequence,labelled_frames,pck10_pred,e_q_deg"] + [f"{n},{f},{p},{q}" for n, f, p, q in rows]
+    (folder / "per_sequence.csv").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def test_the_benchmarks_change_is_paired_over_sequences_with_its_interval(tmp_path) -> None:
+    benchmark = _benchmark()
+    before = _per_sequence(tmp_path / "before", [("A", 16, 90.0, 10.0), ("B", 16, 80.0, 20.0), ("C", 32, 70.0, 5.0)])
+    same = benchmark.paired_change(before, before)
+    assert same == {"pck10": [0.0, 0.0, 0.0], "e_q_deg": [0.0, 0.0, 0.0]}
+    # Every sequence 2 points up: the change is 2 whatever sequences are drawn, however they score.
+    up = _per_sequence(tmp_path / "up", [("C", 32, 72.0, 4.0), ("A", 16, 92.0, 9.0), ("B", 16, 82.0, 19.0)])
+    assert benchmark.paired_change(before, up)["pck10"] == pytest.approx([2.0, 2.0, 2.0])
+    assert benchmark.paired_change(before, up)["e_q_deg"] == pytest.approx([-1.0, -1.0, -1.0])
+    # One sequence of three gains: the change is its frames' share of the gain, the interval spans 0.
+    one = _per_sequence(tmp_path / "one", [("A", 16, 98.0, 10.0), ("B", 16, 80.0, 20.0), ("C", 32, 70.0, 5.0)])
+    mean, low, high = benchmark.paired_change(before, one)["pck10"]
+    assert mean == pytest.approx(2.0) and low == 0.0 and high > mean
+    other = _per_sequence(tmp_path / "other", [("A", 16, 90.0, 10.0), ("D", 16, 80.0, 20.0), ("C", 32, 70.0, 5.0)])
+    with pytest.raises(ValueError, match="not the same sequences"):
+        benchmark.paired_change(before, other)
+    kept = {"rounds": [{"round": 0}, {"round": 1, "kept": True}, {"round": 2, "kept": False}]}
+    assert benchmark.changed_model(kept) and not benchmark.changed_model({"rounds": [{"round": 0}, {"kept": False}]})
+    row = {"self-training": {"change": same}}
+    assert benchmark.complete(row, rest=False) and not benchmark.complete(row, rest=True)
+    assert not benchmark.complete({"self-training": {}}, rest=False)  # a row from before the interval
 
 
 def test_a_footage_with_no_sure_frame_says_where_its_confidences_lie():
@@ -293,3 +326,70 @@ def test_pseudo_labels_need_the_views_to_agree_when_asked(setting) -> None:
         adapt_module.trusted_views(plain, threshold)
     with pytest.raises(ConfigError, match="--max-view-spread 0.0: expected an angle in"):
         adapt_module.AdaptPlan(max_view_spread_deg=0.0)
+
+
+def _cube_obj(path: Path, corners: np.ndarray) -> Path:
+    """An OBJ of the box whose corners are ``corners`` (8, 3) (x, y, z each at its two values)."""
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    vertices = [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    lines = [f"v {x} {y} {z}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}\nf {a + 1} {c + 1} {d + 1}" for a, b, c, d in quads]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _with_generator(root: Path, generator: dict) -> None:
+    info = json.loads((root / "dataset.json").read_text())
+    (root / "dataset.json").write_text(json.dumps({**info, "generator": generator}))
+
+
+def test_pseudo_label_visibility_is_the_known_meshs_self_occlusion(setting, tmp_path) -> None:
+    import shutil
+
+    from spacepose.atomic import file_sha256
+    from spacepose.synthetic.labels import mesh_visibility
+
+    synthetic, footage, checkpoint = setting
+    dataset = load_dataset(footage)
+    assert adapt_module.known_mesh(load_dataset(synthetic), dataset.keypoints_3d)[0] is None  # no generator record
+    mesh_file = _cube_obj(tmp_path / "box.obj", dataset.keypoints_3d)
+    record = {"file": str(mesh_file), "sha256": file_sha256(mesh_file), "mesh_to_body": np.eye(4).tolist(),
+              "keypoints": {"points_m": dataset.keypoints_3d.tolist()}}
+    generated = tmp_path / "synthetic"
+    shutil.copytree(synthetic, generated)
+    _with_generator(generated, {"name": "spacepose.synthetic", "model": "mesh:box.obj", "mesh": record})
+    mesh, note = adapt_module.known_mesh(load_dataset(generated), dataset.keypoints_3d)
+    assert mesh is not None and note == f"self-occlusion of {mesh_file}" and len(mesh.triangles) == 12
+    halved, note = adapt_module.known_mesh(load_dataset(generated), 0.5 * dataset.keypoints_3d)  # a mock-up's points
+    assert "at 0.5 x its size" in note
+    np.testing.assert_allclose(halved.triangles, 0.5 * mesh.triangles)
+
+    model, cfg = load_model(checkpoint)
+    run = track_split(model, cfg, dataset, "test", torch.device("cpu"), smooth=True, progress=False)
+    frames = [f for s in adapt_module.pseudo_sequences(run, dataset, "test", 0.0, mesh) for f in s.frames]
+    cam = dataset.camera
+    for frame in frames:  # confidence 0 would call every keypoint visible; the box hides its far corners
+        expected = mesh_visibility(frame.q, frame.t, dataset.keypoints_3d, mesh.triangles, cam.K, cam.dist,
+                                   (cam.width, cam.height), mesh.length_scale)
+        np.testing.assert_array_equal(frame.visibility, expected)
+    assert 0 < sum(int((~f.visibility).sum()) for f in frames) < 8 * len(frames)
+
+    mesh_file.write_text(mesh_file.read_text() + "# edited\n")
+    changed, note = adapt_module.known_mesh(load_dataset(generated), dataset.keypoints_3d)
+    assert changed is None and "changed since the synthetic set was generated" in note
+    _with_generator(generated, {"name": "spacepose.synthetic", "model": "fleet"})
+    assert "(a fleet)" in adapt_module.known_mesh(load_dataset(generated), dataset.keypoints_3d)[1]
+
+
+def test_a_generated_synthetic_set_of_the_built_in_model_gives_its_mesh(tmp_path) -> None:
+    from spacepose.synthetic.spacecraft import proba2_model
+
+    model = proba2_model()
+    root = write_dataset(tmp_path / "synthetic", {"train": ["RT000"]}, frames=2)
+    _with_generator(root, {"name": "spacepose.synthetic", "model": "proba2-like"})
+    mesh, note = adapt_module.known_mesh(load_dataset(root), model.keypoints)
+    assert note == "self-occlusion of the built-in Proba-2-like model" and mesh.length_scale == pytest.approx(1.0)
+    np.testing.assert_allclose(mesh.triangles, model.mesh.triangles())
+    other, note = adapt_module.known_mesh(load_dataset(root), model.keypoints[::-1])
+    assert other is None and "not the footage's points.json at any one scale" in note

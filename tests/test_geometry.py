@@ -1,4 +1,4 @@
-"""Geometry: quaternion algebra, projection round trips, boxes, against OpenCV and hand values."""
+"""Geometry: quaternion algebra, projection round trips, boxes, sight lines, against OpenCV and hand values."""
 
 import cv2
 import numpy as np
@@ -91,3 +91,19 @@ def test_bounding_box_and_mask():
     assert np.allclose(box[0], [0, 0, 10, 5])
     assert np.all(np.isnan(box[1]))
     assert np.isclose(g.box_diagonal(np.array([0, 0, 3, 4.0])), 5.0)
+
+
+def test_a_triangle_hides_only_the_points_behind_it():
+    # A 2 x 2 m square (two triangles) 5 m in front of the camera, facing it.
+    square = np.array([[[-1, -1, 5], [1, -1, 5], [1, 1, 5]], [[-1, -1, 5], [1, 1, 5], [-1, 1, 5]]], dtype=float)
+    points = np.array([[0.2, 0.3, 8.0],    # behind its middle: hidden
+                       [1.0, 0.0, 10.0],   # far behind it, off its axis (the line meets z = 5 at x = 0.5): hidden
+                       [3.0, 0.0, 8.0],    # beside it: seen
+                       [0.0, 0.0, 4.0],    # in front of it: seen
+                       [0.5, 0.5, 5.0]])   # on it, with a reach short of the surface: seen
+    blocked = g.sight_lines_blocked(points, square, reach=np.full(5, 0.99))
+    np.testing.assert_array_equal(blocked, [True, True, False, False, False])
+    reversed_faces = square[:, ::-1]  # either side facing the camera blocks
+    np.testing.assert_array_equal(g.sight_lines_blocked(points, reversed_faces, 0.99), blocked)
+    chunked = g.sight_lines_blocked(points, square, np.full(5, 0.99), chunk=1)
+    np.testing.assert_array_equal(chunked, blocked)

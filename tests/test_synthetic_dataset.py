@@ -92,6 +92,19 @@ def test_visibility_agrees_with_mask_and_depth(generated):
     assert visible_count > 100 and occluded_count > 5
 
 
+def test_mesh_visibility_without_a_rendering_gives_the_rendered_labels(generated):
+    from spacepose.synthetic.spacecraft import proba2_model
+
+    dataset = load_dataset(generated)
+    triangles = proba2_model().mesh.triangles()
+    cam = dataset.camera
+    computed = np.array([labels.mesh_visibility(f.q, f.t, dataset.keypoints_3d, triangles, cam.K, cam.dist,
+                                                (cam.width, cam.height)) for f in _frames(dataset)])
+    rendered = np.array([f.visibility for f in _frames(dataset)])
+    np.testing.assert_array_equal(computed, rendered)
+    assert rendered.sum() > 100 and (~rendered).sum() > 5
+
+
 def test_bbox_encloses_the_mask(generated):
     dataset = load_dataset(generated)
     for frame in _frames(dataset):

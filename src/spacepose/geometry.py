@@ -241,3 +241,34 @@ def box_diagonal(box: np.ndarray) -> np.ndarray:
     """(..., 4) boxes -> (...) diagonal length in pixels."""
     box = _as_float(box)
     return np.hypot(box[..., 2] - box[..., 0], box[..., 3] - box[..., 1])
+
+
+def sight_lines_blocked(points: np.ndarray, triangles: np.ndarray, reach: np.ndarray,
+                        chunk: int = 65536) -> np.ndarray:
+    """Which of ``points`` (N, 3) camera metres a triangle hides from the camera centre.
+
+    The sight line of point k is the segment s * points[k], 0 < s < reach[k] ((N,) fractions of the
+    way, e.g. 1 - tolerance / depth so that the triangles a surface point lies on do not hide it).
+    ``triangles`` (T, 3, 3) camera metres, either side facing; a line through a triangle's edge or
+    corner counts as blocked (Moller-Trumbore). Returns (N,) bool. The triangles are taken
+    ``chunk`` at a time, so a dense mesh costs O(N x chunk) memory.
+    """
+    points = _as_float(points).reshape(-1, 3)
+    reach = np.broadcast_to(_as_float(reach), (len(points),))
+    triangles = _as_float(triangles).reshape(-1, 3, 3)
+    blocked = np.zeros(len(points), dtype=bool)
+    for first in range(0, len(triangles), chunk):
+        part = triangles[first:first + chunk]
+        a, e1, e2 = part[:, 0], part[:, 1] - part[:, 0], part[:, 2] - part[:, 0]
+        p = np.cross(points[:, None, :], e2[None])                        # (N, T, 3)
+        det = np.einsum("tk,ntk->nt", e1, p)
+        usable = np.abs(det) > 1e-12                                       # not parallel to the line
+        inv = np.where(usable, 1.0 / np.where(usable, det, 1.0), 0.0)
+        to_origin = -a                                                     # the line starts at the camera
+        u = np.einsum("tk,ntk->nt", to_origin, p) * inv
+        q = np.cross(to_origin, e1)                                        # (T, 3)
+        v = np.einsum("nk,tk->nt", points, q) * inv
+        s = np.einsum("tk,tk->t", e2, q)[None] * inv
+        hit = usable & (u >= 0) & (v >= 0) & (u + v <= 1) & (s > 1e-9) & (s < reach[:, None])
+        blocked |= hit.any(axis=1)
+    return blocked

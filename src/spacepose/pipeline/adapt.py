@@ -4,7 +4,9 @@ Each round: track the unlabelled sequences with the current model (``inference.t
 online and smoothed), keep the frames of the smoothed track that a sure frame supports (and, with
 ``AdaptPlan.max_view_spread_deg``, whose test-time views agree: ``trusted_views``), turn each
 kept pose into keypoint pseudo-labels (the 3D keypoints projected with it; a keypoint counts as
-visible where it projects into the image and the network's confidence there reaches
+visible where it projects into the image and, when the synthetic set names the spacecraft's mesh
+(``known_mesh``), the mesh does not hide it at that pose (``synthetic.labels.mesh_visibility``, the
+generator's own rule), else where the network's confidence there reaches
 ``AdaptPlan.visible_confidence``), and fine-tune on them mixed with the labelled synthetic set's
 training split (so the model cannot drift to a self-consistent wrong answer), validating on its
 val split. The round's model is then tracked again; a round that makes the track less
@@ -23,10 +25,10 @@ statistics outside the frozen flow model re-estimated on the footage's tracked c
 the same guards.
 
 Files in ``out``: ``round-<k>/`` (the k-th fine-tuning run: ``best.pt``, ``last.pt``, logs),
-``adapt.json`` (per round: pseudo-labels, supported share, disagreement, agreement with the
-previous round, pseudo-label error, steps, minutes; rewritten after each round, so an interrupted
-run resumes at the round it stopped in, ``train``'s own resume finishing that round's run) and
-``adapted.pt`` (the kept model's checkpoint).
+``adapt.json`` (the visibility's source; per round: pseudo-labels, supported share, disagreement,
+agreement with the previous round, pseudo-label error, steps, minutes; rewritten after each round,
+so an interrupted run resumes at the round it stopped in, ``train``'s own resume finishing that
+round's run) and ``adapted.pt`` (the kept model's checkpoint).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from spacepose.config import INFERENCE_SECTIONS, Config, ConfigError, with_overr
 from spacepose.data.records import Dataset, DataError, Frame, Sequence
 from spacepose.geometry import project_points
 from spacepose.inference.track import TrackRun, track_split
+from spacepose.synthetic.labels import mesh_visibility
 from spacepose.tracking.tracker import frame_confidence
 from spacepose.weights.checkpoint import load_checkpoint, save_checkpoint
 
@@ -134,6 +137,76 @@ def check_inputs(checkpoint: Path | str, footage: Dataset, split: str, synthetic
 
 
 # ----------------------------------------------------------------------------------------------
+# The spacecraft's mesh, when the synthetic set says which it is
+
+
+@dataclass(frozen=True)
+class KnownMesh:
+    """The target's surface for the pseudo-labels' visibility: ``triangles`` (T, 3, 3) in the body
+    frame, metres as the model reads points.json; ``length_scale``: its size against the built-in
+    model's (the occlusion tolerance's, ``synthetic.labels.depth_tolerance``); ``source``: in words."""
+
+    triangles: np.ndarray
+    length_scale: float
+    source: str
+
+
+def known_mesh(synthetic: Dataset, keypoints_3d: np.ndarray) -> tuple[KnownMesh | None, str]:
+    """The mesh ``synthetic`` was generated from (its dataset.json's generator record: the built-in
+    Proba-2-like model, or the mesh file ``spacepose generate --model`` read, unchanged since: same
+    checksum) scaled onto ``keypoints_3d`` (N, 3) m, the footage's points as the model reads them
+    (a mock-up's scale); None where there is no such mesh, with the reason, in words."""
+    from spacepose.synthetic.spacecraft import proba2_model
+
+    path = Path(synthetic.root) / "dataset.json"
+    try:
+        generator = json.loads(path.read_text(encoding="utf-8")).get("generator")
+    except (OSError, ValueError, AttributeError):
+        generator = None
+    if not isinstance(generator, dict) or generator.get("name") != "spacepose.synthetic":
+        return None, f"{path}: the synthetic set was not made by spacepose generate, so no mesh is known"
+    if isinstance(generator.get("mesh"), dict):
+        return _recorded_mesh(generator["mesh"], keypoints_3d, path)
+    if generator.get("model") != "proba2-like":
+        return None, f"{path}: generator model {generator.get('model')!r} is not one mesh (a fleet)"
+    model = proba2_model()
+    return _scaled_mesh(model.mesh.triangles(), model.keypoints, keypoints_3d, "the built-in Proba-2-like model")
+
+
+def _recorded_mesh(record: dict, keypoints_3d: np.ndarray, path: Path) -> tuple[KnownMesh | None, str]:
+    from spacepose.atomic import file_sha256
+    from spacepose.synthetic.mesh_model import body_triangles
+
+    mesh_file = Path(str(record.get("file", "")))
+    if not mesh_file.is_file():
+        return None, f"{path}: the mesh it was generated from, {mesh_file}, is not there"
+    if file_sha256(mesh_file) != record.get("sha256"):
+        return None, f"{mesh_file}: changed since the synthetic set was generated from it (another checksum)"
+    triangles = body_triangles(mesh_file, np.asarray(record["mesh_to_body"], dtype=np.float64))
+    points = np.asarray(record.get("keypoints", {}).get("points_m", []), dtype=np.float64)
+    return _scaled_mesh(triangles, points, keypoints_3d, str(mesh_file))
+
+
+def _scaled_mesh(triangles: np.ndarray, model_points: np.ndarray, keypoints_3d: np.ndarray,
+                 source: str) -> tuple[KnownMesh | None, str]:
+    """The mesh scaled by the one factor that takes its own keypoints onto ``keypoints_3d``; None
+    when no factor does (to 0.1 % of the points' extent)."""
+    from spacepose.synthetic.mesh_model import reference_radius
+
+    points = np.asarray(keypoints_3d, dtype=np.float64)
+    if model_points.shape != points.shape or not np.any(model_points):
+        return None, f"{source}: its keypoints are not the footage's ({len(model_points)} against {len(points)})"
+    scale = float(np.sum(points * model_points) / np.sum(model_points * model_points))
+    extent = float(np.ptp(points, axis=0).max())
+    if scale <= 0 or not np.allclose(scale * model_points, points, atol=1e-3 * extent):
+        return None, f"{source}: its keypoints are not the footage's points.json at any one scale"
+    scaled = np.asarray(triangles, dtype=np.float64) * scale
+    radius = float(np.linalg.norm(scaled.reshape(-1, 3), axis=1).max())
+    return (KnownMesh(scaled, radius / reference_radius(), source),
+            f"self-occlusion of {source}" + (f" at {scale:g} x its size" if abs(scale - 1.0) > 1e-9 else ""))
+
+
+# ----------------------------------------------------------------------------------------------
 # Pseudo-labels and the track's self-consistency
 
 
@@ -155,10 +228,11 @@ def _confidence_note(run: TrackRun, cfg: Config) -> str:
             "track.sure_confidence=VALUE is an override of adapt")
 
 
-def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confidence: float) -> list[Sequence]:
+def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confidence: float,
+                     mesh: KnownMesh | None = None) -> list[Sequence]:
     """The footage's pseudo-labelled frames (module docstring) as sequences of consecutive kept
     frames (a window's neighbours must be its real neighbours in time), each carrying the footage's
-    camera (``Sequence.camera``)."""
+    camera (``Sequence.camera``); with ``mesh``, visibility from its self-occlusion at each pose."""
     q, t, kept = tracked_poses(run)
     p = run.predictions
     by_row = {(int(s), int(f)): row for row, (s, f) in enumerate(zip(p.sequence_index, p.frame_index))}
@@ -168,7 +242,8 @@ def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confid
         for f_index, frame in enumerate(sequence.frames + [None]):
             row = by_row.get((s_index, f_index)) if frame is not None else None
             if row is not None and kept[row]:
-                stretch.append(_pseudo_frame(frame, q[row], t[row], p.confidence[row], footage, visible_confidence))
+                stretch.append(_pseudo_frame(frame, q[row], t[row], p.confidence[row], footage, visible_confidence,
+                                             mesh))
                 continue
             if stretch:
                 name = f"pseudo-{sequence.name}-{stretch[0].index}"
@@ -179,12 +254,16 @@ def pseudo_sequences(run: TrackRun, footage: Dataset, split: str, visible_confid
 
 
 def _pseudo_frame(frame: Frame, q: np.ndarray, t: np.ndarray, confidence: np.ndarray, footage: Dataset,
-                  visible_confidence: float) -> Frame:
+                  visible_confidence: float, mesh: KnownMesh | None) -> Frame:
     camera = footage.camera
     keypoints = project_points(q, t, footage.keypoints_3d, camera.K, camera.dist)
-    inside = ((keypoints[:, 0] >= -0.5) & (keypoints[:, 0] < camera.width - 0.5)
-              & (keypoints[:, 1] >= -0.5) & (keypoints[:, 1] < camera.height - 0.5))
-    visible = inside & (np.nan_to_num(confidence) >= visible_confidence)
+    if mesh is not None:
+        visible = mesh_visibility(q, t, footage.keypoints_3d, mesh.triangles, camera.K, camera.dist,
+                                  (camera.width, camera.height), mesh.length_scale)
+    else:
+        inside = ((keypoints[:, 0] >= -0.5) & (keypoints[:, 0] < camera.width - 0.5)
+                  & (keypoints[:, 1] >= -0.5) & (keypoints[:, 1] < camera.height - 0.5))
+        visible = inside & (np.nan_to_num(confidence) >= visible_confidence)
     return dataclasses.replace(frame, q=np.asarray(q, float), t=np.asarray(t, float), keypoints_2d=keypoints,
                                visibility=visible, bbox=None)
 
@@ -387,25 +466,33 @@ def trusted_views(run: TrackRun, max_view_spread_deg: float | None) -> TrackRun:
     return dataclasses.replace(run, **narrowed)
 
 
+def _resolved_overrides(checkpoint: Path | str, overrides: list[str],
+                        device: torch.device) -> tuple[Config, list[str], list[str]]:
+    """(the checkpoint's config with the tracking overrides, the tracking's overrides, the rounds'
+    overrides). eval.*, infer.* and track.* overrides also steer the tracking (e.g.
+    track.sure_confidence); every override goes into the rounds' configs, so their checkpoints
+    track the same way. Every round is tracked at the starting model's sure threshold
+    (track.confidence_scale resolved once, here), so that the rounds' supported shares compare."""
+    from spacepose.inference.options import model_for_inference
+
+    tracking = [text for text in overrides if text.startswith(INFERENCE_SECTIONS)]
+    _, cfg, _ = model_for_inference(checkpoint, str(device), tracking)
+    fixed = ["track.confidence_scale=absolute", f"track.sure_confidence={cfg.track.sure_confidence}"]
+    return cfg, tracking + fixed, list(overrides) + fixed
+
+
 def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Dataset, out: Path,
           plan: AdaptPlan = AdaptPlan(), device: torch.device | str = "cpu", overrides: list[str] | None = None,
           progress: bool = True) -> dict[str, Any]:
     """Self-train ``checkpoint`` on the footage's ``split`` (module docstring); returns the record."""
-    from spacepose.inference.options import model_for_inference
-
     device = torch.device(device)
     check_inputs(checkpoint, footage, split, synthetic)
-    # eval.*, infer.* and track.* overrides also steer the tracking (e.g. track.sure_confidence);
-    # every override goes into the rounds' configs, so their checkpoints track the same way.
-    tracking = [text for text in overrides or [] if text.startswith(INFERENCE_SECTIONS)]
-    _, cfg, _ = model_for_inference(checkpoint, str(device), tracking)
-    # Every round is tracked at the starting model's sure threshold (track.confidence_scale
-    # resolved once, here), so that the rounds' supported shares compare.
-    fixed = ["track.confidence_scale=absolute", f"track.sure_confidence={cfg.track.sure_confidence}"]
-    tracking, overrides = tracking + fixed, list(overrides or []) + fixed
+    cfg, tracking, overrides = _resolved_overrides(checkpoint, overrides or [], device)
     footage = _as_trained(footage, cfg, checkpoint)
+    mesh, visibility = known_mesh(synthetic, footage.keypoints_3d)
     out.mkdir(parents=True, exist_ok=True)
     record = _load_record(out)
+    record["visibility"] = visibility if mesh is not None else f"network confidence ({visibility})"
     kept = Path(record.get("kept", str(checkpoint)))
     start = time.monotonic()
     current = _track(kept, footage, split, device, tracking, plan.max_view_spread_deg)
@@ -417,7 +504,7 @@ def adapt(checkpoint: Path | str, footage: Dataset, split: str, synthetic: Datas
     start_val = record["rounds"][0]["synthetic_val"]
     while len(record["rounds"]) <= plan.rounds and not record.get("stopped"):
         k = len(record["rounds"])
-        pseudo = pseudo_sequences(current, footage, split, plan.visible_confidence)
+        pseudo = pseudo_sequences(current, footage, split, plan.visible_confidence, mesh)
         if not pseudo:
             record["stopped"] = (f"round {k}: no frame of the track is supported by a sure frame; nothing to learn "
                                  f"from ({_confidence_note(current, cfg)})")
@@ -538,6 +625,6 @@ def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: 
     return record
 
 
-__all__ = ["AdaptPlan", "adapt", "check_inputs", "reestimate_statistics", "adapt_statistics", "consistency",
+__all__ = ["AdaptPlan", "KnownMesh", "adapt", "check_inputs", "known_mesh", "reestimate_statistics", "adapt_statistics", "consistency",
            "pseudo_label_error", "pseudo_sequences", "round_is_better", "synthetic_holds", "synthetic_validation",
            "training_set"]

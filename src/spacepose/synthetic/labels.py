@@ -12,6 +12,10 @@
 - Bounding box: the extent of the rendered mask in pixel edges, (min column - 0.5, min row - 0.5,
   max column + 0.5, max row + 0.5), so every mask pixel lies inside; without a mask pixel (the
   model out of view) the box of the projected keypoints.
+
+``mesh_visibility`` gives the same visibility without a rendering, for a pose that is only
+estimated (self-training's pseudo-labels): a keypoint is occluded when the sight line from the
+camera to it crosses a triangle more than the same ``depth_tolerance`` in front of it.
 """
 
 from __future__ import annotations
@@ -43,6 +47,47 @@ def keypoint_visibility(uv: np.ndarray, z: np.ndarray, depth: np.ndarray, length
         not_in_front = (window <= 0) | (window >= zk - depth_tolerance(zk, length_scale))
         visible[k] = bool(not_in_front.any())
     return visible
+
+
+def mesh_visibility(q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, triangles: np.ndarray, K: np.ndarray,
+                    dist: np.ndarray | None, size: tuple[int, int], length_scale: float = 1.0) -> np.ndarray:
+    """(N,) bool, ``keypoint_visibility``'s rule without a rendering: keypoints (N, 3) body metres
+    posed by q (4,) xyzw and t (3,) m, in an image of ``size`` (W, H) px (K (3, 3), distortion
+    ``dist``), against the mesh ``triangles`` (T, 3, 3) body metres. A keypoint inside the image
+    and in front of the camera is visible when the sight line through some pixel of the 3 x 3 around
+    its nearest one reaches its depth with no triangle more than ``depth_tolerance`` (at
+    ``length_scale``) in front of it (``geometry.sight_lines_blocked``); only the triangles whose
+    image covers that window are cast against, so a dense mesh costs little more."""
+    width, height = size
+    cam = geometry.transform_points(q, t, keypoints_3d)
+    uv = geometry.project_camera_points(cam, K, dist)
+    z = cam[:, 2]
+    inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5)
+    visible = np.zeros(len(keypoints_3d), dtype=bool)
+    if not inside.any():
+        return visible
+    posed = geometry.transform_points(q, t, np.asarray(triangles, np.float64).reshape(-1, 3)).reshape(-1, 3, 3)
+    corners = geometry.project_camera_points(np.where(posed[..., 2:] > 0, posed, 1.0), K, dist)
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    behind = np.any(posed[..., 2] <= 0, axis=1)  # its image is not its corners' box: always a candidate
+    for k in np.flatnonzero(inside):
+        pixels = _window_pixels(uv[k], width, height)
+        near = behind | np.all((lo <= pixels.max(axis=0) + 0.5) & (hi >= pixels.min(axis=0) - 0.5), axis=1)
+        ideal = geometry.undistort_pixels(pixels, K, dist)
+        rays = np.linalg.solve(np.asarray(K, np.float64), np.c_[ideal, np.ones(len(ideal))].T).T
+        ends = rays / rays[:, 2:] * z[k]  # each pixel's sight line, as far as the keypoint's depth
+        reach = 1.0 - depth_tolerance(z[k], length_scale) / z[k]
+        visible[k] = not geometry.sight_lines_blocked(ends, posed[near], np.full(len(ends), reach)).all()
+    return visible
+
+
+def _window_pixels(uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(P, 2) the centres of the pixels of the 3 x 3 around the one nearest ``uv`` (2,), clipped to
+    the image (``keypoint_visibility``'s window)."""
+    col, row = int(np.floor(uv[0] + 0.5)), int(np.floor(uv[1] + 0.5))
+    cols = np.arange(max(col - 1, 0), min(col + 2, width))
+    rows = np.arange(max(row - 1, 0), min(row + 2, height))
+    return np.array([(c, r) for r in rows for c in cols], dtype=np.float64)
 
 
 def mask_bbox(mask: np.ndarray) -> np.ndarray | None:

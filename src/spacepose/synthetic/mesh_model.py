@@ -330,6 +330,15 @@ def geometry_pieces(scene, path: Path, matrix: np.ndarray, notes: list[str]) -> 
     return pieces
 
 
+def body_triangles(path: Path, matrix: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) metres: every triangle of the mesh file placed in the body frame by ``matrix``
+    (4, 4), as ``load_spacecraft`` recorded it (``mesh_to_body``); geometry only, no keypoints or
+    materials. DataError as ``read_scene`` and ``geometry_pieces``."""
+    notes: list[str] = []
+    pieces = geometry_pieces(read_scene(Path(path)), Path(path), np.asarray(matrix, dtype=np.float64), notes)
+    return np.concatenate([piece.triangles for piece in pieces])
+
+
 def _pieces_of(name: str, mesh, body: np.ndarray, faces: np.ndarray, notes: list[str]) -> list[_Piece]:
     """One placed geometry instance as pieces (split by colour where it has a few). A two-sided
     geometry's triangles come twice, the second copy reversed (v0, v2, v1)."""
