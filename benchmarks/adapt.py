@@ -2,7 +2,8 @@
 self-training against test-time adaptation, MA against N-MA.
 
     python benchmarks/adapt.py --shift runs/shift --seed 0 --out runs/adapt [--looks polygons camera] \
-        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [--footage long:10x150|train:160 [--rest-held-out]] [KEY=VALUE ...]
+        [--arm baseline --synthetic default] [--models MA N-MA] [--lr-ratio R] [--footage long:10x150|train:160 [--rest-held-out]] \
+        [--audit-refused] [KEY=VALUE ...]
 
 Needs ``benchmarks/domain_shift.py``'s folders for the seed (its data, its shifted looks, its
 MA and N-MA models of ``--arm``, default the baseline; ``--synthetic``: the labelled set mixed in,
@@ -22,7 +23,8 @@ both guards) and after test-time adaptation (``pipeline.adapt.adapt_statistics``
 turns and annotated boxes, the in-domain test split alongside (adaptation should never leave a
 look worse than before). Each change of PCK@10 comes with its 95 % interval over the held-out
 sequences (``paired_change``: a sequence bootstrap, before and after paired), to tell a change from
-the noise of which sequences were drawn. Resumable: a finished adaptation (``adapt.json`` with
+the noise of which sequences were drawn; ``--audit-refused`` evaluates a round the guards refused
+anyway, to see what each refusal decided between. Resumable: a finished adaptation (``adapt.json`` with
 ``kept``) or evaluation (``metrics.json``) is kept. ``--table`` prints the record's table.
 """
 
@@ -168,13 +170,34 @@ def after_rest(row: dict, mode: str, rest: Dataset, base: Path) -> None:
     entry["change_rest"] = paired_change(base / "eval-before-rest", base / f"eval-{mode}-rest")
 
 
+def refused_round(row: dict, held_out: Dataset, in_domain: Dataset, base: Path) -> None:
+    """``row["self-training"]["refused"]``: the round the guards refused, its checkpoint evaluated
+    after the fact on the held-out and in-domain splits, with the paired changes from the model kept
+    in its place (what the guard decided between); None when no round was refused."""
+    entry = row["self-training"]
+    refused = [e for e in entry["record"]["rounds"][1:] if e.get("kept") is False]
+    if not refused:
+        entry["refused"] = None
+        return
+    k, checkpoint = refused[-1]["round"], Path(refused[-1]["checkpoint"])
+    found = {"round": k, "why": entry["record"].get("stopped", "")}
+    for suffix, dataset in (("", held_out), ("-in-domain", in_domain)):
+        name = "after" + suffix.replace("-", "_")
+        found[name] = evaluated(checkpoint, dataset, base / f"eval-refused-round-{k}{suffix}")
+        found["change" + suffix.replace("-", "_")] = paired_change(base / f"eval-self-training{suffix}",
+                                                                 base / f"eval-refused-round-{k}{suffix}")
+    entry["refused"] = found
+
+
 def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm: str = "baseline",
              synthetic_set: str = "default", models: tuple[str, ...] = tuple(MODELS),
-             overrides: list[str] | None = None, footage_kind: str = "halves", rest_held_out: bool = False) -> list[dict]:
+             overrides: list[str] | None = None, footage_kind: str = "halves", rest_held_out: bool = False,
+             audit_refused: bool = False) -> list[dict]:
     """Each of ``models`` before and after adapting to ``look``. footage_kind: "halves" (the look's
     test split cut in two, ``halves``), "long:NxF" (``long_footage``) or "train:N" (``train_footage``);
     with either of the last two the whole test split is held out. ``rest_held_out`` (train:N): the
-    look's training scenes after the footage's evaluated too, a second held-out set."""
+    look's training scenes after the footage's evaluated too, a second held-out set.
+    ``audit_refused``: a refused round evaluated after the fact (``refused_round``)."""
     root = shift / f"seed{seed}"
     default = load_dataset(root / "default" / "data")
     synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
@@ -202,6 +225,8 @@ def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm:
                          "change": paired_change(base / "eval-before", base / f"eval-{mode}")}
             if rest is not None:
                 after_rest(row, mode, rest, base)
+        if audit_refused:
+            refused_round(row, held_out, in_domain, base)
         rows.append(row)
         print(f"[adapt] seed {seed} {look} {label} done", flush=True)
     return rows
@@ -248,6 +273,23 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def refused_table(rows: list[dict]) -> str:
+    """The refused rounds evaluated after the fact (``refused_round``), one line each."""
+    lines = ["| seed | arm | look | footage | refused | why | held out: kept -> refused round, change [95 %] | "
+             "in-domain: kept -> refused round, change [95 %] |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        found = r["self-training"].get("refused")
+        if not found:
+            continue
+        st = r["self-training"]
+        why = found["why"].split(";")[0].removeprefix(f"round {found['round']} ")
+        lines.append(f"| {r['seed']} | {r.get('arm', 'baseline')} | {r['look']} | {r.get('footage', 'halves')} | "
+                     f"round {found['round']} | {why} | {_cell(st['after'])} -> {_cell(found['after'])}, "
+                     f"{_interval(found['change'])} | {_cell(st['after_in_domain'])} -> "
+                     f"{_cell(found['after_in_domain'])}, {_interval(found['change_in_domain'])} |")
+    return "\n".join(lines) + "\n" if len(lines) > 2 else ""
+
+
 def parse_long(kind: str) -> tuple[int, int]:
     """"long:NxF" -> (N sequences, F frames); ValueError naming what was expected otherwise."""
     try:
@@ -288,10 +330,12 @@ def _key(row: dict) -> tuple:
     return row["seed"], row.get("arm", "baseline"), row["look"], row["model"], row.get("footage", "halves")
 
 
-def complete(row: dict, rest: bool) -> bool:
+def complete(row: dict, rest: bool, audit: bool = False) -> bool:
     """Whether ``row`` has what this run records: the paired change (a row written before it is
-    completed from its kept evaluations) and, with ``rest``, the rest of the training scenes."""
-    return "change" in row["self-training"] and (not rest or "before_rest" in row)
+    completed from its kept evaluations), with ``rest`` the rest of the training scenes, with
+    ``audit`` the refused round evaluated after the fact."""
+    st = row["self-training"]
+    return "change" in st and (not rest or "before_rest" in row) and (not audit or "refused" in st)
 
 
 def merged(results: Path, new: list[dict]) -> list[dict]:
@@ -332,6 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rest-held-out", action="store_true",
                         help="with --footage train:N, also evaluate on the look's training scenes after the first N "
                              "(never footage): a second held-out set")
+    parser.add_argument("--audit-refused", action="store_true",
+                        help="evaluate a round the guards refused after the fact, on the held-out and in-domain splits")
     parser.add_argument("--table", action="store_true", help="print the table of what is there")
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                         help="overrides of the self-training rounds (spacepose adapt's), e.g. track.sure_confidence=0.5")
@@ -347,15 +393,18 @@ def main(argv: list[str] | None = None) -> int:
             check_footage(args.footage)
         except (ConfigError, ValueError) as error:
             parser.error(str(error))
-        rest = args.rest_held_out and args.footage.startswith("train:")
-        done = {_key(r) for r in rows if complete(r, rest)}
         footage = footage_label(args.footage, args.footage_repeats, args.max_view_spread)
+        # A row rewritten keeps what it had: the rest's and the refused round's evaluations.
+        same = [r for r in rows if r.get("footage", "halves") == footage and r["seed"] == args.seed]
+        rest = args.footage.startswith("train:") and (args.rest_held_out or any("before_rest" in r for r in same))
+        audit = args.audit_refused or any("refused" in r["self-training"] for r in same)
+        done = {_key(r) for r in rows if complete(r, rest, audit)}
         for look in args.looks:
             missing = tuple(m for m in args.models if (args.seed, args.arm, look, m, footage) not in done)
             if missing:
                 rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,
-                                                missing, args.overrides, args.footage, rest))
-    print(table(rows), end="")
+                                                missing, args.overrides, args.footage, rest, audit))
+    print(table(rows) + refused_table(rows), end="")
     return 0
 
 

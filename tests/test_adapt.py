@@ -72,7 +72,8 @@ def test_rounds_are_recorded_resume_and_keep_a_loadable_model(setting, tmp_path,
     record = json.loads((out / "adapt.json").read_text())
     assert len(record["rounds"]) == 3 or record.get("stopped")
     load_model(out / "adapted.pt")
-    assert "round 1:" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "round 1:" in printed and "pseudo-label visibility: network confidence (" in printed
 
 
 def test_the_guard_keeps_the_previous_model_when_the_track_gets_worse() -> None:
@@ -258,6 +259,18 @@ def test_the_benchmarks_change_is_paired_over_sequences_with_its_interval(tmp_pa
     row = {"self-training": {"change": same}}
     assert benchmark.complete(row, rest=False) and not benchmark.complete(row, rest=True)
     assert not benchmark.complete({"self-training": {}}, rest=False)  # a row from before the interval
+    assert not benchmark.complete(row, rest=False, audit=True)
+    assert benchmark.complete({"self-training": {"change": same, "refused": None}}, rest=False, audit=True)
+    cell = {"pck10_pred": 95.0, "e_q_deg": 10.0}
+    refused = {"round": 1, "why": "round 1 lost 0.87 points of PCK@10 on the synthetic val split; the previous model is kept",
+               "after": cell, "after_in_domain": cell, "change": {"pck10": [1.0, 0.5, 1.5]},
+               "change_in_domain": {"pck10": [-0.1, -0.6, 0.3]}}
+    audited = {"seed": 1, "look": "polygons", "footage": "train:160",
+               "self-training": {"after": cell, "after_in_domain": cell, "refused": refused}}
+    shown = benchmark.refused_table([audited, {**audited, "self-training": {"refused": None}}])
+    assert shown.count("\n") == 3 and "| round 1 | lost 0.87 points of PCK@10 on the synthetic val split |" in shown
+    assert "+1.00 [+0.50, +1.50]" in shown and "-0.10 [-0.60, +0.30]" in shown
+    assert benchmark.refused_table([]) == ""
 
 
 def test_a_footage_with_no_sure_frame_says_where_its_confidences_lie():

@@ -74,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
             shown += f"; synthetic val PCK@10 {entry['synthetic_val']['pck10']:.2f} %"
         print(f"round {entry['round']}: {entry['pseudo_labels']} supported frames ({100 * entry['supported_share']:.1f} %), "
               f"per-frame to track {entry['disagreement_deg']:.2f} deg{shown}")
+    if record.get("visibility"):
+        print(f"pseudo-label visibility: {record['visibility']}")
     if record.get("stopped"):
         print(f"note: {record['stopped']}")
     if args.test_split is not None and args.data is not None:
