@@ -11,7 +11,8 @@ the tracking overrides, e.g. track.confidence_scale=validation), makes the pseud
 and scores their visibility against the footage's own labels (never used otherwise): the share of
 keypoints called right, of the truly hidden ones called visible, of the truly visible ones called
 hidden. It also checks the mesh rule itself: at the labelled poses, the share of frames whose
-visibility it gives exactly as the footage's labels have it (the generator's rendered depth test).
+visibility it gives exactly as the footage's labels have it (the generator's rendered depth test);
+and times it on a CAD-sized mesh (``dense_cost``).
 """
 
 from __future__ import annotations
@@ -48,6 +49,23 @@ def at_true_poses(footage, mesh: KnownMesh) -> float:
     return float(np.mean(same)) if same else float("nan")
 
 
+def dense_cost(frames: int = 10) -> tuple[int, float]:
+    """(triangles, ms a frame) of the mesh rule on a CAD-sized mesh: a unit icosphere of 327,680
+    triangles 8 m away, 8 keypoints on it, random attitudes."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=7, radius=1.0)
+    triangles = np.asarray(sphere.vertices)[np.asarray(sphere.faces)]
+    rng = np.random.default_rng(0)
+    points = np.asarray(sphere.vertices)[rng.choice(len(sphere.vertices), 8, replace=False)]
+    K = np.array([[300.0, 0.0, 127.5], [0.0, 300.0, 95.5], [0.0, 0.0, 1.0]])
+    attitudes = rng.normal(size=(frames, 4))
+    start = time.perf_counter()
+    for q in attitudes / np.linalg.norm(attitudes, axis=1, keepdims=True):
+        mesh_visibility(q, np.array([0.0, 0.0, 8.0]), points, triangles, K, None, (256, 192))
+    return len(triangles), 1000 * (time.perf_counter() - start) / frames
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -82,6 +100,8 @@ def main() -> None:
         print(f"| {name} ({len(frames)} frames, {1000 * seconds / max(len(frames), 1):.1f} ms each) | "
               f"{scored(called, labels)} |")
     print(f"at the labelled poses, frames whose visibility the mesh rule gives as labelled: {at_true_poses(footage, mesh):.2%}")
+    triangles, cost = dense_cost()
+    print(f"the mesh rule on {triangles} triangles (an icosphere): {cost:.0f} ms a frame")
 
 
 if __name__ == "__main__":

@@ -14,8 +14,9 @@
   model out of view) the box of the projected keypoints.
 
 ``mesh_visibility`` gives the same visibility without a rendering, for a pose that is only
-estimated (self-training's pseudo-labels): a keypoint is occluded when the sight line from the
-camera to it crosses a triangle more than the same ``depth_tolerance`` in front of it.
+estimated (self-training's pseudo-labels): a keypoint is occluded when the sight line through each
+pixel of that 3 x 3, as far as the keypoint's depth, meets a triangle more than the same
+``depth_tolerance`` in front of it.
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ def mesh_visibility(q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, tria
     and in front of the camera is visible when the sight line through some pixel of the 3 x 3 around
     its nearest one reaches its depth with no triangle more than ``depth_tolerance`` (at
     ``length_scale``) in front of it (``geometry.sight_lines_blocked``); only the triangles whose
-    image covers that window are cast against, so a dense mesh costs little more."""
+    image covers that window are cast against, so a frame costs one pass over the triangles (0.14
+    s at 330,000 on one core, benchmarks/results/adapt.md)."""
     width, height = size
     cam = geometry.transform_points(q, t, keypoints_3d)
     uv = geometry.project_camera_points(cam, K, dist)
@@ -66,13 +68,19 @@ def mesh_visibility(q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, tria
     visible = np.zeros(len(keypoints_3d), dtype=bool)
     if not inside.any():
         return visible
-    posed = geometry.transform_points(q, t, np.asarray(triangles, np.float64).reshape(-1, 3)).reshape(-1, 3, 3)
+    # One matrix product and element-wise extremes: a CAD mesh has hundreds of thousands of triangles.
+    rotation = geometry.quat_to_matrix(q)
+    posed = (np.asarray(triangles, np.float64).reshape(-1, 3) @ rotation.T + t).reshape(-1, 3, 3)
     corners = geometry.project_camera_points(np.where(posed[..., 2:] > 0, posed, 1.0), K, dist)
-    lo, hi = corners.min(axis=1), corners.max(axis=1)
-    behind = np.any(posed[..., 2] <= 0, axis=1)  # its image is not its corners' box: always a candidate
+    left, right = (np.minimum(np.minimum(corners[:, 0, 0], corners[:, 1, 0]), corners[:, 2, 0]),
+                   np.maximum(np.maximum(corners[:, 0, 0], corners[:, 1, 0]), corners[:, 2, 0]))
+    top, bottom = (np.minimum(np.minimum(corners[:, 0, 1], corners[:, 1, 1]), corners[:, 2, 1]),
+                   np.maximum(np.maximum(corners[:, 0, 1], corners[:, 1, 1]), corners[:, 2, 1]))
+    behind = (posed[:, 0, 2] <= 0) | (posed[:, 1, 2] <= 0) | (posed[:, 2, 2] <= 0)  # always a candidate
     for k in np.flatnonzero(inside):
         pixels = _window_pixels(uv[k], width, height)
-        near = behind | np.all((lo <= pixels.max(axis=0) + 0.5) & (hi >= pixels.min(axis=0) - 0.5), axis=1)
+        (x0, y0), (x1, y1) = pixels.min(axis=0) - 0.5, pixels.max(axis=0) + 0.5
+        near = behind | ((left <= x1) & (right >= x0) & (top <= y1) & (bottom >= y0))
         ideal = geometry.undistort_pixels(pixels, K, dist)
         rays = np.linalg.solve(np.asarray(K, np.float64), np.c_[ideal, np.ones(len(ideal))].T).T
         ends = rays / rays[:, 2:] * z[k]  # each pixel's sight line, as far as the keypoint's depth
