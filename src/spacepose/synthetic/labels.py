@@ -58,8 +58,8 @@ def mesh_visibility(q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, tria
     and in front of the camera is visible when the sight line through some pixel of the 3 x 3 around
     its nearest one reaches its depth with no triangle more than ``depth_tolerance`` (at
     ``length_scale``) in front of it (``geometry.sight_lines_blocked``); only the triangles whose
-    image covers that window are cast against, so a frame costs one pass over the triangles (0.14
-    s at 330,000 on one core, benchmarks/results/adapt.md)."""
+    image covers that window are cast against, so a frame costs one pass over the triangles (76
+    ms at 330,000 on one core, benchmarks/results/adapt.md)."""
     width, height = size
     cam = geometry.transform_points(q, t, keypoints_3d)
     uv = geometry.project_camera_points(cam, K, dist)
