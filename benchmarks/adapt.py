@@ -181,11 +181,10 @@ def refused_round(row: dict, held_out: Dataset, in_domain: Dataset, base: Path) 
         return
     k, checkpoint = refused[-1]["round"], Path(refused[-1]["checkpoint"])
     found = {"round": k, "why": entry["record"].get("stopped", "")}
-    for suffix, dataset in (("", held_out), ("-in-domain", in_domain)):
-        name = "after" + suffix.replace("-", "_")
-        found[name] = evaluated(checkpoint, dataset, base / f"eval-refused-round-{k}{suffix}")
-        found["change" + suffix.replace("-", "_")] = paired_change(base / f"eval-self-training{suffix}",
-                                                                 base / f"eval-refused-round-{k}{suffix}")
+    for key, suffix, dataset in (("", "", held_out), ("_in_domain", "-in-domain", in_domain)):
+        folder = base / f"eval-refused-round-{k}{suffix}"
+        found[f"after{key}"] = evaluated(checkpoint, dataset, folder)
+        found[f"change{key}"] = paired_change(base / f"eval-self-training{suffix}", folder)
     entry["refused"] = found
 
 

@@ -107,3 +107,8 @@ def test_a_triangle_hides_only_the_points_behind_it():
     np.testing.assert_array_equal(g.sight_lines_blocked(points, reversed_faces, 0.99), blocked)
     chunked = g.sight_lines_blocked(points, square, np.full(5, 0.99), chunk=1)
     np.testing.assert_array_equal(chunked, blocked)
+
+
+def test_inside_image_is_the_pixel_edges():
+    uv = np.array([[-0.5, -0.5], [159.49, 119.49], [159.5, 0.0], [0.0, -0.51], [np.nan, 3.0]])
+    np.testing.assert_array_equal(g.inside_image(uv, 160, 120), [True, True, False, False, False])

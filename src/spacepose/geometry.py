@@ -222,6 +222,15 @@ def undistort_pixels(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> 
     return out.reshape(-1, 2)
 
 
+def inside_image(uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(..., 2) pixels -> (...) bool: inside the image's pixel edges, [-0.5, W - 0.5) x [-0.5, H - 0.5)
+    (NaN pixels are outside)."""
+    uv = _as_float(uv)
+    with np.errstate(invalid="ignore"):
+        return ((uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5)
+                & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5))
+
+
 def bounding_box(uv: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """(..., N, 2) pixels -> (..., 4) box (xmin, ymin, xmax, ymax); ``mask`` (..., N) selects points.
 

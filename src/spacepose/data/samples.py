@@ -60,7 +60,7 @@ from spacepose.data.jitter import sample_crop_jitter_for
 from spacepose.data.png import read_image_window
 from spacepose.data.records import Camera, DataError, Dataset, Frame, extras_path
 from spacepose.data.triplets import Triplet, sample_triplets
-from spacepose.geometry import bounding_box, project_camera_points, transform_points
+from spacepose.geometry import bounding_box, inside_image, project_camera_points, transform_points
 from spacepose.heatmaps import build_codecs, triplet_targets
 
 JPEG_SUFFIXES = (".jpg", ".jpeg", ".jpe")
@@ -89,12 +89,7 @@ def frame_keypoints(frame: Frame, dataset: Dataset) -> tuple[np.ndarray, np.ndar
         if visibility.shape != (n,):
             raise DataError(f"{frame.image_path}: visibility has shape {visibility.shape}; expected ({n},)")
         return keypoints, visibility & finite
-    cam = dataset.camera
-    with np.errstate(invalid="ignore"):
-        inside = (
-            (keypoints[:, 0] >= -0.5) & (keypoints[:, 0] < cam.width - 0.5)
-            & (keypoints[:, 1] >= -0.5) & (keypoints[:, 1] < cam.height - 0.5)
-        )
+    inside = inside_image(keypoints, dataset.camera.width, dataset.camera.height)
     return keypoints, finite & inside
 
 

@@ -47,7 +47,7 @@ from spacepose import metrics
 from spacepose.atomic import atomic_write_text
 from spacepose.config import INFERENCE_SECTIONS, Config, ConfigError, with_overrides
 from spacepose.data.records import Dataset, DataError, Frame, Sequence
-from spacepose.geometry import project_points
+from spacepose.geometry import inside_image, project_points
 from spacepose.inference.track import TrackRun, track_split
 from spacepose.synthetic.labels import mesh_visibility
 from spacepose.tracking.tracker import frame_confidence
@@ -261,8 +261,7 @@ def _pseudo_frame(frame: Frame, q: np.ndarray, t: np.ndarray, confidence: np.nda
         visible = mesh_visibility(q, t, footage.keypoints_3d, mesh.triangles, camera.K, camera.dist,
                                   (camera.width, camera.height), mesh.length_scale)
     else:
-        inside = ((keypoints[:, 0] >= -0.5) & (keypoints[:, 0] < camera.width - 0.5)
-                  & (keypoints[:, 1] >= -0.5) & (keypoints[:, 1] < camera.height - 0.5))
+        inside = inside_image(keypoints, camera.width, camera.height)
         visible = inside & (np.nan_to_num(confidence) >= visible_confidence)
     return dataclasses.replace(frame, q=np.asarray(q, float), t=np.asarray(t, float), keypoints_2d=keypoints,
                                visibility=visible, bbox=None)

@@ -64,7 +64,7 @@ def mesh_visibility(q: np.ndarray, t: np.ndarray, keypoints_3d: np.ndarray, tria
     cam = geometry.transform_points(q, t, keypoints_3d)
     uv = geometry.project_camera_points(cam, K, dist)
     z = cam[:, 2]
-    inside = (z > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5)
+    inside = (z > 0) & geometry.inside_image(uv, width, height)
     visible = np.zeros(len(keypoints_3d), dtype=bool)
     if not inside.any():
         return visible
