@@ -176,6 +176,20 @@ def test_tta_reestimates_only_the_normalisation_statistics(setting, tmp_path) ->
     assert changed and all(k.endswith(("running_mean", "running_var", "num_batches_tracked")) for k in changed)
 
 
+def test_tta_tracks_with_the_commands_overrides(setting, tmp_path, capsys) -> None:
+    """``--mode tta`` steers its trackings with the eval.* / infer.* / track.* overrides (a sure
+    threshold of 1 leaves no frame supported) and refuses a key it would have nothing to apply to."""
+    synthetic, footage, checkpoint = setting
+    common = ["adapt", "--mode", "tta", "--checkpoint", str(checkpoint), "--data", str(footage), "--split", "test",
+              "--synthetic", str(synthetic), "--device", "cpu", "--no-progress"]
+    assert main(common + ["--out", str(tmp_path / "sure"), "track.sure_confidence=1.0"]) == 0
+    record = json.loads((tmp_path / "sure" / "adapt.json").read_text())
+    assert [entry["supported_share"] for entry in record["rounds"]] == [0.0, 0.0]
+    assert main(common + ["--out", str(tmp_path / "train"), "train.batch_size=4"]) == 2
+    assert "train.batch_size=4" in capsys.readouterr().err
+    assert not (tmp_path / "train" / "adapt.json").exists()
+
+
 def test_bad_input_is_refused_before_any_training(setting, tmp_path, capsys) -> None:
     synthetic, footage, checkpoint = setting
     other = write_dataset(tmp_path / "other", {"train": ["RT000"]}, frames=3)
@@ -225,6 +239,7 @@ def test_the_benchmark_reads_its_footage_kind_and_keeps_each_kinds_rows(tmp_path
         with pytest.raises(ValueError, match="or train:N"):
             benchmark.check_footage(bad)
     assert benchmark.footage_label("train:160", 1, 10.0) == "train:160 views<=10"
+    assert benchmark.footage_label("train:160", 1, None, 10.0) == "train:160 guided>10"
     row = {"seed": 0, "arm": "a", "look": "camera", "model": "MA", "value": 1}  # written before footage kinds
     benchmark.merged(tmp_path / "results.json", [row])
     rows = benchmark.merged(tmp_path / "results.json", [{**row, "footage": "long:10x150", "value": 2}])
@@ -256,11 +271,12 @@ def test_the_benchmarks_change_is_paired_over_sequences_with_its_interval(tmp_pa
         benchmark.paired_change(before, other)
     kept = {"rounds": [{"round": 0}, {"round": 1, "kept": True}, {"round": 2, "kept": False}]}
     assert benchmark.changed_model(kept) and not benchmark.changed_model({"rounds": [{"round": 0}, {"kept": False}]})
-    row = {"self-training": {"change": same}}
+    row = {"self-training": {"change": same}, "tta": {}}
     assert benchmark.complete(row, rest=False) and not benchmark.complete(row, rest=True)
-    assert not benchmark.complete({"self-training": {}}, rest=False)  # a row from before the interval
+    assert not benchmark.complete({"self-training": {}, "tta": {}}, rest=False)  # a row from before the interval
+    assert not benchmark.complete({"self-training": {"change": same}}, rest=False)  # its TTA removed to run again
     assert not benchmark.complete(row, rest=False, audit=True)
-    assert benchmark.complete({"self-training": {"change": same, "refused": None}}, rest=False, audit=True)
+    assert benchmark.complete({"self-training": {"change": same, "refused": None}, "tta": {}}, rest=False, audit=True)
     cell = {"pck10_pred": 95.0, "e_q_deg": 10.0}
     refused = {"round": 1, "why": "round 1 lost 0.87 points of PCK@10 on the synthetic val split; the previous model is kept",
                "after": cell, "after_in_domain": cell, "change": {"pck10": [1.0, 0.5, 1.5]},
@@ -339,6 +355,28 @@ def test_pseudo_labels_need_the_views_to_agree_when_asked(setting) -> None:
         adapt_module.trusted_views(plain, threshold)
     with pytest.raises(ConfigError, match="--max-view-spread 0.0: expected an angle in"):
         adapt_module.AdaptPlan(max_view_spread_deg=0.0)
+
+
+def test_frames_whose_views_disagree_are_tracked_unsure(setting) -> None:
+    """track.view_spread_unsure_deg measures the views' spread on the sequence road by itself, and a
+    frame above it is never sure: under the smallest spread no frame supports a track."""
+    from spacepose.config import with_overrides
+
+    _, footage, checkpoint = setting
+    model, cfg = load_model(checkpoint)
+    cfg = with_overrides(cfg, ["eval.test_rotations=4", "data.augment.rotation_deg=180", "track.sure_confidence=0"])
+
+    def tracked(unsure_deg: float):
+        guided = with_overrides(cfg, [f"track.view_spread_unsure_deg={unsure_deg}"])
+        return track_split(model, guided, load_dataset(footage), "test", torch.device("cpu"), smooth=True,
+                           progress=False)
+
+    plain = tracked(180.0)
+    assert plain.predictions.view_spread_deg is None and plain.online.supported.all()
+    spread = tracked(179.0).predictions.view_spread_deg
+    assert spread is not None and spread.min() > 0.0
+    doubted = tracked(float(spread.min()) * 0.99)
+    assert not doubted.online.supported.any() and not doubted.smoothed.supported.any()
 
 
 def _cube_obj(path: Path, corners: np.ndarray) -> Path:

@@ -212,3 +212,44 @@ def test_a_fooled_unsure_start_is_bridged_from_the_sure_frames_when_smoothing() 
     assert not any(p.supported for p in online[:25]) and all(p.supported for p in online[26:])  # the flag to trust
     smoothed, supported = tracker.smoothed_with_support(100)
     assert all(error(smoothed[k].q, k) < 3.0 for k in range(100)) and supported.all()
+
+
+@pytest.mark.parametrize("unsure_deg, carried", [(180.0, False), (10.0, True)])
+def test_frames_whose_views_disagree_take_the_attitude_of_those_that_agree(unsure_deg: float, carried: bool) -> None:
+    """A tumble whose network answers sure and right for 10 frames, then sure and half a turn off
+    for 30 (keypoints and pose of the turned spacecraft) while its test-time views disagree (spread
+    60 deg): by default the network's answer wins once it outweighs the motion; with
+    ``view_spread_unsure_deg`` below the spread the motion carries the agreeing frames' attitude
+    through every frame, online and smoothed."""
+    from spacepose.config import TrackConfig
+    from spacepose.data.records import Camera
+    from spacepose.geometry import project_points
+    from spacepose.pose import PoseEstimate
+    from spacepose.tracking.lookalikes import lookalike_pose, lookalikes_from_config
+    from spacepose.tracking.tracker import SequenceTracker
+
+    camera = Camera(np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]]), np.zeros(5), 640, 480)
+    cfg = TrackConfig(view_spread_unsure_deg=unsure_deg)
+    lookalikes = lookalikes_from_config([list(r) for r in cfg.lookalikes], PROBA2_LIKE)
+    tracker = SequenceTracker(lookalikes, PROBA2_LIKE, camera, cfg)
+    rng = np.random.default_rng(5)
+    online = []
+    for k in range(40):
+        q, t = truth(k)
+        keypoints = project_points(q, t, PROBA2_LIKE, camera.K) + rng.normal(scale=0.5, size=(8, 2))
+        measured, spread = (q, t), 2.0
+        if k >= 10:  # the network reads the spacecraft half a turn off: its keypoints are that pose's
+            measured, spread = lookalike_pose(q, t, lookalikes[0], PROBA2_LIKE), 60.0
+            keypoints = project_points(*measured, PROBA2_LIKE, camera.K) + rng.normal(scale=0.5, size=(8, 2))
+        estimate = PoseEstimate(measured[0], measured[1], True, np.ones(8, bool), "", 0.7)
+        online.append(tracker.step(0.1 * k, estimate, keypoints, np.full(8, 0.95), spread))
+
+    def errors(states) -> np.ndarray:
+        return np.array([np.degrees(rotation_error(s.q[None], truth(k)[0][None])[0]) for k, s in enumerate(states)])
+
+    online_errors, smoothed_errors = errors(online), errors(tracker.smoothed(40))
+    if carried:
+        assert online_errors.max() < 5.0 and smoothed_errors.max() < 5.0
+        assert all(p.candidate == "lookalike 0" for p in online[10:])
+    else:
+        assert (online_errors[10:] > 90.0).sum() >= 10 and (smoothed_errors[10:] > 90.0).sum() >= 10

@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     if args.mode == "tta":
         record = adapt_statistics(args.checkpoint, footage, split, args.out, device=device, synthetic=synthetic,
-                                  plan=plan)
+                                  plan=plan, overrides=args.overrides)
     else:
         record = adapt(args.checkpoint, footage, split, synthetic, args.out, plan, device=device,
                        overrides=args.overrides, progress=not args.no_progress)

@@ -577,15 +577,17 @@ def reestimate_statistics(model: torch.nn.Module, cfg: Config, footage: Dataset,
 
 def adapt_statistics(checkpoint: Path | str, footage: Dataset, split: str, out: Path,
                      device: torch.device | str = "cpu", synthetic: Dataset | None = None,
-                     plan: AdaptPlan = AdaptPlan()) -> dict[str, Any]:
+                     plan: AdaptPlan = AdaptPlan(), overrides: list[str] | None = None) -> dict[str, Any]:
     """``--mode tta``: track once, re-estimate the normalisation statistics on the tracked crops,
     track again; ``out/adapted.pt`` and ``out/adapt.json`` as in self-training (one round, under
-    both guards; the synthetic one only with ``synthetic``)."""
+    both guards; the synthetic one only with ``synthetic``). ``overrides``: eval.*, infer.* and
+    track.* ones steer both trackings and go into the adapted checkpoint's config (nothing is
+    trained, so any other key is a ConfigError)."""
     from spacepose.config import config_to_dict
     from spacepose.inference.options import model_for_inference
 
     device = torch.device(device)
-    model, cfg, _ = model_for_inference(checkpoint, str(device))
+    model, cfg, _ = model_for_inference(checkpoint, str(device), overrides or [])
     footage = _as_trained(footage, cfg, checkpoint)
     out.mkdir(parents=True, exist_ok=True)
 
