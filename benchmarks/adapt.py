@@ -191,28 +191,25 @@ def refused_round(row: dict, held_out: Dataset, in_domain: Dataset, base: Path) 
 def run_look(shift: Path, seed: int, look: str, out: Path, plan: AdaptPlan, arm: str = "baseline",
              synthetic_set: str = "default", models: tuple[str, ...] = tuple(MODELS),
              overrides: list[str] | None = None, footage_kind: str = "halves", rest_held_out: bool = False,
-             audit_refused: bool = False, views_guide_deg: float | None = None) -> list[dict]:
+             audit_refused: bool = False) -> list[dict]:
     """Each of ``models`` before and after adapting to ``look``. footage_kind: "halves" (the look's
     test split cut in two, ``halves``), "long:NxF" (``long_footage``) or "train:N" (``train_footage``);
     with either of the last two the whole test split is held out. ``rest_held_out`` (train:N): the
     look's training scenes after the footage's evaluated too, a second held-out set.
-    ``audit_refused``: a refused round evaluated after the fact (``refused_round``).
-    ``views_guide_deg``: the footage tracked with ``track.view_spread_unsure_deg`` at that angle."""
+    ``audit_refused``: a refused round evaluated after the fact (``refused_round``)."""
     root = shift / f"seed{seed}"
     default = load_dataset(root / "default" / "data")
     synthetic = default if synthetic_set == "default" else load_dataset(root / synthetic_set / "data")
     in_domain = dataclasses.replace(default, splits={"test": default.split("test")})
     footage, held_out, rest = footage_sets(root, seed, look, footage_kind)
     rest = rest if rest_held_out else None
-    if views_guide_deg is not None:
-        overrides = [*(overrides or []), f"track.view_spread_unsure_deg={views_guide_deg:g}"]
     rows = []
     for label, folder in ((label, MODELS[label]) for label in models):
         start = root / "arms" / arm / folder / "best.pt"
         base = out / f"seed{seed}" / arm / look / folder if arm != "baseline" else out / f"seed{seed}" / look / folder
-        footage_name = footage_label(footage_kind, plan.footage_repeats, plan.max_view_spread_deg, views_guide_deg)
+        footage_name = footage_label(footage_kind, plan.footage_repeats, plan.max_view_spread_deg)
         if footage_name != "halves":
-            named = footage_name.replace(":", "-").replace(" ", "-").replace("<=", "-le").replace(">", "-gt")
+            named = footage_name.replace(":", "-").replace(" ", "-").replace("<=", "-le")
             base = base.parent / f"{folder}-{named}"
         row = {"seed": seed, "look": look, "model": label, "arm": arm, "synthetic": synthetic_set,
                "footage": footage_name,
@@ -322,14 +319,11 @@ def check_footage(kind: str) -> None:
         parse_long(kind)
 
 
-def footage_label(kind: str, repeats: int, max_view_spread_deg: float | None = None,
-                  views_guide_deg: float | None = None) -> str:
-    """A row's footage: its kind, how often each pseudo-labelled sequence repeats when not once, the
-    views' agreement its pseudo-labels need when one is set, and the views' spread above which the
-    track's motion chooses a frame's attitude when one is set."""
+def footage_label(kind: str, repeats: int, max_view_spread_deg: float | None = None) -> str:
+    """A row's footage: its kind, how often each pseudo-labelled sequence repeats when not once, and
+    the views' agreement its pseudo-labels need when one is set."""
     label = kind if repeats == 1 else f"{kind} x{repeats}"
-    label = label if max_view_spread_deg is None else f"{label} views<={max_view_spread_deg:g}"
-    return label if views_guide_deg is None else f"{label} guided>{views_guide_deg:g}"
+    return label if max_view_spread_deg is None else f"{label} views<={max_view_spread_deg:g}"
 
 
 def _key(row: dict) -> tuple:
@@ -380,9 +374,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="times each pseudo-labelled sequence enters a round's training split (AdaptPlan)")
     parser.add_argument("--max-view-spread", type=float, default=None,
                         help="pseudo-labels only where the test-time views agree within this angle (deg; AdaptPlan)")
-    parser.add_argument("--views-guide", type=float, default=None,
-                        help="track the footage with track.view_spread_unsure_deg at this angle (deg): a frame whose "
-                             "test-time views disagree by more takes its attitude from the track's motion")
     parser.add_argument("--rest-held-out", action="store_true",
                         help="with --footage train:N, also evaluate on the look's training scenes after the first N "
                              "(never footage): a second held-out set")
@@ -403,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
             check_footage(args.footage)
         except (ConfigError, ValueError) as error:
             parser.error(str(error))
-        footage = footage_label(args.footage, args.footage_repeats, args.max_view_spread, args.views_guide)
+        footage = footage_label(args.footage, args.footage_repeats, args.max_view_spread)
         # A row rewritten keeps what it had: the rest's and the refused round's evaluations.
         same = [r for r in rows if r.get("footage", "halves") == footage and r["seed"] == args.seed]
         rest = args.footage.startswith("train:") and (args.rest_held_out or any("before_rest" in r for r in same))
@@ -413,8 +404,7 @@ def main(argv: list[str] | None = None) -> int:
             missing = tuple(m for m in args.models if (args.seed, args.arm, look, m, footage) not in done)
             if missing:
                 rows = merged(results, run_look(args.shift, args.seed, look, args.out, plan, args.arm, args.synthetic,
-                                                missing, args.overrides, args.footage, rest, audit,
-                                                args.views_guide))
+                                                missing, args.overrides, args.footage, rest, audit))
     print(table(rows) + refused_table(rows), end="")
     return 0
 

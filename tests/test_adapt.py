@@ -239,7 +239,6 @@ def test_the_benchmark_reads_its_footage_kind_and_keeps_each_kinds_rows(tmp_path
         with pytest.raises(ValueError, match="or train:N"):
             benchmark.check_footage(bad)
     assert benchmark.footage_label("train:160", 1, 10.0) == "train:160 views<=10"
-    assert benchmark.footage_label("train:160", 1, None, 10.0) == "train:160 guided>10"
     row = {"seed": 0, "arm": "a", "look": "camera", "model": "MA", "value": 1}  # written before footage kinds
     benchmark.merged(tmp_path / "results.json", [row])
     rows = benchmark.merged(tmp_path / "results.json", [{**row, "footage": "long:10x150", "value": 2}])
@@ -355,28 +354,6 @@ def test_pseudo_labels_need_the_views_to_agree_when_asked(setting) -> None:
         adapt_module.trusted_views(plain, threshold)
     with pytest.raises(ConfigError, match="--max-view-spread 0.0: expected an angle in"):
         adapt_module.AdaptPlan(max_view_spread_deg=0.0)
-
-
-def test_frames_whose_views_disagree_are_tracked_unsure(setting) -> None:
-    """track.view_spread_unsure_deg measures the views' spread on the sequence road by itself, and a
-    frame above it is never sure: under the smallest spread no frame supports a track."""
-    from spacepose.config import with_overrides
-
-    _, footage, checkpoint = setting
-    model, cfg = load_model(checkpoint)
-    cfg = with_overrides(cfg, ["eval.test_rotations=4", "data.augment.rotation_deg=180", "track.sure_confidence=0"])
-
-    def tracked(unsure_deg: float):
-        guided = with_overrides(cfg, [f"track.view_spread_unsure_deg={unsure_deg}"])
-        return track_split(model, guided, load_dataset(footage), "test", torch.device("cpu"), smooth=True,
-                           progress=False)
-
-    plain = tracked(180.0)
-    assert plain.predictions.view_spread_deg is None and plain.online.supported.all()
-    spread = tracked(179.0).predictions.view_spread_deg
-    assert spread is not None and spread.min() > 0.0
-    doubted = tracked(float(spread.min()) * 0.99)
-    assert not doubted.online.supported.any() and not doubted.smoothed.supported.any()
 
 
 def _cube_obj(path: Path, corners: np.ndarray) -> Path:

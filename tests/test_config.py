@@ -63,14 +63,6 @@ def test_invalid_values_and_files(tmp_path: Path):
     with pytest.raises(ConfigError, match=r"eval.test_rotations = 2: the model was trained with in-plane rotations up to 0.0"):
         load_config("cpu", ["data.augment.enabled=false", "eval.test_rotations=2"])
     assert load_config("paper").eval.test_rotations == 1  # +-20 deg augmentation: one view
-    with pytest.raises(ConfigError, match=r"track.view_spread_unsure_deg = 0.0; expected an angle in \(0, 180\]"):
-        load_config("cpu", ["track.view_spread_unsure_deg=0"])
-    with pytest.raises(ConfigError, match="eval.test_rotations = 1 has one view"):
-        load_config("paper", ["track.view_spread_unsure_deg=10"])
-    from spacepose.inference.sequence import measures_view_spread
-
-    assert not measures_view_spread(load_config("cpu"))  # off by default: no per-view PnP
-    assert measures_view_spread(load_config("cpu", ["track.view_spread_unsure_deg=10"]))
     broken = tmp_path / "broken.yaml"
     broken.write_text("train: [1, 2\n")
     with pytest.raises(ConfigError, match="not valid YAML"):

@@ -393,15 +393,6 @@ class TrackConfig:
     # made early is undone as soon as the evidence turns.
     prune_margin: float = 500.0
     reopen_after: int = 10
-    # A frame whose test-time views disagree by more than view_spread_unsure_deg (the largest angle
-    # between a view's own pose and the averaged maps' pose, eval.view_spread's, which this turns on)
-    # leaves the choice among its candidates to the track's motion: each candidate's fit counts 0 and
-    # the frame is not sure, so the track takes the candidate nearest its prediction (inside the
-    # gate) and the frames whose views agree decide the hypothesis. A look-alike half-turn is rarely
-    # read by every view: the frames the network turns are then given the attitude their
-    # neighbours carry instead of turning the track (benchmarks/results/adapt.md, "The views guide
-    # the track"). Needs eval.test_rotations 2 or 4; 180 (a frame no view could pose reads 180): off.
-    view_spread_unsure_deg: float = 180.0
     # The crop of the next frame: the box of the last frame's keypoints moved along the track's
     # prediction. A frame whose keypoints' mean confidence is below redetect_confidence (a crop
     # that lost the spacecraft: 0.4 against 0.9 on the demo's sequences) makes the next frame
@@ -758,9 +749,6 @@ def _check_track(track: TrackConfig) -> None:
     for name in ("gate_chi2", "min_keypoint_sigma_px", "fit_clip", "prune_margin", "angular_accel_deg", "linear_accel_m"):
         if not getattr(track, name) > 0.0:
             raise ConfigError(f"track.{name} = {getattr(track, name)}; expected > 0")
-    if not 0.0 < track.view_spread_unsure_deg <= 180.0:
-        raise ConfigError(f"track.view_spread_unsure_deg = {track.view_spread_unsure_deg}; expected an angle in "
-                          "(0, 180] deg (180: off)")
     for name in ("track_box_enlarge", "detection_enlarge", "refine_enlarge"):
         if not getattr(track, name) >= 1.0:
             raise ConfigError(f"track.{name} = {getattr(track, name)}; expected a box enlargement >= 1")
@@ -862,8 +850,5 @@ def validate_config(cfg: Config) -> None:
             f"eval.ransac_reprojection_crop = {cfg.eval.ransac_reprojection_crop} (expected >= 0, a share of the crop diagonal)"
         )
     check_test_rotations(cfg, cfg.eval.test_rotations, "eval.test_rotations")
-    if cfg.track.view_spread_unsure_deg < 180.0 and cfg.eval.test_rotations == 1:
-        raise ConfigError(f"track.view_spread_unsure_deg = {cfg.track.view_spread_unsure_deg} compares the test-time "
-                          "views' poses, and eval.test_rotations = 1 has one view: set it to 2 or 4, or the angle to 180")
     if cfg.data.cache and cfg.data.cache_context < 1.0:
         raise ConfigError(f"data.cache_context = {cfg.data.cache_context}; expected >= 1 (crop sides)")

@@ -109,7 +109,7 @@ class CropSource(Protocol):
     def box(self, sequence_index: int, frame: Frame) -> CropChoice | None: ...
 
     def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
-               confidence: np.ndarray, view_spread_deg: float = float("nan")) -> Any: ...
+               confidence: np.ndarray) -> Any: ...
 
 
 class PreviousPoseCrops:
@@ -130,7 +130,7 @@ class PreviousPoseCrops:
         return CropChoice(box, "previous pose") if plausible_box(box, self.camera) else None
 
     def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
-               confidence: np.ndarray, view_spread_deg: float = float("nan")) -> None:
+               confidence: np.ndarray) -> None:
         if estimate.success:
             self.last_pose[sequence_index] = (estimate.q, estimate.t)
         else:
@@ -157,5 +157,5 @@ class BoxesFileCrops:
         return self.inner.box(sequence_index, frame)
 
     def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
-               confidence: np.ndarray, view_spread_deg: float = float("nan")) -> Any:
-        return self.inner.update(sequence_index, frame, estimate, keypoints, confidence, view_spread_deg)
+               confidence: np.ndarray) -> Any:
+        return self.inner.update(sequence_index, frame, estimate, keypoints, confidence)

@@ -156,7 +156,7 @@ class _Runner:
     def real_pass(self, indices: list[int], boxes: dict[int, np.ndarray], rescalable: set[int]) -> dict[int, _FrameResult]:
         """The frames' pass on their crops; an unsure crop from the earlier frames is redone at the
         more confident of ``track.rescales`` when that beats it."""
-        views = measures_view_spread(self.cfg)
+        views = self.cfg.eval.view_spread
         results = {i: _FrameResult(k, c, item, boxes[i], views=v) for i, (k, c, item, v)
                    in zip(indices, self.infer(indices, [boxes[i] for i in indices], views))}
         candidates = [i for i in indices if i in rescalable]
@@ -182,8 +182,7 @@ class _Runner:
             if r.views is not None:
                 r.view_spread_deg = view_spread_deg(r.pose, r.views, points, self.dataset.camera, self.cfg.eval,
                                                     crop_diagonal)
-            r.annotation = self.crops.update(sequence_index, frame, r.pose, r.keypoints, r.confidence,
-                                             r.view_spread_deg)
+            r.annotation = self.crops.update(sequence_index, frame, r.pose, r.keypoints, r.confidence)
             box = keypoint_box(r.keypoints, r.confidence, 0.0, self.cfg.track.track_box_enlarge)
             box = at_least(box if box is not None else r.box, self.smallest)
             # Wild keypoints (a network that has lost the spacecraft) would crop outside the image:
@@ -191,12 +190,6 @@ class _Runner:
             camera = self.dataset.camera
             self.last_box[sequence_index] = box if plausible_box(box, camera) else detection_box(
                 camera, self.cfg.data.crop_margin)
-
-
-def measures_view_spread(cfg: Config) -> bool:
-    """Whether the sequence road poses each test-time view: ``eval.view_spread``, or a tracker that
-    the views guide (``track.view_spread_unsure_deg`` under 180)."""
-    return cfg.eval.view_spread or cfg.track.view_spread_unsure_deg < 180.0
 
 
 def view_spread_deg(pose: PoseEstimate, views: tuple[np.ndarray, np.ndarray], points: np.ndarray, camera: Camera,

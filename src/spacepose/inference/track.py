@@ -99,11 +99,10 @@ class TrackCrops:
         return CropChoice(moved, "track") if plausible_box(moved, self.dataset.camera) else None
 
     def update(self, sequence_index: int, frame: Frame, estimate: PoseEstimate, keypoints: np.ndarray,
-               confidence: np.ndarray, view_spread_deg: float = float("nan")) -> TrackedPose:
+               confidence: np.ndarray) -> TrackedPose:
         self.previous_pose.update(sequence_index, frame, estimate, keypoints, confidence)
         t0 = time.perf_counter()
-        tracked = self.tracker(sequence_index, frame).step(float(frame.timestamp), estimate, keypoints, confidence,
-                                                           view_spread_deg)
+        tracked = self.tracker(sequence_index, frame).step(float(frame.timestamp), estimate, keypoints, confidence)
         self.filter_seconds += time.perf_counter() - t0
         # Every keypoint (the spacecraft's whole extent), with headroom: a crop smaller than the
         # spacecraft pulls its keypoints inside it, which would shrink the next crop again.

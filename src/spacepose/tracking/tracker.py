@@ -9,9 +9,7 @@ gate plus the worst fit for a frame it could not use. The look-alike candidates 
 orbit, so every hypothesis finds a candidate: over time the right one pays the fit only where the
 network answered with a look-alike, the others wherever it did not. With no track yet (the first
 frame with a pose, or after a re-initialisation), one track opens per candidate: the hypotheses
-stay open until their costs part by ``prune_margin``. A frame whose test-time views disagree by more
-than ``view_spread_unsure_deg`` has its candidates' fits set to 0 and counts as unsure: the track's
-motion chooses among them, and the frames whose views agree decide between the hypotheses. The best track (lowest cost) gives each
+stay open until their costs part by ``prune_margin``. The best track (lowest cost) gives each
 frame's online estimate; when it has rejected ``reinit_after`` sure frames in a row (keypoints'
 mean confidence >= ``sure_confidence``; ``reinit_after_unsure`` for a track no sure frame ever
 supported), or gone ``max_coast`` frames in a row without a usable measurement, the tracks close
@@ -23,7 +21,6 @@ never took a sure frame (a network fooled from a sequence's start, say) gives wa
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -158,11 +155,9 @@ class SequenceTracker:
         state = self._predict(best.state, time - self.time)
         return state.q, state.t
 
-    def step(self, time: float, estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.ndarray,
-             view_spread_deg: float = float("nan")) -> TrackedPose:
+    def step(self, time: float, estimate: PoseEstimate, keypoints: np.ndarray, confidence: np.ndarray) -> TrackedPose:
         """Take the next frame (``time`` in seconds, after the previous frame's): its PnP result and
-        the network's keypoints (N, 2) image px and confidences (N,) that gave it; ``view_spread_deg``
-        the largest angle between its test-time views' poses and its pose (NaN: not measured)."""
+        the network's keypoints (N, 2) image px and confidences (N,) that gave it."""
         if self.time is not None and time <= self.time:
             raise ValueError(f"frames out of order: time {time} s after {self.time} s")
         dt = 0.0 if self.time is None else time - self.time
@@ -170,13 +165,9 @@ class SequenceTracker:
         self.times.append(time)
         found = candidates_of(estimate, keypoints, confidence, self.lookalikes, self.keypoints_3d, self.camera, self.cfg)
         sure = bool(sure_frames(np.asarray(confidence)[None], self.cfg)[0])
-        doubted = view_spread_deg > self.cfg.view_spread_unsure_deg  # the views disagree: the motion chooses
-        if doubted:
-            found = [dataclasses.replace(candidate, fit=0.0) for candidate in found]
-            sure = False
         if self.tracks:
             for track in self.tracks:
-                self._advance(track, dt, found, sure, evidence=not doubted)
+                self._advance(track, dt, found, sure)
             self._prune()
             best = min(self.tracks, key=lambda track: track.cost)
             # A track no sure frame ever supported yields sooner to sure frames that disagree.
@@ -207,11 +198,9 @@ class SequenceTracker:
         return Track(state, cost=candidate.fit, sure_used=int(sure), filtered=[state], predicted=[None],
                      dts=[0.0], positions=[self.position], last=(True, candidate.label, 0.0))
 
-    def _advance(self, track: Track, dt: float, found: list[Candidate], sure: bool, evidence: bool = True) -> None:
+    def _advance(self, track: Track, dt: float, found: list[Candidate], sure: bool) -> None:
         """Predict ``track`` into this frame and update it with its cheapest gated candidate;
-        ``sure``: whether the frame's rejection counts toward re-initialisation; ``evidence``: whether
-        a look-alike taken over the network's own pose counts toward reopening (not where the views
-        disagree: the network's pose is then no evidence against the track)."""
+        ``sure``: whether the frame's rejection counts toward re-initialisation."""
         predicted = self._predict(track.state, dt)
         distances = list(ekf.mahalanobis_many(predicted, np.array([c.q for c in found]), np.array([c.t for c in found]),
                                               found[0].covariance)) if found else []
@@ -223,10 +212,7 @@ class SequenceTracker:
             track.cost += distances[chosen] + candidate.fit
             track.unsupported = track.coasted = 0
             track.sure_used += int(sure)
-            if candidate.label == "pnp":
-                track.against_network = 0
-            elif evidence:
-                track.against_network += 1
+            track.against_network = 0 if candidate.label == "pnp" else track.against_network + 1
             track.last = (True, candidate.label, distances[chosen])
         else:
             track.state = predicted
