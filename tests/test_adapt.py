@@ -186,7 +186,7 @@ def test_tta_tracks_with_the_commands_overrides(setting, tmp_path, capsys) -> No
     record = json.loads((tmp_path / "sure" / "adapt.json").read_text())
     assert [entry["supported_share"] for entry in record["rounds"]] == [0.0, 0.0]
     assert main(common + ["--out", str(tmp_path / "train"), "train.batch_size=4"]) == 2
-    assert "train.batch_size=4" in capsys.readouterr().err
+    assert "--mode tta trains nothing, so train.batch_size=4 has nothing to apply to" in capsys.readouterr().err
     assert not (tmp_path / "train" / "adapt.json").exists()
 
 

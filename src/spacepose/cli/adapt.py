@@ -49,6 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from spacepose.config import INFERENCE_SECTIONS, ConfigError
     from spacepose.data import load_dataset
     from spacepose.pipeline.adapt import AdaptPlan, adapt, adapt_statistics
 
@@ -56,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
              "max_view_spread_deg": args.max_view_spread}
     plan = AdaptPlan(rounds=args.rounds, steps=args.steps,  # checks the values before any loading
                      **{key: value for key, value in given.items() if value is not None})
+    stray = [text for text in args.overrides if not text.startswith(INFERENCE_SECTIONS)]
+    if args.mode == "tta" and stray:  # before the footage is read (a video is extracted first)
+        raise ConfigError(f"--mode tta trains nothing, so {', '.join(stray)} has nothing to apply to: "
+                          "its overrides may only be eval.*, infer.* and track.* ones")
     footage, split = common.load_footage(args)
     synthetic = load_dataset(args.synthetic)
     from spacepose.inference.options import resolve_device
