@@ -119,20 +119,18 @@ def grown_box(frame: Frame, camera: Camera) -> tuple[int, int, int, int]:
     return (int(max(0, x0 - dx)), int(max(0, y0 - dy)), int(min(camera.width, x1 + dx)), int(min(camera.height, y1 + dy)))
 
 
-def hypotheses_scored(q, t, frame: Frame, dataset, lookalikes, refine: Refine) -> tuple[list[float], list[float]]:
-    """E_q (deg) of the pose and of each half-turn after the search, and their scores."""
-    image = read_rgb(frame.image_path).astype(np.float64)
-    box = grown_box(frame, dataset.camera)
+def frame_image(frame: Frame, camera: Camera) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """``frame``'s image as float RGB and its grown box: read once, scored for every hypothesis."""
+    return read_rgb(frame.image_path).astype(np.float64), grown_box(frame, camera)
+
+
+def hypotheses_scored(q, t, frame: Frame, seen, dataset, lookalikes, refine: Refine) -> tuple[list[float], list[float]]:
+    """E_q (deg) of the pose and of each half-turn after the search, and their scores in ``seen``
+    (``frame_image``)."""
     poses = [(q, t)] + [lookalike_pose(q, t, look, dataset.keypoints_3d) for look in lookalikes]
-    scored = [best_score(pq, pt, image, box, dataset.camera, refine) for pq, pt in poses]
+    scored = [best_score(pq, pt, *seen, dataset.camera, refine) for pq, pt in poses]
     errors = [float(np.degrees(rotation_error(sq[None], frame.q[None])[0])) for sq, _ in scored]
     return errors, [s for _, s in scored]
-
-
-def pose_score(q, t, frame: Frame, dataset) -> float:
-    """The score of pose (q, t) in ``frame``'s image, unmoved."""
-    image = read_rgb(frame.image_path).astype(np.float64)
-    return explained_share(image, region_map(q, t, dataset.camera), grown_box(frame, dataset.camera))
 
 
 def read_predictions(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -188,14 +186,16 @@ def main() -> None:
         error = float(np.degrees(rotation_error(q[None], frame.q[None])[0]))
         if error <= WRONG_DEG and rng.uniform() >= args.right_share:
             continue
-        results.append((error, *hypotheses_scored(q, t, frame, dataset, lookalikes, args.refine)))
-        if error > WRONG_DEG:
-            label_wins.append(pose_score(frame.q, frame.t, frame, dataset) > pose_score(q, t, frame, dataset))
+        seen = frame_image(frame, dataset.camera)
+        results.append((error, *hypotheses_scored(q, t, frame, seen, dataset, lookalikes, args.refine)))
+        if error > WRONG_DEG:  # unmoved: the label against the wrong pose itself
+            label_wins.append(best_score(frame.q, frame.t, *seen, dataset.camera, "none")[1]
+                              > best_score(q, t, *seen, dataset.camera, "none")[1])
     report(results)
     print(f"wrong frames: the label outscores the wrong pose on {np.mean(label_wins):.1%}")
     chosen = rng.choice(len(frames), size=min(args.labelled, len(frames)), replace=False)
-    wins = [np.argmax(hypotheses_scored(frames[i].q, frames[i].t, frames[i], dataset, lookalikes, "none")[1]) == 0
-            for i in chosen]
+    wins = [np.argmax(hypotheses_scored(frames[i].q, frames[i].t, frames[i], frame_image(frames[i], dataset.camera),
+                                        dataset, lookalikes, "none")[1]) == 0 for i in chosen]
     print(f"labelled poses: the label outscores its half-turns on {np.mean(wins):.1%} of {len(wins)} frames")
 
 
